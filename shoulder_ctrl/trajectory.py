@@ -29,7 +29,7 @@ import numpy as np
 from scipy.interpolate import PPoly
 
 from .errors import InputError
-from .report import write_csv, write_json
+from .report.writers import write_csv, write_json
 
 _AXES = ("alpha", "beta", "gamma")
 

@@ -482,7 +482,10 @@ def test_lqr_gain_solves_the_discrete_riccati_equation(paper_lqr):
     assert np.abs(resid).max() < 1e-9 * np.abs(S).max()
     sv = paper_lqr.figures
     assert d.kp == pytest.approx(d.K[:, :3]) and d.kd == pytest.approx(d.K[:, 3:6])
-    assert d.kp == pytest.approx(d.kp.T, abs=1e-12)      # symmetric plant at home, symmetric weights
+    # symmetric plant at home and symmetric weights make kp symmetric exactly; what is left is the
+    # rounding of the Riccati solve, bounded by eps * cond(S) ~ 2e-16 * 3e8 ~ 7e-8 relative (the K check
+    # above uses 1e-7 for that reason). Measured: 3e-13 of max |kp| with 1 and 2 BLAS threads.
+    assert d.kp == pytest.approx(d.kp.T, abs=1e-9 * np.abs(d.kp).max())
     assert np.all(np.linalg.eigvalsh(d.kp) > 0) and np.all(np.linalg.eigvalsh(d.kd) > 0)
     assert sv["lqr_pd"]["n_postures"] == sv["pd"]["n_postures"]
 
