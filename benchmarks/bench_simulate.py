@@ -29,7 +29,7 @@ import numpy as np
 
 from shoulder_ctrl import load_problem
 from shoulder_ctrl.controllers import ComputedTorque, PDFeedforward, QPComputedTorque, default_gains
-from shoulder_ctrl.simulate import SensorSettings, SimulationSettings, geodesic_angle, simulate
+from shoulder_ctrl.simulation import SensorSettings, SimulationSettings, geodesic_angle, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM_TIME = 10.0

@@ -63,7 +63,7 @@ def baseline_topp(problem, path, n):
                 xb[i, 1] = np.min((lim.max_speed / np.maximum(k, 1e-12)) ** 2)
             return None, None, None, None, None, None, xb
 
-    tpath = timing._ToppraPath(path)
+    tpath = timing.reachability._ToppraPath(path)
     inst = TOPPRA([torque, Speed()], tpath, gridpoints=s, solver_wrapper="seidel")
     _, sd, _, _ = inst.compute_parameterization(0.0, 0.0, return_data=True)
     traj = PathTrajectory(path, s, sd)
@@ -80,7 +80,7 @@ def main():
     model = timing.model_for(prob)
     co = timing.coefficients(model, path, s)
     lim = timing.Limits.from_actuators(prob.actuators)
-    t_toppra = median_time(lambda: timing._toppra_solve(co, s, lim, prob.actuators))
+    t_toppra = median_time(lambda: timing.reachability._toppra_solve(co, s, lim, prob.actuators))
     t_check = median_time(lambda: timing.check_trajectory(model, res.trajectory, lim))
     base_dur, base_viol = baseline_topp(prob, path, 1000)
     base = median_time(lambda: baseline_topp(prob, path, 1000), repeat=3)

@@ -8,13 +8,11 @@ inertia M_theta = K^-T D K^-1 seen by the motors.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError
 from .problem import Problem
-from .report import StageReport, markdown_table, new_figure, save_figure, write_csv
 
 #: values the paper reports (Fig. 4 text, Fig. 5 text, Fig. 6 text)
 PAPER = {
@@ -141,8 +139,12 @@ def paper_comparison(result: AnalysisResult, paper_grid: AnalysisResult | None =
     return rows
 
 
-def write_csv_series(result: AnalysisResult, path: Path) -> Path:
-    """Write the time series of ``result`` as CSV (t, psi, rates, torques, D, M_theta)."""
+def columns(result: AnalysisResult) -> dict[str, np.ndarray]:
+    """The time series of ``result`` as flat named columns, each shape (N,).
+
+    t (s), psi/dpsi/ddpsi per axis (rad, rad/s, rad/s^2), theta/dtheta/tau per joint
+    (rad, rad/s, N*m), and the upper triangles of D and M_theta (kg*m^2).
+    """
     cols = {"t": result.t}
     for name in ("psi", "dpsi", "ddpsi"):
         for j, a in enumerate(("alpha", "beta", "gamma")):
@@ -154,65 +156,14 @@ def write_csv_series(result: AnalysisResult, path: Path) -> Path:
         cols[f"D{i + 1}{j + 1}"] = result.D[:, i, j]
     for i, j in _PAIRS:
         cols[f"Mtheta{i + 1}{j + 1}"] = result.M_theta[:, i, j]
-    return write_csv(path, cols)
+    return cols
 
 
-def figures(result: AnalysisResult, out_dir: Path) -> list[Path]:
-    """PNG figures like the paper's Figs 4-6 (rates, torques, inertia terms)."""
-    out = []
-    t = result.t
-    fig, ax = new_figure(1, 1)
-    for j in range(3):
-        ax[0, 0].plot(t, result.dtheta[:, j], label=f"branch {j + 1}")
-    ax[0, 0].set(xlabel="t (s)", ylabel="dtheta (rad/s)", title="Actuated joint rates (cf. paper Fig. 4)")
-    ax[0, 0].legend(); ax[0, 0].grid(alpha=0.3)
-    out.append(save_figure(fig, out_dir / "fig4_joint_rates.png"))
-    fig, ax = new_figure(1, 1)
-    for j in range(3):
-        ax[0, 0].plot(t, result.tau[:, j], label=f"branch {j + 1}")
-    ax[0, 0].set(xlabel="t (s)", ylabel="tau (N*m)", title="Actuated joint torques (cf. paper Fig. 5)")
-    ax[0, 0].legend(); ax[0, 0].grid(alpha=0.3)
-    out.append(save_figure(fig, out_dir / "fig5_torques.png"))
-    fig, ax = new_figure(2, 2, figsize=(11, 6))
-    for col, (A, name) in enumerate(((result.D, "D"), (result.M_theta, "M_theta"))):
-        for i, j in _PAIRS[:3]:
-            ax[0, col].plot(t, A[:, i, j], label=f"{name}{i + 1}{j + 1}")
-        for i, j in _PAIRS[3:]:
-            ax[1, col].plot(t, A[:, i, j], label=f"{name}{i + 1}{j + 1}")
-        ax[0, col].set(ylabel="kg*m^2", title=f"{name}: diagonal" + (" (cf. paper Fig. 6a)" if name == "D" else ""))
-        ax[1, col].set(xlabel="t (s)", ylabel="kg*m^2", title=f"{name}: off-diagonal" + (" (cf. Fig. 6b)" if name == "D" else ""))
-        for r in range(2):
-            ax[r, col].legend(fontsize=8); ax[r, col].grid(alpha=0.3)
-    out.append(save_figure(fig, out_dir / "fig6_inertia.png"))
-    return out
+def paper_grid_analysis(problem: Problem) -> AnalysisResult | None:
+    """The analysis on the paper's own time grid (t = 0:0.05:5 s) for the paper's problems, else None.
 
-
-def analysis_stage(problem: Problem, out_dir: Path, dt: float = 1e-3, duration: float | None = None,
-                   result: AnalysisResult | None = None) -> StageReport:
-    """Run the analysis and write its CSV and figures into ``out_dir``; return its report section."""
-    result = result or analyze(problem, dt, duration)
-    grid = None
-    if problem.name.startswith("zhang2015"):
-        grid = analyze(problem, PAPER_GRID["dt"], PAPER_GRID["duration"])
-    out_dir = Path(out_dir)
-    files = [write_csv_series(result, out_dir / "analysis.csv")]
-    files += figures(result, out_dir)
-    s = result.summary()
-    md = [f"Motion sampled every {result.dt:g} s over {s['duration']:g} s ({s['n_samples']} samples). "
-          "Time series: [analysis.csv](analysis.csv).", ""]
-    md.append(markdown_table(["joint", "max abs rate (rad/s)", "max abs torque (N*m)", "rms torque (N*m)"],
-                             [[j + 1, s["max_abs_joint_rate"][j], s["max_abs_torque"][j], s["rms_torque"][j]]
-                              for j in range(3)]))
-    summary = dict(s)
-    if grid is not None:
-        rows = paper_comparison(result, grid)
-        md += ["", "Against the paper (its Fig. 4 maxima are reproduced by sampling t = 0:0.05:5 s; "
-               "its dynamic figures are not reproducible, see docs/model.md):", "",
-               markdown_table(["quantity", "ours", "ours, paper's grid", "paper", "ours / paper"], rows)]
-        summary["paper_grid"] = {"dt": PAPER_GRID["dt"], "duration": PAPER_GRID["duration"],
-                                 "max_abs_joint_rate": grid.summary()["max_abs_joint_rate"]}
-        summary["paper"] = PAPER
-    md += ["", "![joint rates](fig4_joint_rates.png)", "", "![torques](fig5_torques.png)", "",
-           "![inertia](fig6_inertia.png)"]
-    return StageReport("analysis", "Dynamic analysis of the motion (paper Figs 4-6)", summary,
-                       "\n".join(md), True, tuple(files))
+    The paper reports grid samples, so its Fig. 4 maxima are compared with this, not the fine grid.
+    """
+    if not problem.name.startswith("zhang2015"):
+        return None
+    return analyze(problem, PAPER_GRID["dt"], PAPER_GRID["duration"])

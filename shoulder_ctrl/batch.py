@@ -1,4 +1,5 @@
-"""Zero-copy batched evaluation of CasADi Functions on numpy arrays."""
+"""Low-overhead numpy evaluation of CasADi Functions: batched (:class:`BatchFunction`, N samples
+through ``Function.map``) and single calls (:class:`FastCall`, through the buffer interface)."""
 
 from __future__ import annotations
 
@@ -42,3 +43,34 @@ class BatchFunction:
             buf.set_res(i, memoryview(o))
         trigger()
         return outs
+
+
+class FastCall:
+    """Low-overhead numpy calls of a ``casadi.Function`` through its buffer interface.
+
+    ``FastCall(fun)(a, b, ...)`` copies the arguments into preallocated float arrays, evaluates
+    and returns the list of output arrays (each flat, column-major nonzeros, dense outputs
+    assumed). The output arrays are reused by the next call: copy what you keep. About 5 us a
+    call instead of about 100 us for ``fun(a, b, ...)`` on numpy arguments.
+
+    Parameters
+    ----------
+    fun : casadi.Function
+        Dense inputs and outputs; compile it first for speed (see :mod:`shoulder_ctrl.codegen`).
+    """
+
+    def __init__(self, fun):
+        self.fun = fun
+        self._buf, self._eval = fun.buffer()
+        self._args = [np.zeros(fun.nnz_in(i)) for i in range(fun.n_in())]
+        self._res = [np.zeros(fun.nnz_out(i)) for i in range(fun.n_out())]
+        for i, a in enumerate(self._args):
+            self._buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self._res):
+            self._buf.set_res(i, memoryview(r))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        for a, v in zip(self._args, args):
+            a[:] = v
+        self._eval()
+        return self._res

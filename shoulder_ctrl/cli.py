@@ -16,8 +16,22 @@ import typer
 
 from .errors import ShoulderCtrlError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
+                  pretty_exceptions_enable=False, context_settings={"help_option_names": ["-h", "--help"]},
                   help="Trajectories, controllers and motor selection for a 3-RRR spherical shoulder.")
+
+
+def _version(value: bool) -> None:
+    if value:
+        from . import __version__
+        typer.echo(f"shoulder-ctrl {__version__}")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="print the version and exit")) -> None:
+    """Trajectories, controllers and motor selection for a 3-RRR spherical shoulder."""
 
 
 def guarded(fn):
@@ -62,14 +76,15 @@ def analyze(problem: Path = typer.Argument(..., help="problem file (TOML)"),
             out: Path = typer.Option(Path("out/analysis"), help="folder for CSV and figures"),
             json_path: Optional[Path] = typer.Option(None, "--json", help="write the summary JSON here")):
     """The paper's analysis of the problem's motion: rates, torques, inertias (Figs 4-6)."""
-    from .analysis import PAPER_GRID, analysis_stage, analyze as run_analysis, paper_comparison
+    from .analysis import analyze as run_analysis, paper_comparison, paper_grid_analysis
     from .problem import load_problem
     from .report import write_json
+    from .report.analysis import analysis_section
     prob = load_problem(problem)
     result = run_analysis(prob, dt, duration)
-    stage = analysis_stage(prob, out, result=result)
-    if prob.name.startswith("zhang2015"):
-        grid = run_analysis(prob, PAPER_GRID["dt"], PAPER_GRID["duration"])
+    grid = paper_grid_analysis(prob)
+    stage = analysis_section(result, out, grid)
+    if grid is not None:
         _echo_table("analysis against the paper", ["quantity", "ours", "ours, paper grid", "paper", "ratio"],
                     paper_comparison(result, grid))
     else:
@@ -106,7 +121,8 @@ def plan(problem: Path = typer.Argument(..., help="problem file (TOML) with a [p
     """Time the problem's path under the motors' torque and speed limits."""
     from .errors import InputError
     from .problem import load_problem
-    from .timing import model_for, plan as run_plan, write_outputs
+    from .report.timing import write_outputs
+    from .timing import model_for, plan as run_plan
     if not rate > 0:
         raise InputError(f"--rate = {rate:g}: must be > 0 Hz")
     prob = load_problem(problem)
@@ -131,8 +147,8 @@ def simulate(scenario: Path = typer.Argument(..., help="scenario file (TOML), e.
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
     from .errors import InputError
+    from .report.simulation import write_outputs
     from .scenario import load_scenario, run_scenario
-    from .simulate import write_outputs
     if method is not None and method not in ("auto", "compiled", "python"):
         raise InputError(f"--method = {method!r}: must be auto, compiled or python")
     sc = load_scenario(scenario)
@@ -172,7 +188,8 @@ def tune(problem: Path = typer.Argument(..., help="problem file (TOML)"),
          json_path: Optional[Path] = typer.Option(None, "--json", help="write the summary JSON here")):
     """Design PD + feedforward and computed-torque gains, checked over the workspace."""
     from .problem import load_problem
-    from .tuning import DesignTarget, tune as run_tune, write_outputs
+    from .report.tuning import write_outputs
+    from .tuning import DesignTarget, tune as run_tune
     target = DesignTarget(rate_hz=rate, bandwidth_hz=bandwidth, settling_time=settling, damping=damping,
                           phase_margin_deg=phase_margin, delay_ticks=delay, actuator_lag=lag, velocity=velocity,
                           velocity_filter_hz=velocity_filter)
@@ -223,8 +240,9 @@ def select_motors(problem: Path = typer.Argument(..., help="problem file (TOML)"
                                                      help="also list every rejected candidate with its reason")):
     """Rank motors and gearheads for each joint on the coupled load of the duty cycle(s)."""
     from .errors import InputError
-    from .motors import run_study, study_settings, write_selection
+    from .motors import run_study, study_settings
     from .problem import load_problem
+    from .report.motors import write_selection
     if top < 0:
         raise InputError(f"--top = {top}: must be >= 0")
     prob = load_problem(problem)
@@ -246,9 +264,53 @@ def select_motors(problem: Path = typer.Argument(..., help="problem file (TOML)"
     _conclude(result, out, json_path)
 
 
-def main() -> None:
-    """Console-script entry point of ``shoulder-ctrl``."""
-    app()
+# --- export (issue 14) -----------------------------------------------------------------------
+@app.command()
+@guarded
+def export(scenario: Path = typer.Argument(..., help="scenario file (TOML), e.g. sims/paper_computed_torque.toml"),
+           out: Path = typer.Option(Path("out/export"), help="folder for the C library's sources"),
+           prefix: str = typer.Option("shc", help="prefix of every C symbol"),
+           fault: str = typer.Option("zero", help="torque on a fault: zero | hold"),
+           with_plant: bool = typer.Option(False, "--with-plant", help="also export the plant's tick (HIL tests)")):
+    """Write the scenario's controller as a dependency-free C99 library (see docs/export.md)."""
+    from .export import export_controller
+    result = export_controller(scenario, out, prefix=prefix, fault=fault, with_plant=with_plant)
+    typer.echo(result.message)
+
+
+def _usage_error_class() -> type:
+    """click's UsageError, wherever this typer keeps click (typer >= 0.2x vendors it)."""
+    return next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
+
+
+def main(argv: Optional[list[str]] = None) -> int:
+    """Console-script entry point of ``shoulder-ctrl``.
+
+    Usage errors (unknown option, missing argument, a value of the wrong type) are one line on
+    stderr naming the option, with exit code 2, like every other input error.
+    """
+    usage_error = _usage_error_class()
+    try:
+        code = app(args=argv, prog_name="shoulder-ctrl", standalone_mode=False)
+    except usage_error as exc:
+        if type(exc).__name__ == "NoArgsIsHelpError":       # bare command: its help, as --help would
+            typer.echo(exc.format_message())
+            return 0
+        ctx = getattr(exc, "ctx", None)
+        where = f"shoulder-ctrl {ctx.info_name}" if ctx is not None and ctx.parent is not None else "shoulder-ctrl"
+        message = " ".join(exc.format_message().split())
+        if len(message) > 300:
+            message = message[:300] + "..."
+        typer.echo(f"error: {message} (see '{where} --help')", err=True)
+        return 2
+    except (typer.Abort, KeyboardInterrupt):
+        typer.echo("error: interrupted", err=True)
+        return 130
+    except Exception as exc:            # typer.Exit is a RuntimeError in typer 0.29, a click Exit before
+        if isinstance(exc, typer.Exit) or type(exc).__name__ == "Exit":
+            return int(getattr(exc, "exit_code", 0) or 0)
+        raise
+    return code if isinstance(code, int) else 0
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from .batch import FastCall
 from .codegen import compiled
 from .errors import InputError
 
@@ -82,32 +83,6 @@ def _gain(name: str, value, unit: str) -> np.ndarray:
         if not np.isfinite(v) or v < 0:
             raise InputError(f"{name}[{i}] = {v:g} {unit}: must be finite and >= 0")
     return g
-
-
-class FastCall:
-    """Low-overhead numpy calls of a ``casadi.Function`` through its buffer interface.
-
-    ``FastCall(fun)(a, b, ...)`` copies the arguments into preallocated float arrays, evaluates
-    and returns the list of output arrays (each flat, column-major nonzeros, dense outputs
-    assumed). The output arrays are reused by the next call: copy what you keep. About 5 us a
-    call instead of about 100 us for ``fun(a, b, ...)`` on numpy arguments.
-    """
-
-    def __init__(self, fun: ca.Function):
-        self.fun = fun
-        self._buf, self._eval = fun.buffer()
-        self._args = [np.zeros(fun.nnz_in(i)) for i in range(fun.n_in())]
-        self._res = [np.zeros(fun.nnz_out(i)) for i in range(fun.n_out())]
-        for i, a in enumerate(self._args):
-            self._buf.set_arg(i, memoryview(a))
-        for i, r in enumerate(self._res):
-            self._buf.set_res(i, memoryview(r))
-
-    def __call__(self, *args) -> list[np.ndarray]:
-        for a, v in zip(self._args, args):
-            a[:] = v
-        self._eval()
-        return self._res
 
 
 _LAW_INPUTS = ["psi", "dpsi", "theta", "dtheta", "psi_ref", "dpsi_ref", "ddpsi_ref"]

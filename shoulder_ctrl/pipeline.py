@@ -15,32 +15,66 @@ from .report import StageReport, write_report
 
 
 def _analysis(problem: Problem, out_dir: Path, context: dict) -> StageReport:
-    from .analysis import analysis_stage
-    return analysis_stage(problem, out_dir)
+    from .analysis import analyze, paper_grid_analysis
+    from .report.analysis import analysis_section
+    return analysis_section(analyze(problem), out_dir, paper_grid_analysis(problem))
 
 
-# --- plan (issue 3): define _plan here; it puts the planned trajectory in context["trajectory"]
 def _plan(problem: Problem, out_dir: Path, context: dict) -> StageReport:
-    from .timing import plan_stage
-    return plan_stage(problem, out_dir, context)
+    """Time the problem's ``[path]``; put the trajectory in ``context["trajectory"]`` (and the
+    :class:`~shoulder_ctrl.timing.TimingResult` in ``context["timing"]``) when it succeeds."""
+    from .errors import InfeasibleError
+    from .report.timing import infeasible_report, no_path_report, plan_report
+    from .timing import model_for, plan
+    if "path" not in problem.raw:
+        return no_path_report()
+    try:
+        result = plan(problem)
+    except InfeasibleError as exc:
+        return infeasible_report(exc)
+    if result.success:
+        context["trajectory"] = result.trajectory
+        context["timing"] = result
+    return plan_report(result, model_for(problem), out_dir)
 
 
-# --- simulate (issue 4): define _simulate here (tracks context["trajectory"] when present)
-def _simulate(problem: Problem, out_dir: Path, context: dict) -> StageReport:
-    from .simulate import simulate_stage
-    return simulate_stage(problem, out_dir, context)
+def _simulate(problem: Problem, out_dir: Path, context: dict, *, extra_time: float = 0.5) -> StageReport:
+    """Track ``context["trajectory"]`` (held ``extra_time`` s more) or else the problem's motion
+    with each stage controller and the gains in ``context["gains"]``; ``sim_<kind>.*`` files."""
+    from .report.simulation import stage_report
+    from .simulation import simulate_controllers
+    runs = simulate_controllers(problem, context.get("trajectory"), context.get("gains"), extra_time=extra_time)
+    return stage_report(runs, out_dir)
 
 
-# --- tune (issue 5): define _tune here (runs before _simulate; puts gains in context["gains"])
 def _tune(problem: Problem, out_dir: Path, context: dict) -> StageReport:
-    from .tuning import tuning_stage
-    return tuning_stage(problem, out_dir, context)
+    """Design and verify the gains (verified on ``context["trajectory"]`` when present); puts the gains in
+    ``context["gains"]`` (``{"pd_feedforward": {"kp", "kd"}, "computed_torque": {...}, "rate_hz"}``) and the
+    :class:`~shoulder_ctrl.tuning.TuningResult` in ``context["tuning"]``. Runs before ``_simulate``."""
+    from .report.tuning import tuning_report
+    from .tuning import tune_and_verify
+    result = tune_and_verify(problem, trajectory=context.get("trajectory"))
+    context["gains"] = result.gains()
+    context["tuning"] = result
+    return tuning_report(result, out_dir)
 
 
-# --- select-motors (issue 6): define _select_motors here
 def _select_motors(problem: Problem, out_dir: Path, context: dict) -> StageReport:
-    from .motors import selection_stage
-    return selection_stage(problem, out_dir, context)
+    """Size motors and gearheads on the ``[selection]`` cycles, on ``context["trajectory"]`` as
+    "plan:topp" when present; put the SelectionResult in ``context["motors"]``; ``motors/`` files."""
+    from .errors import InfeasibleError, InputError, ProblemFileError, SolverError
+    from .motors import stage_study, study_settings
+    from .report.motors import selection_failure, selection_report
+    try:
+        settings = study_settings(problem)
+    except (InputError, ProblemFileError) as exc:
+        return selection_failure(exc)
+    try:
+        result = stage_study(problem, settings, context.get("trajectory"))
+    except (InfeasibleError, SolverError, InputError) as exc:
+        return selection_failure(exc)
+    context["motors"] = result
+    return selection_report(result, out_dir)
 
 
 #: (name, stage function) in the order they run

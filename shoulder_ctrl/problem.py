@@ -90,6 +90,8 @@ class Problem:
     motion: Motion | None
     raw: dict = field(repr=False, default_factory=dict)
     description: str = ""
+    #: thresholds of the ``[criteria]`` table (only the overridden ones; see :mod:`shoulder_ctrl.criteria`)
+    criteria: dict = field(default_factory=dict)
 
     @cached_property
     def model(self):
@@ -121,7 +123,7 @@ def load_problem(path: str | Path) -> Problem:
     """
     root = read_toml(path)
     root.allow("name", "description", "gravity", "mechanism", "mass_model", "payload", "actuators",
-               "motion", *EXTENSION_TABLES)
+               "motion", "criteria", *EXTENSION_TABLES)
     name = root.str("name", Path(path).stem)
     description = root.str("description", "")
     gravity = root.vector("gravity", 3, np.array([0.0, 0.0, -9.81]))
@@ -148,10 +150,17 @@ def load_problem(path: str | Path) -> Problem:
         pay.finish()
     actuators = _actuators(root.table("actuators"))
     motion = _motion(root.table("motion"), Path(path)) if root.has("motion") else None
+    criteria = {}
+    if root.has("criteria"):
+        from .criteria import validate_criteria
+        crit = root.table("criteria")
+        criteria = validate_criteria(crit.data, where=f"{crit.file}: {crit.path}")
+        crit.ignore(*crit.data)
+        crit.finish()
     root.ignore(*EXTENSION_TABLES)
     root.finish()
     mech = Mechanism(U, V0, mode, frames, conns, platform, payload, gravity, actuators, name)
-    return Problem(name, Path(path), mech, motion, root.data, description)
+    return Problem(name, Path(path), mech, motion, root.data, description, criteria)
 
 
 def _axes(node: Node, key: str) -> np.ndarray:

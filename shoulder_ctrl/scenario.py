@@ -3,7 +3,7 @@
 ``load_scenario(path)`` reads and validates a scenario file with :class:`~shoulder_ctrl.config.Node`
 (unknown keys are rejected; every error is one line naming the file, key path, value and rule)
 and returns a :class:`Scenario`; ``run_scenario(path_or_scenario)`` builds the models, the
-controller and the reference and returns the :class:`~shoulder_ctrl.simulate.SimulationResult`.
+controller and the reference and returns the :class:`~shoulder_ctrl.simulation.SimulationResult`.
 
 Schema (SI units, angles in rad; every table but ``[controller]`` is optional)::
 
@@ -76,7 +76,7 @@ from .config import Node, read_toml
 from .errors import InputError, ProblemFileError, SolverError
 from .mechanism import RigidBody
 from .problem import Problem, _rigid_body, load_problem
-from .simulate import Disturbance, SensorSettings, SimulationResult, SimulationSettings, simulate
+from .simulation import Disturbance, SensorSettings, SimulationResult, SimulationSettings, simulate
 from .controllers import CONTROLLER_KINDS
 
 _CSV_COLS = ["t", "alpha", "beta", "gamma"]

@@ -3,7 +3,8 @@
 Every trajectory has the interface of :class:`shoulder_ctrl.motion.Motion`: ``.duration`` (s)
 and ``.sample(t) -> (psi, dpsi, ddpsi)``, each shape (N, 3) for t of shape (N,), vectorised
 (no Python loop over samples), plus :meth:`Trajectory.evaluate` that adds the joint-space
-quantities and the feed-forward torque from a model, and CSV / JSON export.
+quantities and the feed-forward torque from a model, and :meth:`Trajectory.to_dict` (the
+files are written by :mod:`shoulder_ctrl.report.timing`).
 
 Two representations, both evaluated *exactly* (psi, dpsi, ddpsi are the true first and second
 time derivatives of the same function, so a controller sees consistent references):
@@ -23,13 +24,11 @@ Outside [0, duration] the trajectory holds its end values (t is clipped).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path as FilePath
 
 import numpy as np
 from scipy.interpolate import PPoly
 
 from .errors import InputError
-from .report.writers import write_csv, write_json
 
 _AXES = ("alpha", "beta", "gamma")
 
@@ -108,16 +107,9 @@ class Trajectory:
         tau = np.atleast_2d(npm.inverse_dynamics(psi, dpsi, ddpsi))
         return TrajectorySamples(t, psi, dpsi, ddpsi, theta, dtheta, ddtheta, tau)
 
-    def to_csv(self, path, model, *, rate: float = 1000.0) -> FilePath:
-        """Write t, psi, dpsi, ddpsi, theta, dtheta, ddtheta, tau_ff sampled at ``rate`` Hz."""
-        return write_csv(FilePath(path), self.evaluate(model, rate=rate).columns())
-
     def to_dict(self) -> dict:
         """A JSON-able description that :func:`trajectory_from_dict` turns back into the trajectory."""
         raise NotImplementedError
-
-    def to_json(self, path) -> FilePath:
-        return write_json(FilePath(path), self.to_dict())
 
 
 class PathTrajectory(Trajectory):
@@ -221,3 +213,60 @@ def trajectory_from_dict(data: dict, path=None) -> Trajectory:
         return PathTrajectory(path, np.asarray(data["s"], float), np.asarray(data["sdot"], float))
     return PolyTrajectory(PPoly(np.asarray(data["coefficients"], float), np.asarray(data["breaks"], float)),
                           data.get("kind", "poly"))
+
+
+# ------------------------------------------------------------------------------ reference motions
+@dataclass(frozen=True)
+class HoldReference:
+    """A reference at rest at one posture: ``psi`` (3,) rad for ``duration`` s."""
+
+    psi: tuple
+    duration: float
+    kind: str = "hold"
+
+    def sample(self, t):
+        t = np.atleast_1d(np.asarray(t, float))
+        psi = np.broadcast_to(np.asarray(self.psi, float), (len(t), 3)).copy()
+        return psi, np.zeros_like(psi), np.zeros_like(psi)
+
+
+@dataclass(frozen=True)
+class QuinticMove:
+    """A rest-to-rest minimum-jerk move psi(t) = start + (goal - start) p(t / duration),
+    p(x) = 10 x^3 - 15 x^4 + 6 x^5, held at the goal afterwards. Angles rad, times s."""
+
+    start: tuple
+    goal: tuple
+    duration: float
+    kind: str = "quintic"
+
+    def sample(self, t):
+        t = np.atleast_1d(np.asarray(t, float))
+        T = self.duration
+        x = np.clip(t / T, 0.0, 1.0)[:, None]
+        d = np.asarray(self.goal, float) - np.asarray(self.start, float)
+        p = 10 * x**3 - 15 * x**4 + 6 * x**5
+        dp = (30 * x**2 - 60 * x**3 + 30 * x**4) / T
+        ddp = (60 * x - 180 * x**2 + 120 * x**3) / T**2
+        return np.asarray(self.start, float) + d * p, d * dp, d * ddp
+
+
+def quintic_move(model, start, goal, max_torque, *, headroom: float = 0.7) -> QuinticMove:
+    """The shortest quintic move (to 1 ms) whose feed-forward torque stays within
+    ``headroom * max_torque`` on every joint (bisection on the duration)."""
+    def peak(T):
+        mv = QuinticMove(tuple(start), tuple(goal), T)
+        t = np.linspace(0, T, 400)
+        tau = model.np.inverse_dynamics(*mv.sample(t))
+        return float(np.max(np.abs(tau) / np.asarray(max_torque, float)))
+    hi = 0.2
+    while peak(hi) > headroom:
+        hi *= 2
+        if hi > 100:
+            raise InputError(f"no quintic move from {list(start)} to {list(goal)} stays within {headroom:g} of the "
+                             "torque limits (static gravity torque too large?)")
+    lo = hi / 2 if hi > 0.2 else 0.01
+    while hi - lo > 1e-3:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if peak(mid) <= headroom else (mid, hi)
+    return QuinticMove(tuple(start), tuple(goal), hi)

@@ -561,7 +561,7 @@ def test_main_job_stage(tmp_path, paper_problem):
     assert "select-motors" in [name for name, _ in STAGES]
     import dataclasses
     prob = dataclasses.replace(paper_problem, raw=dict(paper_problem.raw, selection={"cycles": ["motion"], "dt": 0.005}))
-    rep = mo.selection_stage(prob, tmp_path, {})
+    rep = dict(STAGES)["select-motors"](prob, tmp_path, {})
     assert rep.success and rep.name == "select-motors"
     assert len(rep.summary["joints"]) == 3 and "Joint 1" in rep.markdown
     assert (tmp_path / "motors" / "candidates.csv").is_file()

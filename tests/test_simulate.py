@@ -24,8 +24,9 @@ import pytest
 from shoulder_ctrl import InputError, ProblemFileError, load_problem
 from shoulder_ctrl.controllers import ComputedTorque, PDFeedforward, QPComputedTorque, ZeroTorque, default_gains
 from shoulder_ctrl.scenario import TableReference, load_scenario, read_csv_reference, run_scenario
-from shoulder_ctrl.simulate import (Disturbance, SensorSettings, SimulationSettings, geodesic_angle,
-                                    plant_step_function, simulate, write_outputs)
+from shoulder_ctrl.report.simulation import write_outputs
+from shoulder_ctrl.simulation import (Disturbance, SensorSettings, SimulationSettings, geodesic_angle,
+                                      plant_step_function, simulate)
 
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEM = ROOT / "problems" / "zhang2015_shoulder.toml"
@@ -293,7 +294,8 @@ def test_mismatch_scenario_builds_a_heavier_plant():
 
 
 def test_pipeline_stage_tracks_the_trajectory_with_the_tuned_gains(problem, tmp_path):
-    from shoulder_ctrl.simulate import STAGE_CONTROLLERS, simulate_stage
+    from shoulder_ctrl.pipeline import _simulate as simulate_stage
+    from shoulder_ctrl.simulation import STAGE_CONTROLLERS
     trajectory = Hold([0.1, -0.1, 0.2], duration=0.2)
     gains = {"pd_feedforward": {"kp": [1.0] * 3, "kd": [0.05] * 3},
              "computed_torque": {"kp": [400.0] * 3, "kd": [40.0] * 3}, "rate_hz": 500.0}

@@ -12,6 +12,7 @@ import pytest
 from shoulder_ctrl import timing
 from shoulder_ctrl.errors import InfeasibleError, InputError, ProblemFileError
 from shoulder_ctrl.paths import ExpressionPath, point_to_point
+from shoulder_ctrl.pipeline import _plan as plan_stage
 from shoulder_ctrl.problem import load_problem
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -101,7 +102,7 @@ def test_trajectory_sampling_is_consistent(ref_plan):
 
 
 def ref_plan_model(result):
-    return timing._MODELS[next(iter(timing._MODELS))]
+    return timing.path_dynamics._MODELS[next(iter(timing.path_dynamics._MODELS))]
 
 
 def test_with_viscous_and_coulomb_friction_agrees_with_casadi(ref):
@@ -158,7 +159,7 @@ def test_modified_limits_share_the_model(ref, ref_plan):
     weak = with_limits(ref, max_torque=[0.25, 0.25, 0.25])
     res = timing.plan(weak)
     assert res.success and res.duration_s > ref_plan.duration_s
-    assert len({id(m) for m in timing._MODELS.values()}) == len(timing._MODELS)
+    assert len({id(m) for m in timing.path_dynamics._MODELS.values()}) == len(timing.path_dynamics._MODELS)
     assert timing.model_for(weak) is timing.model_for(ref)
 
 
@@ -249,7 +250,7 @@ def test_cli_plan_exit_codes(tmp_path):
 
 def test_pipeline_stage_puts_the_trajectory_in_context(tmp_path, ref):
     context = {}
-    rep = timing.plan_stage(ref, tmp_path, context)
+    rep = plan_stage(ref, tmp_path, context)
     assert rep.success and rep.name == "plan"
     assert context["trajectory"].duration == pytest.approx(rep.summary["duration_s"])
     assert (tmp_path / "plan.csv").is_file()
@@ -279,8 +280,8 @@ def test_ruckig_is_smooth_torque_feasible_and_through_waypoints(problem_file):
     # the largest feasible scale: 3 % larger kinematic limits break the torque or speed limits
     d, lam = res.details, 1.03
     vias = d["via_velocities"] * (lam if d["scale"] * lam <= 1 else 1.0)
-    faster = timing._ruckig_chain(pts, vias, lam * d["max_velocity"], lam**2 * d["max_acceleration"],
-                                  lam**3 * d["max_jerk"])
+    faster = timing.ruckig_chain._ruckig_chain(pts, vias, lam * d["max_velocity"], lam**2 * d["max_acceleration"],
+                                               lam**3 * d["max_jerk"])
     assert faster.duration < tr.duration
     assert independent_violation(prob.model, faster, res.limits) > 1e-3
 
@@ -362,7 +363,7 @@ def test_envelope_linearisation_over_estimates_the_speed_term(ref):
     co = timing.coefficients(timing.model_for(ref), path, s)
     rng = np.random.default_rng(3)
     sd0 = rng.uniform(0.2, 2.0, len(s))
-    a_e, b_e, c_e, g_e = timing._envelope_terms(lim, co, co["b"], co["c"], sd0)
+    a_e, b_e, c_e, g_e = timing.reachability._envelope_terms(lim, co, co["b"], co["c"], sd0)
     assert a_e.shape == (50, 4) and np.allclose(g_e, 0.3)                 # joints 1 and 3 only
     J = [0, 2]
     slope = 0.3 / np.array([W0, 10.0]) * np.abs(co["k"][:, J])
@@ -439,7 +440,7 @@ def test_envelope_in_problem_file_and_figures(tmp_path):
     with pytest.raises(ProblemFileError, match=r"actuators.no_load_speed = -1(\.0)?: must be > 0"):
         load_problem(f)
     f.write_text(base.replace("max_speed = 6.0 ", f"max_speed = 6.0\nno_load_speed = {W0} "))
-    rep = timing.plan_stage(load_problem(f), tmp_path / "out", {})
+    rep = plan_stage(load_problem(f), tmp_path / "out", {})
     assert rep.success
     assert (tmp_path / "out" / "plan_torque_speed.png").is_file()
     assert "plan_torque_speed.png" in rep.markdown

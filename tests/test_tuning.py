@@ -9,7 +9,7 @@
 * the computed-torque stability limit against the Jury conditions of that closed form;
 * the coupled loop against python-control's own c2d + feedback interconnection;
 * the gravity stiffness against finite differences through FK/IK;
-* the tuned gains in simulation (when shoulder_ctrl.simulate is present).
+* the tuned gains in simulation (when shoulder_ctrl.simulation is present).
 """
 
 from __future__ import annotations
@@ -645,7 +645,7 @@ def test_cli_tune_bad_targets(tmp_path, args, match):
 
 
 # ----------------------------------------------------------------------------- verification in simulation
-simulate_mod = pytest.importorskip("shoulder_ctrl.simulate")
+simulate_mod = pytest.importorskip("shoulder_ctrl.simulation")
 
 
 def test_predictor_equals_the_closed_loop_matrices(paper, paper_tuning):
@@ -779,6 +779,7 @@ def test_verify_end_to_end(paper, paper_tuning, tmp_path):
             assert r["simulated"] == pytest.approx(r["predicted, linearised coupled"], rel=0.05, abs=0.1)
         if r["quantity"].startswith("rms joint error") and "counts" not in r["condition"]:
             assert r["simulated"] == pytest.approx(r["predicted, linearised coupled"], rel=0.1)
-    files = T.write_outputs(v, tmp_path)
+    from shoulder_ctrl.report.tuning import write_outputs
+    files = write_outputs(v, tmp_path)
     assert (tmp_path / "tune_verify.png") in files
     assert "Verification in simulation" in (tmp_path / "tune_report.md").read_text()

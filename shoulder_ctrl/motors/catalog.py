@@ -1,0 +1,314 @@
+"""The motor and gearhead catalogue: validated rows, and every motor x gearhead candidate.
+
+:func:`load_catalog` reads a TOML catalogue (``[[motor]]`` and ``[[gearhead]]`` rows with the
+datasheet numbers in SI units, each naming its source) and validates every key, bound and
+relation; :func:`candidates` pairs every motor with every gearhead (and with none, a direct
+drive) as parameter arrays of shape (C,), NaN where the catalogue gives no value.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..config import Node, read_toml
+from ..errors import InputError, ProblemFileError
+
+#: the catalogue shipped with the package
+DEFAULT_CATALOG = Path(__file__).resolve().parents[1] / "data" / "catalog.toml"
+
+# ---------------------------------------------------------------------------------------------
+# catalogue schema
+# ---------------------------------------------------------------------------------------------
+_POS = {"gt": 0.0}
+#: numeric motor keys: key -> bounds
+MOTOR_NUMBERS: dict[str, dict] = {
+    "nominal_voltage_V": _POS, "nominal_power_W": _POS, "max_output_power_W": _POS,
+    "no_load_speed_rad_s": _POS, "nominal_speed_rad_s": _POS, "max_speed_rad_s": _POS,
+    "max_recommended_speed_rad_s": _POS,
+    "nominal_torque_Nm": _POS, "nominal_current_A": _POS, "stall_torque_Nm": _POS,
+    "peak_torque_Nm": _POS, "max_continuous_torque_Rth2_reduced_Nm": _POS,
+    "max_continuous_current_Rth2_reduced_A": _POS,
+    "terminal_resistance_ohm": _POS, "terminal_inductance_H": _POS, "torque_constant_Nm_A": _POS,
+    "rotor_inertia_kgm2": _POS,
+    "thermal_resistance_winding_housing_K_W": _POS, "thermal_resistance_housing_ambient_K_W": _POS,
+    "thermal_time_constant_winding_s": _POS, "thermal_time_constant_motor_s": _POS,
+    "max_winding_temperature_C": {"gt": -273.15},
+    "mass_kg": _POS, "cost": {"ge": 0.0},
+}
+#: numeric gearhead keys: key -> bounds
+GEAR_NUMBERS: dict[str, dict] = {
+    "ratio": {"ge": 1.0}, "efficiency": {"gt": 0.0, "le": 1.0},
+    "max_continuous_torque_Nm": _POS, "max_intermittent_torque_Nm": _POS,
+    "momentary_peak_torque_Nm": _POS, "nominal_input_speed_rad_s": _POS,
+    "max_input_speed_rad_s": _POS, "inertia_kgm2": {"ge": 0.0}, "mass_kg": _POS,
+    "backlash_rad": {"ge": 0.0}, "stages": {"gt": 0.0}, "cost": {"ge": 0.0},
+}
+_REQUIRED_TEXT = ("id", "manufacturer", "source")
+_OPTIONAL_TEXT = ("series", "order_number", "type", "source_values", "notes", "cost_currency")
+_GEAR_BOOLS = ("backlash_is_upper_bound",)
+
+
+@dataclass(frozen=True)
+class CatalogRow:
+    """One catalogue row: text fields and datasheet numbers (a missing key is absent).
+
+    Attributes
+    ----------
+    id, manufacturer, series, order_number, source, type : str
+    values : dict
+        Datasheet numbers by key (SI units, names as in :data:`MOTOR_NUMBERS` or
+        :data:`GEAR_NUMBERS`).
+    notes : str
+    """
+
+    id: str
+    manufacturer: str
+    source: str
+    values: dict
+    series: str = ""
+    order_number: str = ""
+    type: str = ""
+    notes: str = ""
+
+    def get(self, key: str) -> float:
+        """The value of ``key``, or NaN when the datasheet gives none."""
+        return float(self.values.get(key, math.nan))
+
+
+class MotorSpec(CatalogRow):
+    """One ``[[motor]]`` row (keys as in :data:`MOTOR_NUMBERS`)."""
+
+
+class GearheadSpec(CatalogRow):
+    """One ``[[gearhead]]`` row (keys as in :data:`GEAR_NUMBERS`)."""
+
+
+@dataclass(frozen=True)
+class Catalog:
+    """A validated catalogue of motors and gearheads.
+
+    Attributes
+    ----------
+    motors : tuple of MotorSpec
+    gearheads : tuple of GearheadSpec
+    path : str
+        The file it was read from.
+    """
+
+    motors: tuple
+    gearheads: tuple
+    path: str = ""
+    name: str = ""
+
+    def motor(self, motor_id: str) -> MotorSpec:
+        for m in self.motors:
+            if m.id == motor_id:
+                return m
+        raise InputError(f"motor {motor_id!r}: not in the catalogue {self.path}")
+
+    def gearhead(self, gear_id: str) -> GearheadSpec:
+        for g in self.gearheads:
+            if g.id == gear_id:
+                return g
+        raise InputError(f"gearhead {gear_id!r}: not in the catalogue {self.path}")
+
+
+def _check_known(node: Node, allowed: Sequence[str], what: str) -> None:
+    for key in node.keys():
+        if key not in allowed:
+            close = difflib.get_close_matches(key, allowed, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ProblemFileError(f"{node.file}: {node.key_path(key)}: unknown {what} key{hint}")
+
+
+def _row(node: Node, numbers: dict[str, dict], kind: str, cls):
+    allowed = [*_REQUIRED_TEXT, *_OPTIONAL_TEXT, *numbers, *(_GEAR_BOOLS if kind == "gearhead" else ())]
+    _check_known(node, allowed, kind)
+    text = {}
+    for key in _REQUIRED_TEXT:
+        value = node.str(key)
+        if not value.strip():
+            raise node.error(key, value, "must not be empty")
+        text[key] = value
+    for key in _OPTIONAL_TEXT:
+        text[key] = node.str(key, "")
+    values = {}
+    for key, bounds in numbers.items():
+        v = node.float(key, None, **bounds)
+        if v is not None:
+            values[key] = v
+    if kind == "gearhead":
+        for key in _GEAR_BOOLS:
+            node.bool(key, False)
+    node.finish()
+    _consistency(node, values, kind)
+    return cls(id=text["id"], manufacturer=text["manufacturer"], source=text["source"], values=values,
+               series=text["series"], order_number=text["order_number"], type=text["type"],
+               notes=text["notes"])
+
+
+def _consistency(node: Node, v: dict, kind: str) -> None:
+    """Relations every real datasheet satisfies (a typo in a unit usually breaks one)."""
+    pairs = [("nominal_torque_Nm", "stall_torque_Nm", "nominal (continuous) torque must be below the stall torque"),
+             ("nominal_speed_rad_s", "no_load_speed_rad_s", "nominal speed must be below the no-load speed"),
+             ("nominal_torque_Nm", "peak_torque_Nm", "nominal torque must not exceed the peak torque")]
+    if kind == "gearhead":
+        pairs = [("max_continuous_torque_Nm", "max_intermittent_torque_Nm",
+                  "continuous torque rating must not exceed the intermittent rating")]
+    for low, high, rule in pairs:
+        if low in v and high in v and v[low] > v[high]:
+            raise node.error(low, v[low], f"{rule} ({high} = {v[high]:g})")
+
+
+def load_catalog(path: str | Path | None = None) -> Catalog:
+    """Read and validate a motor and gearhead catalogue (TOML).
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        A catalogue file; default :data:`DEFAULT_CATALOG` (the shipped one).
+
+    Returns
+    -------
+    Catalog
+
+    Raises
+    ------
+    ProblemFileError
+        On an unknown key, a wrong type, a missing id/manufacturer/source, a non-positive
+        quantity, an efficiency outside (0, 1], a duplicate id or an inconsistent row; the
+        message names the file, the key path, the value and the rule.
+
+    Notes
+    -----
+    Schema: optional top-level ``name`` and ``description``; ``[[motor]]`` rows (at least one)
+    with the keys of :data:`MOTOR_NUMBERS` and ``[[gearhead]]`` rows with those of
+    :data:`GEAR_NUMBERS`, each with ``id``, ``manufacturer`` and ``source`` (required) and
+    ``series``, ``order_number``, ``type``, ``source_values``, ``notes`` (optional text).
+    Every number is optional: a missing one skips the checks that need it.
+    """
+    path = Path(path) if path is not None else DEFAULT_CATALOG
+    root = read_toml(path)
+    _check_known(root, ["name", "description", "motor", "gearhead"], "catalogue")
+    name = root.str("name", "")
+    root.str("description", "")
+    motor_nodes = root.tables("motor", [])
+    gear_nodes = root.tables("gearhead", [])
+    root.finish()
+    if not motor_nodes:
+        raise ProblemFileError(f"{path}: motor: at least one [[motor]] row is required")
+    motors = tuple(_row(n, MOTOR_NUMBERS, "motor", MotorSpec) for n in motor_nodes)
+    gears = tuple(_row(n, GEAR_NUMBERS, "gearhead", GearheadSpec) for n in gear_nodes)
+    for rows, nodes, kind in ((motors, motor_nodes, "motor"), (gears, gear_nodes, "gearhead")):
+        seen: dict[str, int] = {}
+        for i, r in enumerate(rows):
+            if r.id in seen:
+                raise nodes[i].error("id", r.id, f"must be unique among the {kind}s (also {kind}[{seen[r.id]}])")
+            seen[r.id] = i
+    return Catalog(motors, gears, str(path), name)
+
+
+# ---------------------------------------------------------------------------------------------
+# candidates
+# ---------------------------------------------------------------------------------------------
+#: candidate parameter arrays: name -> (source, catalogue key); "m" motor, "g" gearhead
+_PARAMS = {
+    "J_m": ("m", "rotor_inertia_kgm2"), "k_t": ("m", "torque_constant_Nm_A"),
+    "R": ("m", "terminal_resistance_ohm"), "U_N": ("m", "nominal_voltage_V"),
+    "omega_0": ("m", "no_load_speed_rad_s"), "tau_stall": ("m", "stall_torque_Nm"),
+    "tau_N": ("m", "nominal_torque_Nm"), "tau_peak": ("m", "peak_torque_Nm"),
+    "omega_max": ("m", "max_speed_rad_s"), "omega_rec": ("m", "max_recommended_speed_rad_s"),
+    "R_th1": ("m", "thermal_resistance_winding_housing_K_W"),
+    "R_th2": ("m", "thermal_resistance_housing_ambient_K_W"),
+    "tau_w": ("m", "thermal_time_constant_winding_s"), "tau_th_m": ("m", "thermal_time_constant_motor_s"),
+    "T_max": ("m", "max_winding_temperature_C"), "mass_m": ("m", "mass_kg"), "cost_m": ("m", "cost"),
+    "N": ("g", "ratio"), "eta": ("g", "efficiency"), "tau_cont_g": ("g", "max_continuous_torque_Nm"),
+    "tau_int_g": ("g", "max_intermittent_torque_Nm"), "omega_in_g": ("g", "max_input_speed_rad_s"),
+    "J_g": ("g", "inertia_kgm2"), "mass_g": ("g", "mass_kg"), "cost_g": ("g", "cost"),
+}
+#: what a direct drive (no gearhead) contributes
+_DIRECT = {"N": 1.0, "eta": 1.0, "J_g": 0.0, "mass_g": 0.0, "cost_g": 0.0,
+           "tau_cont_g": math.inf, "tau_int_g": math.inf, "omega_in_g": math.inf}
+DIRECT_DRIVE = "direct"
+
+
+@dataclass(frozen=True)
+class CandidateSet:
+    """Motor x gearhead combinations as parameter arrays (NaN where the catalogue has no value).
+
+    Attributes
+    ----------
+    motor_index : ndarray of int, shape (C,)
+    gear_index : ndarray of int, shape (C,)
+        Index into the catalogue's gearheads, -1 for a direct drive.
+    params : dict of ndarray, shape (C,)
+        See :data:`_PARAMS` (``N`` the ratio, ``eta`` the efficiency, ...).
+    motor_ids, gear_ids : tuple of str, length C
+    """
+
+    motor_index: np.ndarray
+    gear_index: np.ndarray
+    params: dict
+    motor_ids: tuple
+    gear_ids: tuple
+
+    def __len__(self) -> int:
+        return len(self.motor_index)
+
+    @property
+    def ratio(self) -> np.ndarray:
+        return self.params["N"]
+
+    @property
+    def mass(self) -> np.ndarray:
+        """Motor + gearhead mass, kg (NaN when either is unknown)."""
+        return self.params["mass_m"] + self.params["mass_g"]
+
+    @property
+    def cost(self) -> np.ndarray:
+        return self.params["cost_m"] + self.params["cost_g"]
+
+    def take(self, index) -> "CandidateSet":
+        """The candidates at ``index`` (array of int or slice)."""
+        idx = np.arange(len(self))[index]
+        return CandidateSet(self.motor_index[idx], self.gear_index[idx],
+                            {k: v[idx] for k, v in self.params.items()},
+                            tuple(self.motor_ids[i] for i in idx), tuple(self.gear_ids[i] for i in idx))
+
+    def label(self, c: int) -> str:
+        return f"{self.motor_ids[c]} + {self.gear_ids[c]} (N = {self.ratio[c]:g})"
+
+
+def candidates(catalog: Catalog, *, direct_drive: bool = True) -> CandidateSet:
+    """Every motor with every gearhead (and, with ``direct_drive``, without one).
+
+    Returns
+    -------
+    CandidateSet
+        C = n_motors * (n_gearheads + direct_drive) candidates, motor-major.
+    """
+    m_idx, g_idx = [], []
+    gear_choices = ([-1] if direct_drive else []) + list(range(len(catalog.gearheads)))
+    for i in range(len(catalog.motors)):
+        for g in gear_choices:
+            m_idx.append(i)
+            g_idx.append(g)
+    if not m_idx:
+        raise InputError("no candidates: the catalogue has no gearheads and direct_drive is off")
+    m_idx, g_idx = np.array(m_idx, int), np.array(g_idx, int)
+    params = {}
+    for name, (src, key) in _PARAMS.items():
+        if src == "m":
+            params[name] = np.array([catalog.motors[i].get(key) for i in m_idx])
+        else:
+            params[name] = np.array([_DIRECT[name] if g < 0 and name in _DIRECT else
+                                     (math.nan if g < 0 else catalog.gearheads[g].get(key)) for g in g_idx])
+    motor_ids = tuple(catalog.motors[i].id for i in m_idx)
+    gear_ids = tuple(DIRECT_DRIVE if g < 0 else catalog.gearheads[g].id for g in g_idx)
+    return CandidateSet(m_idx, g_idx, params, motor_ids, gear_ids)

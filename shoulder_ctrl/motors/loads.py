@@ -1,0 +1,248 @@
+"""Duty cycles and the load each actuated joint sees along them.
+
+A :class:`DutyCycle` is one period of a repeated motion (samples with time weights, then a
+dwell at rest), from the problem's ``[motion]``, a time-optimal plan of its ``[path]`` or a
+CSV file (:func:`duty_cycle`). :func:`joint_loads` evaluates the model of the mechanism without
+rotor inertia once, batched, along a cycle: joint torque ``tau_L`` (inverse dynamics, with the
+problem's joint friction), rate ``dtheta`` and acceleration ``ddtheta``, each of shape (N, 3),
+and the largest joint-space inertia over the cycle.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InfeasibleError, InputError
+
+
+@dataclass(frozen=True)
+class DutyCycle:
+    """One period of a repeated motion: samples with time weights, then a dwell at rest.
+
+    Attributes
+    ----------
+    name : str
+        How it was given (``"motion"``, ``"plan:topp"``, a CSV file name).
+    t : ndarray, shape (N,)
+        Sample times, s (the dwell sample is at ``duration``).
+    weight : ndarray, shape (N,)
+        Length of time each sample stands for, s (trapezoid rule on the motion; the dwell
+        sample carries the dwell); they sum to :attr:`period`.
+    psi, dpsi, ddpsi : ndarray, shape (N, 3)
+        rad, rad/s, rad/s^2.
+    duration : float
+        The moving part, s.
+    dwell : float
+        Time at rest at the final posture before the cycle repeats, s.
+    """
+
+    name: str
+    t: np.ndarray
+    weight: np.ndarray
+    psi: np.ndarray
+    dpsi: np.ndarray
+    ddpsi: np.ndarray
+    duration: float
+    dwell: float = 0.0
+    notes: tuple = ()
+
+    @property
+    def period(self) -> float:
+        return self.duration + self.dwell
+
+    @property
+    def start(self) -> np.ndarray:
+        """Start time of each sample's interval, s, shape (N,) (the intervals tile the period)."""
+        return np.concatenate([[0.0], np.cumsum(self.weight)[:-1]])
+
+
+def cycle_from_motion(motion, name: str, *, dt: float = 1e-3, dwell: float = 0.0) -> DutyCycle:
+    """Sample anything with ``.duration`` and ``.sample(t) -> (psi, dpsi, ddpsi)`` as a duty cycle.
+
+    Parameters
+    ----------
+    motion : Motion or Trajectory
+    name : str
+    dt : float
+        Largest sample spacing, s (the grid has ceil(duration / dt) intervals).
+    dwell : float
+        Rest at the final posture, s (>= 0).
+    """
+    if not dt > 0:
+        raise InputError(f"dt = {dt:g} s: must be > 0")
+    if not dwell >= 0:
+        raise InputError(f"dwell = {dwell:g} s: must be >= 0")
+    duration = float(motion.duration)
+    if not duration > 0:
+        raise InputError(f"cycle {name!r}: duration = {duration:g} s: must be > 0")
+    n = max(int(math.ceil(duration / dt - 1e-9)), 2)
+    t = np.linspace(0.0, duration, n + 1)
+    psi, dpsi, ddpsi = (np.asarray(a, float).reshape(-1, 3) for a in motion.sample(t))
+    h = duration / n
+    w = np.full(n + 1, h)
+    w[0] = w[-1] = h / 2
+    notes = []
+    if dwell > 0:
+        moving = float(np.abs(dpsi[-1]).max())
+        if moving > 1e-6:
+            notes.append(f"cycle {name!r} ends moving (|dpsi| = {moving:.3g} rad/s); the dwell assumes an "
+                         "instant stop whose torque is not part of the load")
+        t = np.append(t, duration)
+        w = np.append(w, dwell)
+        psi = np.vstack([psi, psi[-1]])
+        dpsi = np.vstack([dpsi, np.zeros(3)])
+        ddpsi = np.vstack([ddpsi, np.zeros(3)])
+    for label, arr in (("psi", psi), ("dpsi", dpsi), ("ddpsi", ddpsi)):
+        if not np.all(np.isfinite(arr)):
+            raise InputError(f"cycle {name!r}: {label} has non-finite samples")
+    return DutyCycle(name, t, w, psi, dpsi, ddpsi, duration, float(dwell), tuple(notes))
+
+
+def read_cycle_csv(path: str | Path, *, dt: float = 1e-3, dwell: float = 0.0) -> DutyCycle:
+    """A duty cycle from a CSV file with columns t, alpha, beta, gamma (rad, s).
+
+    The samples are joined by a C2 cubic spline (natural ends), as a problem file's table motion.
+    """
+    from ..motion import Motion
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"--cycle {path}: file not found")
+    need = ["t", "alpha", "beta", "gamma"]
+    with path.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        if reader.fieldnames is None or any(k not in reader.fieldnames for k in need):
+            raise InputError(f"--cycle {path}: must have columns {', '.join(need)} (found {reader.fieldnames})")
+        rows = []
+        for line, row in enumerate(reader, start=2):
+            try:
+                rows.append([float(row[k]) for k in need])
+            except (TypeError, ValueError):
+                raise InputError(f"--cycle {path}: line {line}: every value of {', '.join(need)} must be a number") from None
+    table = np.array(rows, float).reshape(-1, 4)
+    if len(table) < 4:
+        raise InputError(f"--cycle {path}: {len(table)} samples: a cycle needs at least 4")
+    if np.any(np.diff(table[:, 0]) <= 0) or not np.all(np.isfinite(table)):
+        raise InputError(f"--cycle {path}: column t must be finite and strictly increasing")
+    table[:, 0] -= table[0, 0]
+    motion = Motion("table", float(table[-1, 0]), (), table)
+    return cycle_from_motion(motion, path.name, dt=dt, dwell=dwell)
+
+
+def _timing_module():
+    try:
+        from .. import timing
+    except ImportError as exc:
+        raise InputError(f"cycle 'plan:...': the timing module is not available ({exc})") from None
+    return timing
+
+
+def duty_cycle(problem, spec: str, *, dt: float = 1e-3, dwell: float = 0.0) -> DutyCycle:
+    """Resolve a cycle specification into a :class:`DutyCycle`.
+
+    Parameters
+    ----------
+    problem : Problem
+    spec : str
+        ``"motion"`` (the problem's ``[motion]``), ``"plan:METHOD"`` (the time-optimal
+        trajectory ``timing.plan(problem, method=METHOD)``, e.g. ``"plan:topp"``) or the path of
+        a CSV file with columns t, alpha, beta, gamma.
+    dt, dwell : float
+        Sample spacing and rest time at the end of each cycle, s.
+
+    Raises
+    ------
+    InputError
+        Unknown specification, a problem without a motion, a missing file.
+    InfeasibleError, SolverError
+        When the planner fails.
+    """
+    spec = spec.strip()
+    if spec == "motion":
+        if problem.motion is None:
+            raise InputError(f"--cycle motion: the problem {problem.path} has no [motion] table")
+        return cycle_from_motion(problem.motion, "motion", dt=dt, dwell=dwell)
+    if spec.startswith("plan:") or spec == "plan":
+        method = spec.partition(":")[2] or "topp"
+        timing = _timing_module()
+        result = timing.plan(problem, method=method)
+        if not getattr(result, "success", False):
+            raise InfeasibleError(f"--cycle {spec}: the planner failed: {getattr(result, 'message', '')}")
+        return cycle_from_motion(result.trajectory, spec, dt=dt, dwell=dwell)
+    if spec.lower().endswith(".csv"):
+        return read_cycle_csv(spec, dt=dt, dwell=dwell)
+    raise InputError(f"--cycle {spec!r}: must be 'motion', 'plan:METHOD' (e.g. plan:topp) or a .csv file")
+
+
+@dataclass(frozen=True)
+class JointLoad:
+    """The load each actuated joint sees along one duty cycle (no rotor inertia in it).
+
+    Attributes
+    ----------
+    cycle : DutyCycle
+    tau : ndarray, shape (N, 3)
+        Joint torque from the inverse dynamics (with the problem's joint friction), N*m.
+    dtheta, ddtheta : ndarray, shape (N, 3)
+        Joint rates and accelerations, rad/s, rad/s^2.
+    inertia : ndarray, shape (3,)
+        Largest diagonal entry of the joint-space inertia M_theta over the cycle, kg*m^2.
+    """
+
+    cycle: DutyCycle
+    tau: np.ndarray
+    dtheta: np.ndarray
+    ddtheta: np.ndarray
+    inertia: np.ndarray
+
+    @property
+    def weight(self) -> np.ndarray:
+        return self.cycle.weight
+
+    def summary(self) -> dict:
+        w = self.weight
+        return {"cycle": self.cycle.name, "period_s": self.cycle.period,
+                "peak_torque_Nm": np.abs(self.tau).max(axis=0),
+                "rms_torque_Nm": np.sqrt((w[:, None] * self.tau**2).sum(0) / w.sum()),
+                "max_speed_rad_s": np.abs(self.dtheta).max(axis=0),
+                "max_acceleration_rad_s2": np.abs(self.ddtheta).max(axis=0),
+                "max_joint_inertia_kgm2": self.inertia}
+
+
+def load_model(problem):
+    """The problem's model with the rotor inertia removed (each candidate brings its own)."""
+    act = problem.mechanism.actuators
+    if np.any(np.asarray(act.rotor_inertia) != 0):
+        from ..model import build_model
+        bare = dataclasses.replace(act, rotor_inertia=np.zeros(3), gear_ratio=np.ones(3))
+        return build_model(problem.mechanism.with_actuators(bare))
+    return problem.model
+
+
+def joint_loads(problem, cycle: DutyCycle, model=None) -> JointLoad:
+    """Evaluate the model once, batched, along the duty cycle.
+
+    Parameters
+    ----------
+    problem : Problem
+    cycle : DutyCycle
+    model : ShoulderModel, optional
+        Default :func:`load_model` (the problem's model without rotor inertia).
+    """
+    model = model or load_model(problem)
+    model.check_posture(cycle.psi[:: max(1, len(cycle.psi) // 200)])
+    tau = model.np.inverse_dynamics(cycle.psi, cycle.dpsi, cycle.ddpsi)
+    dtheta = model.np.joint_rates(cycle.psi, cycle.dpsi)
+    ddtheta = model.np.joint_accelerations(cycle.psi, cycle.dpsi, cycle.ddpsi)
+    M_theta = model.np.joint_inertia(cycle.psi)
+    inertia = np.einsum("kii->ki", M_theta).max(axis=0)
+    out = [np.asarray(a, float).reshape(-1, 3) for a in (tau, dtheta, ddtheta)]
+    for label, arr in zip(("tau", "dtheta", "ddtheta"), out):
+        if not np.all(np.isfinite(arr)):
+            raise InputError(f"cycle {cycle.name!r}: the model gives non-finite {label} (a singular posture?)")
+    return JointLoad(cycle, *out, inertia)

@@ -1,0 +1,132 @@
+"""Execution of the checks on candidate blocks: local threads or a Dask cluster, and a progress bar.
+
+The same blocks give the same results whichever backend runs them.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable
+
+import numpy as np
+
+from ..errors import InputError
+from .catalog import CandidateSet
+from .checks import evaluate_chunk
+from .options import SizingOptions
+
+#: seconds to wait for a Dask scheduler before giving up
+SCHEDULER_TIMEOUT_S = 10
+
+
+def _chunks(n: int, size: int) -> list[slice]:
+    return [slice(i, min(i + size, n)) for i in range(0, n, size)]
+
+
+def _concat(parts: list[dict]) -> dict:
+    return {k: np.concatenate([p[k] for p in parts], axis=0) for k in parts[0]}
+
+
+class _Runner:
+    """Runs :func:`evaluate_chunk` on candidate blocks, locally (threads) or on Dask."""
+
+    def __init__(self, scheduler=None, workers: int | None = None):
+        self.client = None
+        self._own_client = False
+        if scheduler is not None:
+            try:
+                from distributed import Client
+            except ImportError as exc:  # pragma: no cover - dask is a dependency
+                raise InputError(f"--scheduler {scheduler}: dask.distributed is not installed ({exc})") from None
+            if isinstance(scheduler, Client):
+                self.client = scheduler
+            else:
+                import asyncio
+
+                from distributed.comm import connect
+                timeout = SCHEDULER_TIMEOUT_S
+
+                async def handshake():
+                    # Client's own timeout covers only the TCP connect: a silent peer hangs its handshake
+                    # read forever, an HTTP reply is read as a 3 EiB frame length. Bound the whole
+                    # handshake first, on an event loop of its own (the caller may be running one).
+                    comm = await asyncio.wait_for(connect(str(scheduler), timeout=timeout), timeout)
+                    comm.abort()
+
+                pool = ThreadPoolExecutor(1)
+                why = "cannot connect to a Dask scheduler"
+                try:
+                    pool.submit(asyncio.run, handshake()).result(timeout + 5)
+                    self.client = Client(str(scheduler), timeout=f"{timeout}s")
+                except (TimeoutError, asyncio.TimeoutError):
+                    raise InputError(f"--scheduler {scheduler}: {why} (no Dask handshake within {timeout} s)") from None
+                except (OSError, ValueError) as exc:
+                    raise InputError(f"--scheduler {scheduler}: {why} ({str(exc)[:200]})".splitlines()[0]) from None
+                except Exception as exc:  # MemoryError, garbage: the peer speaks another protocol
+                    raise InputError(f"--scheduler {scheduler}: {why} (its reply is not a Dask handshake: "
+                                     f"{type(exc).__name__})") from None
+                finally:
+                    pool.shutdown(wait=False)
+                self._own_client = True
+        self.workers = workers or min(4, os.cpu_count() or 1)
+
+    @property
+    def backend(self) -> str:
+        if self.client is not None:
+            return f"dask ({self.client.scheduler.address}, {len(self.client.scheduler_info()['workers'])} workers)"
+        return f"local ({self.workers} threads)"
+
+    def close(self):
+        if self._own_client:
+            self.client.close()
+
+    def run(self, features: dict, cand: CandidateSet, options: SizingOptions,
+            progress: Callable[[int], None] | None = None) -> dict:
+        blocks = _chunks(len(cand), options.chunk_size)
+        params = [cand.take(b).params for b in blocks]
+        if self.client is not None:
+            from distributed import as_completed
+            feat = self.client.scatter(features, broadcast=True)
+            futures = [self.client.submit(evaluate_chunk, feat, pr, options, pure=False) for pr in params]
+            for _ in as_completed(futures):
+                if progress:
+                    progress(1)
+            parts = self.client.gather(futures)
+        elif self.workers == 1 or len(blocks) == 1:
+            parts = []
+            for pr in params:
+                parts.append(evaluate_chunk(features, pr, options))
+                if progress:
+                    progress(1)
+        else:
+            with ThreadPoolExecutor(self.workers) as pool:
+                futures = [pool.submit(evaluate_chunk, features, pr, options) for pr in params]
+                parts = []
+                for f in futures:
+                    parts.append(f.result())
+                    if progress:
+                        progress(1)
+        return _concat(parts)
+
+
+class _Progress:
+    """A rich progress bar (on stderr) or nothing."""
+
+    def __init__(self, enabled: bool, total: int, description: str):
+        self.bar = None
+        if enabled:
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+            self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                                TimeElapsedColumn(), console=Console(stderr=True), transient=True)
+            self.bar.start()
+            self.task = self.bar.add_task(description, total=total)
+
+    def __call__(self, n: int = 1):
+        if self.bar is not None:
+            self.bar.advance(self.task, n)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.stop()

@@ -1,0 +1,192 @@
+"""The one-call study: settings from ``[selection]`` and the command line, then catalogue to ranking.
+
+:func:`study_settings` merges the problem's ``[selection]`` table with command-line overrides;
+:func:`run_study` loads the catalogue, sizes every candidate on the cycles and optionally runs
+the co-design; :func:`stage_study` is the main job's variant (it reuses the plan stage's
+trajectory and falls back to the other cycles when the reference cycle cannot be planned).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+from ..config import Node
+from ..errors import InfeasibleError, InputError, ProblemFileError, SolverError
+from .catalog import load_catalog
+from .loads import DutyCycle, cycle_from_motion
+from .options import OBJECTIVES, SizingOptions
+from .pareto import CodesignOptions, codesign
+from .selection import SelectionResult, select
+
+
+@dataclass(frozen=True)
+class StudySettings:
+    """Everything a study needs besides the problem (from ``[selection]`` and the CLI).
+
+    Attributes
+    ----------
+    catalog : Path or None
+        None: the shipped catalogue.
+    cycles : tuple of str
+    dt, dwell : float
+        s.
+    sizing : SizingOptions
+    codesign : CodesignOptions or None
+        None: no co-design.
+    """
+
+    catalog: Path | None = None
+    cycles: tuple = ()
+    dt: float = 1e-3
+    dwell: float = 0.0
+    sizing: SizingOptions = field(default_factory=SizingOptions)
+    codesign: CodesignOptions | None = None
+
+
+def default_cycles(problem) -> tuple:
+    """The reference cycle (the problem's [path], time-optimal) and the problem's motion, when present."""
+    out = []
+    if "path" in problem.raw:
+        out.append("plan:topp")
+    if problem.motion is not None:
+        out.append("motion")
+    return tuple(out)
+
+
+def study_settings(problem, *, catalog=None, cycles=None, objective=None, dt=None, dwell=None,
+                   ambient=None, codesign=None, max_inertia_ratio=None) -> StudySettings:
+    """Merge the problem's ``[selection]`` table (validated) with command-line overrides.
+
+    ``[selection]`` keys: catalog (path, relative to the problem file), cycles (list of
+    specifications), dt, dwell (s), objective, ambient_temperature_C, copper_coefficient,
+    magnet_coefficient, max_inertia_ratio, supply_voltage_V, direct_drive, thermal_bins,
+    codesign (bool), codesign_method, codesign_candidates, codesign_refine.
+    """
+    raw = problem.raw.get("selection", {})
+    if not isinstance(raw, dict):
+        raise ProblemFileError(f"{problem.path}: selection = {raw!r}: must be a table")
+    node = Node(raw, str(problem.path), "selection")
+    cat = node.str("catalog", None)
+    cat_path = (Path(problem.path).parent / cat) if cat else None
+    cyc = tuple(node.strings("cycles", default=None) or ()) or None
+    base = SizingOptions()
+    kw = {}
+    for key, lo in (("ambient_temperature_C", {"gt": -273.15}), ("copper_coefficient", {"ge": 0}),
+                    ("magnet_coefficient", {"le": 0}), ("max_inertia_ratio", {"gt": 0}),
+                    ("supply_voltage_V", {"gt": 0})):
+        if node.has(key):
+            if key == "max_inertia_ratio" and node.data.get(key) == "inf":
+                node.str(key)
+                kw[key] = math.inf
+            else:
+                kw[key] = node.float(key, **lo)
+    if node.has("objective"):
+        kw["objective"] = node.str("objective", choices=OBJECTIVES)
+    if node.has("direct_drive"):
+        kw["direct_drive"] = node.bool("direct_drive")
+    if node.has("thermal_bins"):
+        kw["thermal_bins"] = node.int("thermal_bins", ge=4)
+    f_dt = node.float("dt", 1e-3, gt=0)
+    f_dwell = node.float("dwell", 0.0, ge=0)
+    do_codesign = node.bool("codesign", False)
+    ckw = {}
+    if node.has("codesign_method"):
+        ckw["method"] = node.str("codesign_method")
+    if node.has("codesign_candidates"):
+        ckw["candidates"] = node.str("codesign_candidates", choices=("mass-known", "all"))
+    if node.has("codesign_refine"):
+        ckw["refine"] = node.int("codesign_refine", ge=0, le=20)
+    node.finish()
+    if objective is not None:
+        kw["objective"] = objective
+    if ambient is not None:
+        kw["ambient_temperature_C"] = ambient
+    if max_inertia_ratio is not None:
+        kw["max_inertia_ratio"] = max_inertia_ratio
+    sizing = dataclasses.replace(base, **kw)
+    if dt is not None:
+        f_dt = dt
+    if dwell is not None:
+        f_dwell = dwell
+    if not f_dt > 0:
+        raise InputError(f"--dt = {f_dt:g} s: must be > 0")
+    if not f_dwell >= 0:
+        raise InputError(f"--dwell = {f_dwell:g} s: must be >= 0")
+    if codesign is not None:
+        do_codesign = codesign
+    cycles_ = tuple(cycles) if cycles else (cyc or default_cycles(problem))
+    if not cycles_:
+        raise InputError(f"{problem.path}: no duty cycle: the problem has neither [path] nor [motion]; give --cycle FILE.csv")
+    return StudySettings(Path(catalog) if catalog else cat_path, cycles_, float(f_dt), float(f_dwell), sizing,
+                         CodesignOptions(**ckw) if do_codesign else None)
+
+
+def run_study(problem, settings: StudySettings, *, scheduler=None, progress: bool = False,
+              workers: int | None = None, context_cycles: Sequence[DutyCycle] = ()) -> SelectionResult:
+    """Catalogue, cycles, checks, ranking and (optionally) co-design in one call.
+
+    Parameters
+    ----------
+    problem : Problem
+    settings : StudySettings
+    scheduler : str, optional
+        Dask scheduler address.
+    context_cycles : sequence of DutyCycle
+        Ready cycles used instead of the specifications of the same name (the main job passes
+        the trajectory its plan stage made as "plan:topp").
+    """
+    catalog = load_catalog(settings.catalog)
+    ready = {c.name: c for c in context_cycles}
+    cycles = [ready.get(spec, spec) for spec in settings.cycles]
+    result = select(problem, catalog, cycles, settings.sizing, scheduler=scheduler, progress=progress,
+                    dt=settings.dt, dwell=settings.dwell, workers=workers)
+    if settings.codesign is not None:
+        cd = codesign(problem, result.candidates, settings.sizing, settings.codesign, scheduler=scheduler,
+                      progress=progress, dwell=settings.dwell, dt=settings.dt)
+        result = dataclasses.replace(result, codesign=cd)
+    return result
+
+
+def stage_study(problem, settings: StudySettings, trajectory=None) -> SelectionResult:
+    """The main job's study: :func:`run_study` on the plan stage's trajectory when there is one.
+
+    Parameters
+    ----------
+    problem : Problem
+    settings : StudySettings
+        Usually ``study_settings(problem)``.
+    trajectory : Trajectory, optional
+        The plan stage's time-optimal trajectory; sampled as the cycle ``"plan:topp"`` when the
+        settings ask for it (instead of planning again).
+
+    Returns
+    -------
+    SelectionResult
+        When the reference cycle cannot be planned here (no trajectory given) and other cycles
+        are set, the study runs on those and its notes say so.
+
+    Raises
+    ------
+    InfeasibleError, SolverError
+        The planner fails and no other cycle is set (or the given trajectory's study fails).
+    InputError
+        As :func:`run_study`.
+    """
+    ready, extra = [], []
+    if trajectory is not None and "plan:topp" in settings.cycles:
+        ready.append(cycle_from_motion(trajectory, "plan:topp", dt=settings.dt, dwell=settings.dwell))
+    try:
+        result = run_study(problem, settings, context_cycles=ready)
+    except (InfeasibleError, SolverError) as exc:
+        rest = tuple(c for c in settings.cycles if not c.startswith("plan"))
+        if not rest or ready:
+            raise
+        extra.append(f"the reference cycle could not be planned ({exc}); sized on {', '.join(rest)} only")
+        result = run_study(problem, dataclasses.replace(settings, cycles=rest))
+    if extra:
+        result = dataclasses.replace(result, notes=tuple(extra) + result.notes)
+    return result

@@ -1,0 +1,239 @@
+"""The select-motors stage rendered: candidates.csv, selection.json, codesign.csv, figures, its page.
+
+Everything here draws or writes; the numbers come from a :class:`~shoulder_ctrl.motors.SelectionResult`
+(and its :class:`~shoulder_ctrl.motors.CodesignResult`).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..motors.checks import CHECKS, FAIL, FEASIBLE, STATUS_NAMES, UNVERIFIED, VERDICTS, candidate_losses, operating_points
+from ..motors.pareto import CodesignResult
+from ..motors.selection import SelectionResult
+from ..motors.thermal import thermal_transient
+from .figures import new_figure, save_figure
+from .index import StageReport
+from .markdown import markdown_table
+from .writers import write_json, write_text
+
+#: the stage's key in summary.json and its section heading
+STAGE_NAME, STAGE_TITLE = "select-motors", "Motor and gearhead selection"
+
+
+def _csvnum(x) -> str:
+    x = float(x)
+    if np.isnan(x):
+        return ""
+    return "inf" if x == np.inf else ("-inf" if x == -np.inf else f"{x:.6g}")
+
+
+def candidates_csv(result: SelectionResult) -> str:
+    """Every candidate and check at every joint, worst case over the cycles, as CSV text."""
+    cs = result.candidates
+    buf = io.StringIO()
+    wr = csv.writer(buf)
+    head = ["joint", "rank", "motor", "gearhead", "ratio", "mass_kg", "cost", "verdict", "min_margin",
+            "binding_check", "winding_max_C", "rating_temperature_C"]
+    for chk in CHECKS:
+        head += [f"{chk}_value", f"{chk}_limit", f"{chk}_margin", f"{chk}_status"]
+    head += ["reason"]
+    wr.writerow(head)
+    for j, r in enumerate(result.rankings):
+        for rank, c in enumerate(r.order, start=1):
+            row = [j + 1, rank, cs.motor_ids[c], cs.gear_ids[c], f"{cs.ratio[c]:g}", _csvnum(cs.mass[c]),
+                   _csvnum(cs.cost[c]), VERDICTS[int(r.verdict[c])], _csvnum(r.min_margin[c]),
+                   result.binding_check(c, j), _csvnum(result.checks["winding_max_C"][c, j]),
+                   _csvnum(result.checks["rating_temperature_C"][c, j])]
+            for chk in CHECKS:
+                st = int(result.checks[f"{chk}.status"][c, j])
+                row += [_csvnum(result.checks[f"{chk}.value"][c, j]), _csvnum(result.checks[f"{chk}.limit"][c, j]),
+                        _csvnum(result.checks[f"{chk}.margin"][c, j]), STATUS_NAMES[st]]
+            row.append(result.reason(c, j))
+            wr.writerow(row)
+    return buf.getvalue()
+
+
+def codesign_csv(cd: CodesignResult) -> str:
+    """The co-design points (one row per candidate, Pareto membership marked) as CSV text."""
+    buf = io.StringIO()
+    wr = csv.writer(buf)
+    wr.writerow(["motor", "gearhead", "ratio", "mass_kg", "cycle_time_s", "torque_scale", "verdict", "pareto",
+                 "max_joint_torque_Nm", "max_joint_speed_rad_s", "plans", "elapsed_s", "message"])
+    for k, p in enumerate(cd.points):
+        wr.writerow([p.motor, p.gearhead, f"{p.ratio:g}", _csvnum(p.mass_kg), _csvnum(p.cycle_time_s),
+                     _csvnum(p.torque_scale), VERDICTS[p.verdict] if p.verdict >= 0 else "skipped",
+                     k in cd.pareto, _csvnum(p.max_torque[0]), _csvnum(p.max_speed[0]), p.plans,
+                     f"{p.elapsed_s:.3f}", p.message])
+    return buf.getvalue()
+
+
+def _shown_candidate(result: SelectionResult, j: int) -> tuple[int, str]:
+    r = result.rankings[j]
+    c = int(r.order[0])
+    return c, VERDICTS[int(r.verdict[c])]
+
+
+def plot_operating_points(result: SelectionResult):
+    """Each joint's motor operating points over its chosen motor's speed-torque envelope."""
+    fig, axes = new_figure(1, 3, figsize=(15, 4.6))
+    cs, opt = result.candidates, result.options
+    for j in range(3):
+        ax = axes[0, j]
+        c, verdict = _shown_candidate(result, j)
+        p = {k: float(v[c]) for k, v in cs.params.items()}
+        peak = 0.0
+        for e in result.evaluations:
+            omega, tau = operating_points(e.load, cs, c)
+            ax.plot(tau[:, j], omega[:, j], ".", ms=2, label=f"{e.cycle.name}")
+            peak = max(peak, float(np.abs(tau[:, j]).max()))
+        T = float(result.checks["rating_temperature_C"][c, j])
+        kf, rf = float(opt.torque_constant_factor(T)), float(opt.resistance_factor(T))
+        U = 1.0 if opt.supply_voltage_V is None else opt.supply_voltage_V / p["U_N"]
+        xmax = 1.3 * max(peak, p["tau_N"] * kf if np.isfinite(p["tau_N"]) else 0.0, 1e-6)
+        tt = np.linspace(-xmax, xmax, 50)
+        if np.isfinite(p["omega_0"]) and np.isfinite(p["tau_stall"]):
+            w0, ts = U * p["omega_0"] / kf, U * p["tau_stall"] * kf / rf
+            ax.plot(tt, w0 * (1 - tt / ts), "k-", lw=1.2, label=f"voltage limit at {T:.0f} degC")
+            ax.plot(tt, -w0 * (1 + tt / ts), "k-", lw=1.2)
+            ax.set_ylim(-1.1 * w0, 1.1 * w0)
+        if np.isfinite(p["tau_N"]):
+            for sgn in (-1, 1):
+                ax.axvline(sgn * p["tau_N"] * kf, color="tab:red", ls="--", lw=1,
+                           label="nominal (RMS) torque" if sgn > 0 else None)
+        lim = float(result.checks["motor_speed.limit"][c, j])
+        if np.isfinite(lim):
+            for sgn in (-1, 1):
+                ax.axhline(sgn * lim, color="tab:purple", ls=":", lw=1, label="max motor speed" if sgn > 0 else None)
+        gl = float(result.checks["gear_input_speed.limit"][c, j])
+        if np.isfinite(gl):
+            for sgn in (-1, 1):
+                ax.axhline(sgn * gl, color="tab:green", ls="-.", lw=1, label="max gear input speed" if sgn > 0 else None)
+        ax.set_xlim(-xmax, xmax)
+        ax.set_xlabel("motor torque, N*m")
+        ax.set_ylabel("motor speed, rad/s")
+        ax.set_title(f"joint {j + 1} ({verdict}): {cs.motor_ids[c]}\n+ {cs.gear_ids[c]} (N = {cs.ratio[c]:g})", fontsize=8)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="lower left")
+    return fig
+
+
+def plot_thermal(result: SelectionResult, *, max_steps: int = 200_000):
+    """Winding temperature of each joint's chosen motor from a cold start over repeated cycles."""
+    fig, axes = new_figure(1, 3, figsize=(15, 4.2))
+    cs, opt = result.candidates, result.options
+    for j in range(3):
+        ax = axes[0, j]
+        c, verdict = _shown_candidate(result, j)
+        p = {k: float(v[c]) for k, v in cs.params.items()}
+        k = int(result.checks["winding_temperature.cycle"][c, j])
+        e = result.evaluations[k]
+        title = f"joint {j + 1} ({verdict}): {cs.motor_ids[c]} + {cs.gear_ids[c]}"
+        if not all(np.isfinite(p[n]) for n in ("R", "k_t", "R_th1", "R_th2", "tau_w", "tau_th_m", "J_m", "J_g", "eta")):
+            ax.text(0.5, 0.5, "no thermal model:\ncatalogue values missing", ha="center", va="center", transform=ax.transAxes)
+            ax.set_title(title, fontsize=8)
+            continue
+        loss = candidate_losses(e.load, cs, c, opt)[j]
+        period = e.cycle.period
+        n_cycles = int(min(max(math.ceil(5 * p["tau_th_m"] / period), 3), max(max_steps // len(loss), 1)))
+        t, Tw, Th = thermal_transient(loss, period, p["R_th1"], p["R_th2"], p["tau_w"], p["tau_th_m"], opt, n_cycles)
+        ax.plot(t, Tw, lw=1, label="winding")
+        ax.plot(t, Th, lw=1, label="housing")
+        if np.isfinite(p["T_max"]):
+            ax.axhline(p["T_max"], color="tab:red", ls="--", lw=1, label="max winding temperature")
+        ss = float(result.evaluations[k].checks["winding_max_C"][c, j])
+        if np.isfinite(ss):
+            ax.axhline(ss, color="k", ls=":", lw=1, label=f"periodic steady state max {ss:.1f} degC")
+        ax.set_xlabel(f"time, s ({n_cycles} cycles of {e.cycle.name}, {period:.3g} s)")
+        ax.set_ylabel("temperature, degC")
+        ax.set_title(title, fontsize=8)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7)
+    return fig
+
+
+def plot_pareto(cd: CodesignResult):
+    """Cycle time vs mass of the co-design points, the Pareto front highlighted."""
+    fig, axes = new_figure(1, 1, figsize=(8, 5))
+    ax = axes[0, 0]
+    for verdict, marker in ((FEASIBLE, "o"), (UNVERIFIED, "s")):
+        pts = [p for p in cd.points if p.verdict == verdict and np.isfinite(p.mass_kg) and np.isfinite(p.cycle_time_s)]
+        if pts:
+            ax.plot([p.mass_kg for p in pts], [p.cycle_time_s for p in pts], marker, ls="none", alpha=0.5,
+                    label=VERDICTS[verdict])
+    front = [cd.points[k] for k in cd.pareto]
+    if front:
+        ax.plot([p.mass_kg for p in front], [p.cycle_time_s for p in front], "r-o", label="Pareto front")
+        for p in front:
+            ax.annotate(f"{p.motor}\n+ {p.gearhead}", (p.mass_kg, p.cycle_time_s), fontsize=6)
+    ax.set_xlabel("mass of 3 motors + 3 gearheads, kg")
+    ax.set_ylabel("fastest repeated cycle passing the checks, s")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    return fig
+
+
+def write_selection(result: SelectionResult, out_dir: str | Path) -> list[Path]:
+    """Write candidates.csv (every candidate and check), selection.json and the figures.
+
+    With several cycles also ``candidates_<cycle>.csv`` per cycle; with a co-design
+    ``codesign.csv`` and ``pareto.png``. Returns the paths written.
+    """
+    out = Path(out_dir)
+    files = [write_text(out / "candidates.csv", candidates_csv(result)), write_json(out / "selection.json", result.summary())]
+    if len(result.evaluations) > 1:
+        for k, e in enumerate(result.evaluations):
+            safe = "".join(ch if ch.isalnum() else "_" for ch in e.cycle.name)
+            files.append(write_text(out / f"candidates_{safe}.csv", candidates_csv(result.for_cycle(k))))
+    files.append(save_figure(plot_operating_points(result), out / "operating_points.png"))
+    files.append(save_figure(plot_thermal(result), out / "thermal.png"))
+    if result.codesign is not None:
+        files.append(write_text(out / "codesign.csv", codesign_csv(result.codesign)))
+        files.append(save_figure(plot_pareto(result.codesign), out / "pareto.png"))
+    return files
+
+
+def selection_markdown(result: SelectionResult, top: int = 5, prefix: str = "") -> str:
+    """The report section: per-joint tables, notes, links."""
+    lines = [result.message, "",
+             f"{len(result.candidates)} candidates ({len(result.catalog.motors)} motors x "
+             f"({len(result.catalog.gearheads)} gearheads{' + direct drive' if result.options.direct_drive else ''})) "
+             f"from `{result.catalog.path}`, cycles: "
+             + ", ".join(f"{e.cycle.name} ({e.cycle.period:.4g} s)" for e in result.evaluations)
+             + f"; objective: {result.options.objective}; {result.backend}, {result.elapsed_s:.2f} s.", ""]
+    for j, r in enumerate(result.rankings):
+        header, rows = result.table(j, top=top, include_rejected=False)
+        lines += [f"**Joint {j + 1}**: {r.n_feasible} feasible, {r.n_unverified} unverified (a check skipped), "
+                  f"{r.n_rejected} rejected.", "", markdown_table(header, rows), ""]
+        counts = {k: int(np.sum(result.checks[f"{k}.status"][:, j] == FAIL)) for k in CHECKS}
+        lines += ["Rejections by check: " + ", ".join(f"{k} {v}" for k, v in counts.items() if v) or "none", ""]
+    lines += ["Notes:", ""] + [f"- {n}" for n in result.notes] + [""]
+    lines += [f"Every candidate and check: [candidates.csv]({prefix}candidates.csv); "
+              f"summary: [selection.json]({prefix}selection.json).", "",
+              f"![operating points]({prefix}operating_points.png)", "", f"![thermal]({prefix}thermal.png)"]
+    if result.codesign is not None:
+        cd = result.codesign
+        lines += ["", f"Co-design: {cd.message}.", ""]
+        lines += [markdown_table(["motor", "gearhead", "N", "mass kg (x3)", "cycle s", "torque scale", "verdict"],
+                                 [[cd.points[k].motor, cd.points[k].gearhead, cd.points[k].ratio, cd.points[k].mass_kg,
+                                   cd.points[k].cycle_time_s, cd.points[k].torque_scale,
+                                   VERDICTS[cd.points[k].verdict]] for k in cd.pareto])]
+        lines += ["", f"![Pareto front]({prefix}pareto.png) ([codesign.csv]({prefix}codesign.csv))"]
+    return "\n".join(lines)
+
+
+def selection_report(result: SelectionResult, out_dir: str | Path) -> StageReport:
+    """The main job's select-motors section: files into ``out_dir/motors``, the page, the summary."""
+    files = write_selection(result, Path(out_dir) / "motors")
+    return StageReport(STAGE_NAME, STAGE_TITLE, result.summary(), selection_markdown(result, prefix="motors/"),
+                       bool(result.success), tuple(files))
+
+
+def selection_failure(exc: Exception) -> StageReport:
+    """The select-motors section of a study that could not run (bad settings, planner failure)."""
+    return StageReport(STAGE_NAME, STAGE_TITLE, {"success": False, "message": str(exc)}, f"**Failed:** {exc}", False)

@@ -1,0 +1,149 @@
+"""The plan stage's page and files: samples (CSV), summary and knots (JSON), and figures of the
+joint torques and rates against their limits (and the speed-torque envelope, when there is one).
+
+Also the file export of a single timed trajectory (:func:`write_trajectory_csv`,
+:func:`write_trajectory_json`), from the pure data of :mod:`shoulder_ctrl.trajectory`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .figures import new_figure, save_figure
+from .index import StageReport
+from .markdown import markdown_table
+from .writers import write_csv, write_json
+
+if TYPE_CHECKING:
+    from ..errors import InfeasibleError
+    from ..timing import TimingResult
+    from ..trajectory import Trajectory
+
+TITLE = "Time-optimal trajectory under the motors' limits"
+
+
+def write_trajectory_csv(traj: Trajectory, path, model, *, rate: float = 1000.0) -> Path:
+    """Write t, psi, dpsi, ddpsi, theta, dtheta, ddtheta, tau_ff of ``traj`` sampled at ``rate`` Hz.
+
+    Parameters
+    ----------
+    traj : Trajectory
+    path : path-like
+        The CSV file.
+    model : ShoulderModel
+        Evaluates the joint quantities and the feed-forward torque (see :meth:`Trajectory.evaluate`).
+    rate : float
+        Sampling rate, Hz.
+    """
+    return write_csv(Path(path), traj.evaluate(model, rate=rate).columns())
+
+
+def write_trajectory_json(traj: Trajectory, path) -> Path:
+    """Write :meth:`Trajectory.to_dict` of ``traj`` (read back by :func:`shoulder_ctrl.trajectory.trajectory_from_dict`)."""
+    return write_json(Path(path), traj.to_dict())
+
+
+def write_outputs(result: TimingResult, model, out_dir, *, rate: float = 1000.0, prefix: str = "plan") -> list[Path]:
+    """Write ``<prefix>.csv`` (samples at ``rate`` Hz), ``<prefix>.json`` (summary and the
+    trajectory's knots) and figures of torque and speed against their limits into ``out_dir``.
+
+    Returns the list of files written.
+    """
+    out_dir = Path(out_dir)
+    files = []
+    traj = result.trajectory
+    if traj is None:
+        files.append(write_json(out_dir / f"{prefix}.json", {"summary": result.summary()}))
+        return files
+    smp = traj.evaluate(model, rate=rate)
+    files.append(write_csv(out_dir / f"{prefix}.csv", smp.columns()))
+    files.append(write_json(out_dir / f"{prefix}.json", {"summary": result.summary(), "trajectory": traj.to_dict()}))
+    lim = result.limits
+    for name, data, limit, unit in (("torque", smp.tau_ff, lim.max_torque, "N*m"),
+                                    ("speed", smp.dtheta, lim.max_speed, "rad/s")):
+        fig, ax = new_figure(3, 1, sharex=True)
+        for j in range(3):
+            a = ax[j, 0]
+            a.plot(smp.t, data[:, j], lw=1.2, label=f"joint {j + 1}")
+            if np.isfinite(limit[j]):
+                a.axhline(limit[j], color="k", ls="--", lw=0.8, label="limit")
+                a.axhline(-limit[j], color="k", ls="--", lw=0.8)
+            if name == "torque" and np.isfinite(lim.no_load_speed[j]):
+                avail = lim.available_torque(smp.dtheta)[:, j]
+                a.plot(smp.t, avail, color="r", ls=":", lw=1.0, label="envelope at |dtheta|")
+                a.plot(smp.t, -avail, color="r", ls=":", lw=1.0)
+            a.set_ylabel(unit)
+            a.grid(alpha=0.3)
+            a.legend(fontsize=8, loc="upper right")
+        ax[0, 0].set_title(f"{result.method}: joint {name} against its limit (T = {result.duration_s:.4f} s)")
+        ax[-1, 0].set_xlabel("t (s)")
+        files.append(save_figure(fig, out_dir / f"{prefix}_{name}.png"))
+    if lim.has_envelope:
+        files.append(_envelope_figure(result, smp, out_dir / f"{prefix}_torque_speed.png"))
+    return files
+
+
+def _envelope_figure(result, smp, file):
+    """Torque against joint rate of each joint, inside its speed-torque envelope."""
+    lim = result.limits
+    fig, ax = new_figure(1, 3)
+    for j in range(3):
+        a = ax[0, j]
+        a.plot(smp.dtheta[:, j], smp.tau_ff[:, j], lw=1.0, label=f"joint {j + 1}")
+        wmax = lim.max_speed[j] if np.isfinite(lim.max_speed[j]) else np.abs(smp.dtheta[:, j]).max()
+        w = np.linspace(-wmax, wmax, 201)
+        top = lim.available_torque(np.column_stack([w, w, w]))[:, j]
+        a.plot(np.r_[w, w[::-1], w[:1]], np.r_[top, -top[::-1], top[:1]], "k--", lw=0.8, label="limit")
+        if np.isfinite(lim.no_load_speed[j]):
+            w0, T = lim.no_load_speed[j], lim.envelope_torque[j]
+            ws = np.linspace(-w0, w0, 201)
+            a.plot(ws, T * (1 - np.abs(ws) / w0), "r:", lw=0.8, label="motor envelope")
+            a.plot(ws, -T * (1 - np.abs(ws) / w0), "r:", lw=0.8)
+        a.set_xlabel("dtheta (rad/s)")
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7, loc="upper right")
+    ax[0, 0].set_ylabel("tau (N*m)")
+    ax[0, 1].set_title(f"{result.method}: torque against speed in the speed-torque envelope")
+    return save_figure(fig, file)
+
+
+def plan_report(result: TimingResult, model, out_dir, *, rate: float = 1000.0) -> StageReport:
+    """The plan stage's section: writes :func:`write_outputs` into ``out_dir`` and returns the report.
+
+    Parameters
+    ----------
+    result : TimingResult
+    model : ShoulderModel
+        The model the trajectory was planned with (samples the CSV and the figures).
+    out_dir : path-like
+    rate : float
+        Sampling rate of the CSV, Hz.
+    """
+    files = write_outputs(result, model, Path(out_dir), rate=rate)
+    s = result.summary()
+    lim = result.limits
+    md = [result.message, "",
+          markdown_table(["joint", "max abs torque (N*m)", "max_torque (N*m)", "max abs rate (rad/s)",
+                          "max_speed (rad/s)"],
+                         [[j + 1, s["max_abs_torque"][j], float(lim.max_torque[j]), s["max_abs_joint_rate"][j],
+                           float(lim.max_speed[j])] for j in range(3)]),
+          "", f"Samples at {rate:g} Hz: [plan.csv](plan.csv); summary: [plan.json](plan.json).", "",
+          "![torque](plan_torque.png)", "", "![speed](plan_speed.png)"]
+    if lim.has_envelope:
+        md += ["", "![torque against speed](plan_torque_speed.png)"]
+    return StageReport("plan", TITLE, s, "\n".join(md), bool(result.success), tuple(files))
+
+
+def no_path_report() -> StageReport:
+    """The plan stage's section for a problem without a ``[path]`` table (skipped, a success)."""
+    return StageReport("plan", TITLE, {"skipped": "no [path] table"},
+                       "The problem file has no `[path]` table: nothing to time.", True)
+
+
+def infeasible_report(exc: InfeasibleError) -> StageReport:
+    """The plan stage's section when no feasible timing exists (a failure naming joint and s)."""
+    return StageReport("plan", TITLE, {"success": False, "message": str(exc), "joint": exc.joint, "s": exc.s},
+                       f"**Infeasible:** {exc}", False)

@@ -1,0 +1,301 @@
+"""The closed loop: :func:`simulate`, its compiled and Python paths, and reference sampling.
+
+``simulate`` samples the reference, sets the initial state, runs one of
+
+* ``_run_compiled``: chunks of ``CHUNK`` ticks through one compiled ``mapaccum`` Function
+  (:func:`~shoulder_ctrl.simulation.plant.tick_function` or, with encoders,
+  :func:`~shoulder_ctrl.simulation.sensors.encoder_tick_function`);
+* ``_run_python``: a Python loop over ticks (sensor, controller, compiled RK4 substeps),
+
+and packs the :class:`~shoulder_ctrl.simulation.result.SimulationResult`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict
+from typing import Callable
+
+import numpy as np
+
+from ..batch import FastCall
+from ..codegen import compiled
+from ..controllers import Controller, Estimate, ReferencePoint
+from ..errors import ConvergenceError, InputError, SingularPostureError
+from .plant import _cached, _compiled_chunk, _zoh_tick, substep_function
+from .result import SimulationResult
+from .sensors import _EncoderSensor, _encoder_chunk, _ExactSensor, _state_functions
+from .settings import SimulationSettings
+
+#: ticks per compiled mapaccum call
+CHUNK = 500
+
+
+def sample_reference(reference, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """psi, dpsi, ddpsi of ``reference`` at times t (N,); each (N, 3). See the module docstring."""
+    t = np.asarray(t, float)
+    duration = float(reference.duration)
+    if getattr(reference, "kind", None) == "expression" or t.size == 0 or t[-1] <= duration:
+        psi, dpsi, ddpsi = reference.sample(t)
+    else:
+        psi, dpsi, ddpsi = reference.sample(np.minimum(t, duration))
+        after = t > duration
+        dpsi, ddpsi = np.array(dpsi, float), np.array(ddpsi, float)
+        dpsi[after] = 0.0
+        ddpsi[after] = 0.0
+    out = tuple(np.asarray(a, float).reshape(len(t), 3) for a in (psi, dpsi, ddpsi))
+    for name, a in zip(("psi", "dpsi", "ddpsi"), out):
+        if not np.all(np.isfinite(a)):
+            k = int(np.argwhere(~np.isfinite(a))[0, 0])
+            raise InputError(f"reference {name} is not finite at t = {t[k]:g} s")
+    return out
+
+
+def _tick_times(n: int, dt: float) -> np.ndarray:
+    return np.arange(n) * dt
+
+
+def simulate(model, controller: Controller, reference, settings: SimulationSettings | None = None,
+             plant_model=None, *, progress: Callable[[int, int], None] | None = None,
+             name: str = "simulation") -> SimulationResult:
+    """Simulate the closed loop (see the module docstring).
+
+    Parameters
+    ----------
+    model : ShoulderModel
+        The controller's (and estimator's) model.
+    controller : Controller
+        Built on ``model`` (see :mod:`shoulder_ctrl.controllers`).
+    reference : object with ``duration`` and ``sample(t)``
+    settings : SimulationSettings
+    plant_model : ShoulderModel, optional
+        The simulated mechanism (default: ``model``), e.g. with a different payload; its
+        actuators' max_torque saturates the commands.
+    progress : callable(done_ticks, total_ticks), optional
+    name : str
+        Carried into the result and its summary.
+
+    Returns
+    -------
+    SimulationResult
+        ``success`` is False (with the reason in ``message``) if the state became non-finite,
+        reached a singular posture, the forward kinematics failed, or a QP failed.
+
+    Raises
+    ------
+    InputError
+        On inconsistent settings (e.g. ``method="compiled"`` with encoders).
+    """
+    settings = settings or SimulationSettings()
+    plant = plant_model or model
+    t_setup = time.perf_counter()
+    dt = settings.dt
+    duration = float(reference.duration if settings.duration is None else settings.duration)
+    n = int(round(duration / dt))
+    if n < 1:
+        raise InputError(f"duration = {duration:g} s: shorter than one control tick ({dt:g} s)")
+    if n > 20_000_000:
+        raise InputError(f"duration = {duration:g} s at {settings.control_rate:g} Hz: more than 2e7 ticks")
+    tau_max = np.asarray(plant.mechanism.actuators.max_torque, float)
+    can_compile = controller.law is not None
+    method = settings.method
+    if method == "auto":
+        method = "compiled" if can_compile else "python"
+    if method == "compiled" and not can_compile:
+        raise InputError(f"method = 'compiled' needs a controller with a symbolic law, not {controller.name!r} "
+                         "(it solves a QP in Python every tick)")
+    if settings.sampling == "continuous" and controller.law is None:
+        raise InputError(f"sampling = 'continuous' needs a controller with a symbolic law, not {controller.name!r}")
+
+    t = _tick_times(n, dt)
+    psi_ref, dpsi_ref, ddpsi_ref = sample_reference(reference, np.append(t, n * dt))
+    dist = np.zeros((n, 3))
+    if settings.disturbance is not None and settings.disturbance.duration > 0:
+        db = settings.disturbance
+        on = (t >= db.start - 1e-12 * dt) & (t < db.start + db.duration - 1e-9 * dt)
+        dist[on] = np.asarray(db.torque, float)
+
+    psi0 = psi_ref[0] + np.asarray(settings.initial_offset, float)
+    dpsi0 = dpsi_ref[0] + np.asarray(settings.initial_rate_offset, float)
+    model.check_posture(psi0)
+    controller.reset()
+    x0 = np.concatenate([psi0, dpsi0, np.zeros(3)])
+    if settings.actuator_lag > 0:   # the torque loop starts at the command of the first tick
+        x0[6:9] = _first_command(plant, controller, psi0, dpsi0, psi_ref[0], dpsi_ref[0], ddpsi_ref[0],
+                                 tau_max, settings.saturate)
+    controller.reset()
+
+    R = _reference_inputs(reference, n, dt, settings, psi_ref, dpsi_ref, ddpsi_ref)
+    if method == "compiled":
+        out = _run_compiled(plant, model, controller, settings, n, dt, x0, R, dist, tau_max, progress, t_setup)
+    else:
+        out = _run_python(plant, model, controller, settings, n, dt, x0, R, dist, tau_max, progress, t_setup)
+    X, est_psi, est_dpsi, tau_cmd, tau_sat, failure, wall, setup = out
+    m = len(tau_cmd)                   # ticks completed
+    psi, dpsi = X[:m, 0:3], X[:m, 3:6]
+    # delivered torque at the tick's start, once the tick's command is applied: without lag the
+    # saturated command itself (held over the tick), with lag the torque loop's state
+    tau = tau_sat if settings.actuator_lag == 0 else X[:m, 6:9]
+    final = X[m]
+    success, message = True, f"simulated {m * dt:g} s in {m} ticks of {dt:g} s ({method})"
+    if failure:
+        success, message = False, failure
+    qp = None
+    if hasattr(controller, "stats"):
+        qp = controller.stats.summary()
+        if qp["failures"] and success:
+            success, message = False, f"OSQP failed on {qp['failures']} of {qp['ticks']} ticks"
+    if success:
+        try:
+            plant.check_posture(np.vstack([psi, final[None, 0:3]]))
+        except SingularPostureError as exc:
+            success, message = False, f"the platform reached a singular posture: {exc}"
+    theta = plant.np.ik(psi) if m else np.zeros((0, 3))
+    theta_ref = plant.np.ik(psi_ref[:m]) if m else np.zeros((0, 3))
+    energy = None
+    if m and np.all(np.isfinite(psi)) and np.all(np.isfinite(dpsi)):
+        energy = plant.np.kinetic_energy(psi, dpsi) + plant.np.potential_energy(psi)
+    return SimulationResult(
+        success=success, message=message, t=t[:m], psi=psi, dpsi=dpsi, psi_est=est_psi, dpsi_est=est_dpsi,
+        psi_ref=psi_ref[:m], dpsi_ref=dpsi_ref[:m], ddpsi_ref=ddpsi_ref[:m], theta=np.atleast_2d(theta).reshape(m, 3),
+        theta_ref=np.atleast_2d(theta_ref).reshape(m, 3), tau_cmd=tau_cmd, tau=tau, tau_max=tau_max,
+        final_psi=final[0:3].copy(), final_dpsi=final[3:6].copy(), dt=dt, controller=controller.describe(),
+        settings=_settings_dict(settings, duration), method=method, wall_time=wall, setup_time=setup, qp=qp,
+        energy=None if energy is None else np.asarray(energy).reshape(m), name=name)
+
+
+def _settings_dict(settings: SimulationSettings, duration: float) -> dict:
+    d = asdict(settings)
+    d["duration"] = duration
+    return d
+
+
+def _first_command(plant, controller, psi, dpsi, pr, vr, ar, tau_max, saturate):
+    theta, dtheta = (a.copy() for a in FastCall(_state_functions(plant))(psi, dpsi))
+    tau = controller.torque(0.0, Estimate(psi, dpsi, theta, dtheta), ReferencePoint(pr, vr, ar))
+    return np.clip(tau, -tau_max, tau_max) if saturate else tau
+
+
+def _run_python(plant, model, controller, settings, n, dt, x0, R, dist, tau_max, progress, t_setup):
+    sub = FastCall(_cached(plant, ("substep_c",), lambda: compiled(substep_function(plant))))
+    lag, S = settings.actuator_lag, settings.substeps
+
+    def step(x, tau_c, d):
+        ts = np.clip(tau_c, -tau_max, tau_max) if settings.saturate else tau_c.copy()
+        xs, tau_end = _zoh_tick(lambda *a: sub(*a)[0].copy(), x, ts, d, dt, S, lag)
+        return np.concatenate([xs, tau_end]), ts
+    if settings.sampling == "continuous":
+        step_c = FastCall(_compiled_chunk(plant, controller, dt, settings.substeps, 0.0, tau_max,
+                                          settings.saturate, "continuous", 1))
+    sensor = (_ExactSensor(plant) if settings.sensors.is_exact
+              else _EncoderSensor(plant, model, settings.sensors, dt, n))
+    X = np.empty((n + 1, 9))
+    X[0] = x0
+    est_psi, est_dpsi, tau_cmd = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+    tau_sat = np.empty((n, 3))
+    sensor.reset(x0[0:3], x0[3:6])
+    failure = ""
+    setup = time.perf_counter() - t_setup
+    t0 = time.perf_counter()
+    x = x0.copy()
+    m = n
+    every = max(1, n // 100)
+    for k in range(n):
+        psi, dpsi = x[0:3], x[3:6]
+        try:
+            est = sensor.measure(k, psi, dpsi)
+        except ConvergenceError as exc:
+            failure, m = f"t = {k * dt:g} s: {exc}", k
+            break
+        ref = ReferencePoint(R[0:3, k], R[3:6, k], R[6:9, k])
+        if settings.sampling == "continuous":
+            xn, y = step_c(x, R[:, k], dist[k])
+            tau_cmd[k], tau_sat[k] = y[0:3], y[3:6]
+        else:
+            tau_cmd[k] = controller.torque(k * dt, est, ref)
+            xn, tau_sat[k] = step(x, tau_cmd[k], dist[k])
+        x = xn.copy()
+        X[k + 1] = x
+        est_psi[k], est_dpsi[k] = est.psi, est.dpsi
+        if not np.all(np.isfinite(x)):
+            failure, m = f"t = {(k + 1) * dt:g} s: the state became non-finite (the loop diverged)", k + 1
+            break
+        if progress and (k + 1) % every == 0:
+            progress(k + 1, n)
+    wall = time.perf_counter() - t0
+    if progress:
+        progress(n, n)
+    return X[:m + 1], est_psi[:m], est_dpsi[:m], tau_cmd[:m], tau_sat[:m], failure, wall, setup
+
+
+def _reference_inputs(reference, n, dt, settings, psi_ref, dpsi_ref, ddpsi_ref) -> np.ndarray:
+    """The per-tick reference input of the tick Function: (9, n), or (9 (2S + 1), n) continuous."""
+    if settings.sampling != "continuous":
+        return np.hstack([psi_ref[:n], dpsi_ref[:n], ddpsi_ref[:n]]).T
+    S = settings.substeps
+    ts = (np.arange(n)[:, None] * dt + np.arange(2 * S + 1)[None, :] * (dt / (2 * S))).reshape(-1)
+    p, v, a = sample_reference(reference, ts)
+    return np.concatenate([p, v, a], axis=1).reshape(n, (2 * S + 1) * 9).T
+
+
+#: largest forward-kinematics residual accepted, rad (as ShoulderModel.forward_kinematics)
+FK_TOL = 1e-9
+
+
+def _run_compiled(plant, model, controller, settings, n, dt, x0, R, dist, tau_max, progress, t_setup):
+    chunk = CHUNK          # one compiled size for every run (short runs are padded)
+    n_chunks = -(-n // chunk)
+    pad = n_chunks * chunk - n
+    encoders = not settings.sensors.is_exact
+    if encoders:
+        sensor = _EncoderSensor(plant, model, settings.sensors, dt, n)
+        sensor.reset(x0[0:3], x0[3:6])
+        z0 = np.concatenate([x0, sensor.estimator_state()])
+        fun = _encoder_chunk(plant, model, controller, settings, dt, tau_max, sensor, chunk)
+        W = np.vstack([sensor.noise[:n], np.zeros((pad, 3))]).T
+    else:
+        z0 = x0
+        fun = _compiled_chunk(plant, controller, dt, settings.substeps, settings.actuator_lag, tau_max,
+                              settings.saturate, settings.sampling, chunk)
+    if pad:
+        R = np.hstack([R, np.repeat(R[:, -1:], pad, axis=1)])
+    D = np.vstack([dist, np.zeros((pad, 3))]).T
+    setup = time.perf_counter() - t_setup
+    nz, ny = len(z0), (13 if encoders else 6)
+    Z = np.empty((n_chunks * chunk + 1, nz))
+    Y = np.empty((n_chunks * chunk, ny))
+    Z[0] = z0
+    z = z0
+    failure = ""
+    t0 = time.perf_counter()
+    m = n
+    for c in range(n_chunks):
+        sl = slice(c * chunk, (c + 1) * chunk)
+        args = (z, R[:, sl], D[:, sl], W[:, sl]) if encoders else (z, R[:, sl], D[:, sl])
+        Zc, Yc = fun(*args)
+        Zc, Yc = np.asarray(Zc).T, np.asarray(Yc).T
+        Z[c * chunk + 1:(c + 1) * chunk + 1] = Zc
+        Y[sl] = Yc
+        z = Zc[-1]
+        bad = ~np.all(np.isfinite(Zc), axis=1)
+        fk_bad = (Yc[:, 12] > FK_TOL) | ~np.isfinite(Yc[:, 12]) if encoders else np.zeros(chunk, bool)
+        fk_bad[min(chunk, n - c * chunk):] = False          # padding ticks do not count
+        bad[min(chunk, n - c * chunk):] = False
+        if fk_bad.any() and (not bad.any() or np.argmax(fk_bad) <= np.argmax(bad)):
+            k = int(np.argmax(fk_bad)) + c * chunk
+            failure, m = (f"t = {k * dt:g} s: forward kinematics did not converge from the previous estimate: "
+                          f"residual {Y[k, 12]:.3g} rad > {FK_TOL:g}"), k
+            break
+        if bad.any():
+            k = int(np.argmax(bad)) + c * chunk
+            failure, m = f"t = {(k + 1) * dt:g} s: the state became non-finite (the loop diverged)", min(k + 1, n)
+            break
+        if progress:
+            progress(min((c + 1) * chunk, n), n)
+    wall = time.perf_counter() - t0
+    X = Z[:m + 1, 0:9]
+    if encoders:
+        est_psi, est_dpsi = Y[:m, 6:9].copy(), Y[:m, 9:12].copy()
+    else:
+        est_psi, est_dpsi = X[:m, 0:3].copy(), X[:m, 3:6].copy()
+    return X, est_psi, est_dpsi, Y[:m, 0:3].copy(), Y[:m, 3:6].copy(), failure, wall, setup

@@ -1,0 +1,161 @@
+"""The plant over one control tick: RK4 substeps, saturation, zero-order hold and torque lag.
+
+* :func:`substep_function`: one RK4 step of the plant's forward dynamics under the tick's
+  delivered torque (held command, exact first-order lag response, disturbance);
+* :func:`plant_step_function`: one zero-order-hold tick of the plant alone;
+* :func:`tick_function`: one whole tick with exact state (law + saturation + plant), for
+  ``sampling = "zoh"`` or ``"continuous"``; ``_compiled_chunk`` strings it over ticks with
+  ``mapaccum`` and compiles it to C.
+
+Built Functions are cached per model (weakly) by ``_cached``.
+"""
+
+from __future__ import annotations
+
+import math
+import weakref
+
+import casadi as ca
+import numpy as np
+
+from ..codegen import compiled
+from ..controllers import Controller
+
+#: ticks of at most this many RK4 substeps are inlined into one SX expression before compiling
+#: (faster code; larger ones keep calls to the model's Functions, so C compilation stays short)
+EXPAND_MAX_SUBSTEPS = 2
+
+
+_FUN_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _cached(model, key, build):
+    store = _FUN_CACHE.setdefault(model, {})
+    if key not in store:
+        store[key] = build()
+    return store[key]
+
+
+def _law_key(controller: Controller) -> str:
+    import hashlib
+    return hashlib.sha256(controller.law.serialize().encode()).hexdigest()[:16]
+
+
+def _rk4_tick(plant, dt: float, substeps: int, psi, dpsi, torque_at):
+    """RK4 over one tick; torque_at(s, j, stage, psi, dpsi) gives the joint torque at s in [0, dt]."""
+    h = dt / substeps
+    fd = plant.forward_dynamics
+    for j in range(substeps):
+        s0 = j * h
+        k1p, k1v = dpsi, fd(psi, dpsi, torque_at(s0, j, 0, psi, dpsi))
+        p2, v2 = psi + 0.5 * h * k1p, dpsi + 0.5 * h * k1v
+        k2p, k2v = v2, fd(p2, v2, torque_at(s0 + 0.5 * h, j, 1, p2, v2))
+        p3, v3 = psi + 0.5 * h * k2p, dpsi + 0.5 * h * k2v
+        k3p, k3v = v3, fd(p3, v3, torque_at(s0 + 0.5 * h, j, 1, p3, v3))
+        p4, v4 = psi + h * k3p, dpsi + h * k3v
+        k4p, k4v = v4, fd(p4, v4, torque_at(s0 + h, j, 2, p4, v4))
+        psi = psi + h / 6 * (k1p + 2 * k2p + 2 * k3p + k4p)
+        dpsi = dpsi + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+    return psi, dpsi
+
+
+def _saturate(tau, tau_max, saturate: bool):
+    if not saturate:
+        return tau
+    tm = ca.DM(tau_max)
+    return ca.fmin(ca.fmax(tau, -tm), tm)
+
+
+def substep_function(plant) -> ca.Function:
+    """One RK4 step of the plant under the zero-order-hold torque of a tick (SX, cached per plant).
+
+    ``rk4_substep(x, tau0, tau_sat, dist, s0, h, rate) -> x_next`` with x = (psi, dpsi) (6,);
+    the delivered torque at time s into the tick is tau_sat + (tau0 - tau_sat) exp(-rate s)
+    (the exact response of a first-order torque loop of time constant 1 / rate to the held
+    command tau_sat; without lag pass tau0 = tau_sat), plus the disturbance ``dist``; the step
+    runs from s0 to s0 + h. Step size, lag and limits are inputs, so one compiled body serves
+    every configuration.
+    """
+    def build():
+        x, tau0, tau_sat, dist = (ca.SX.sym(n, k) for n, k in (("x", 6), ("tau0", 3), ("tau_sat", 3), ("dist", 3)))
+        s0, h, rate = ca.SX.sym("s0"), ca.SX.sym("h"), ca.SX.sym("rate")
+        psi_n, dpsi_n = _rk4_tick(plant, h, 1, x[0:3], x[3:6], lambda s, j, st, p, v:
+                                  tau_sat + (tau0 - tau_sat) * ca.exp(-rate * (s0 + s)) + dist)
+        return ca.Function("rk4_substep", [x, tau0, tau_sat, dist, s0, h, rate], [ca.vertcat(psi_n, dpsi_n)],
+                           ["x", "tau0", "tau_sat", "dist", "s0", "h", "rate"], ["x_next"], {"cse": True})
+    return _cached(plant, ("substep",), build)
+
+
+def _zoh_tick(sub, x, tau_sat, dist, dt: float, substeps: int, lag: float):
+    """Symbolic (MX) or numeric tick: (x_next (9,)) from x = (psi, dpsi, tau0) and the held command."""
+    rate = 1.0 / lag if lag > 0 else 0.0
+    tau0 = x[6:9] if lag > 0 else tau_sat
+    h = dt / substeps
+    xs = x[0:6]
+    for j in range(substeps):
+        xs = sub(xs, tau0, tau_sat, dist, j * h, h, rate)
+    tau_end = tau_sat + (tau0 - tau_sat) * math.exp(-rate * dt) if lag > 0 else tau_sat
+    return xs, tau_end
+
+
+def plant_step_function(plant, dt: float, substeps: int, lag: float, tau_max, saturate: bool) -> ca.Function:
+    """One zero-order-hold tick of the plant as a Function (CasADi's virtual machine, uncompiled).
+
+    ``step(x, u) -> (x_next, tau_sat)`` with x = (psi, dpsi, tau) (9,), the state and the
+    delivered torque at the tick's start, and u = (tau_cmd, tau_dist) (6,) N*m. The simulator's
+    own loops use the compiled :func:`substep_function` directly.
+    """
+    tau_max = np.asarray(tau_max, float)
+    x, u = ca.MX.sym("x", 9), ca.MX.sym("u", 6)
+    tau_sat = _saturate(u[0:3], tau_max, saturate)
+    xs, tau_end = _zoh_tick(substep_function(plant), x, tau_sat, u[3:6], dt, substeps, lag)
+    return ca.Function("plant_step", [x, u], [ca.vertcat(xs, tau_end), tau_sat], ["x", "u"], ["x_next", "tau_sat"])
+
+
+def tick_function(plant, controller: Controller, dt: float, substeps: int, lag: float, tau_max,
+                  saturate: bool, sampling: str) -> ca.Function:
+    """One whole tick with exact state: ``tick(x, r, d) -> (x_next, y)``.
+
+    x = (psi, dpsi, tau) (9,); r = the reference (psi, dpsi, ddpsi) at the tick's start (9,),
+    or, for ``sampling="continuous"``, at every RK4 stage time (9 (2 substeps + 1),: rows of
+    9 stacked for s = 0, h/2, h, 3h/2, ...); d = disturbance (3,); y = (tau_cmd, tau_sat) (6,).
+    """
+    tau_max = np.asarray(tau_max, float)
+    law = controller.law
+    nr = 9 * (2 * substeps + 1) if sampling == "continuous" else 9
+
+    def command(psi, dpsi, ref):
+        theta = plant.ik(psi)
+        dtheta = plant.joint_rates(psi, dpsi)
+        return law(psi, dpsi, theta, dtheta, ref[0:3], ref[3:6], ref[6:9])
+
+    x, r, d = ca.MX.sym("x", 9), ca.MX.sym("r", nr), ca.MX.sym("d", 3)
+    psi, dpsi = x[0:3], x[3:6]
+    tau_cmd = command(psi, dpsi, r[0:9])
+    tau_sat = _saturate(tau_cmd, tau_max, saturate)
+    if sampling == "continuous":
+        def torque_at(s, j, stage, p, v):
+            k = 2 * j + stage
+            return _saturate(command(p, v, r[9 * k:9 * k + 9]), tau_max, saturate) + d
+        psi_n, dpsi_n = _rk4_tick(plant, dt, substeps, psi, dpsi, torque_at)
+        xs, tau_end = ca.vertcat(psi_n, dpsi_n), tau_sat
+    else:
+        xs, tau_end = _zoh_tick(substep_function(plant), x, tau_sat, d, dt, substeps, lag)
+    return ca.Function("sim_tick", [x, r, d], [ca.vertcat(xs, tau_end), ca.vertcat(tau_cmd, tau_sat)],
+                       ["x", "r", "d"], ["x_next", "y"])
+
+
+def _compiled_chunk(plant, controller, dt, substeps, lag, tau_max, saturate, sampling, chunk):
+    key = ("chunk", _law_key(controller), dt, substeps, lag, tuple(np.asarray(tau_max, float)), saturate,
+           sampling, chunk)
+
+    def build():
+        tick = tick_function(plant, controller, dt, substeps, lag, tau_max, saturate, sampling)
+        # small ticks are inlined as one SX expression (CSE across law, sensor and RK4 stages):
+        # about 1.5x faster than the MX graph of calls, at a few seconds of one-time compilation
+        stages = substeps * (2 if sampling == "continuous" else 1)
+        if stages <= EXPAND_MAX_SUBSTEPS:
+            tick = tick.expand()
+        return compiled(tick.mapaccum("sim_chunk", chunk))
+
+    return _cached(plant, key, build)
