@@ -1,21 +1,39 @@
-"""Compile CasADi Functions to shared libraries, cached on disk.
+"""Compile CasADi Functions to shared libraries, cached on disk and verified before loading.
 
 ``compiled(fun)`` generates C code for ``fun``, compiles it with the system's C compiler and
 loads it back with ``casadi.external``. The library is cached under
 ``$SHOULDER_CTRL_CACHE`` (default ``~/.cache/shoulder_ctrl``) keyed by a hash of the generated
 code, the compiler flags and the CasADi version, so the one-time compile cost (seconds for
-the dynamics) is paid once per machine. Without a compiler, or with ``SHOULDER_CTRL_JIT=0``,
-the Function itself (CasADi's SX virtual machine) is returned.
+the dynamics) is paid once per machine.
+
+Each entry is two files: ``NAME_KEY.so`` and the record ``NAME_KEY.json`` holding the library's
+size in bytes and SHA-256, written after the library. Both are published atomically (written to
+a uniquely named ``.part`` file in the cache folder, then ``os.replace``), so neither a
+concurrent process nor an interrupted run ever leaves a half-written library under the final
+name. Before loading, the library must be a regular file whose size and hash match its record;
+anything else (truncated, empty, garbage, a folder, unreadable, missing record) is rebuilt. A
+library is never handed to ``dlopen`` unverified: a truncated library mapped into the process
+kills it with SIGBUS.
+
+When the cache cannot be used at all (no C compiler, the cache path is a file or read-only, the
+compiler fails, the working directory was deleted with a relative cache path, ...) the Function
+itself (CasADi's SX virtual machine, slower but exact) is returned and one
+:class:`CacheWarning` is issued per process. With ``SHOULDER_CTRL_JIT=0`` the virtual machine is
+used silently. No step depends on the working directory: code is generated, and the compiler
+runs, in a private temporary folder named by its absolute path.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
+import stat
 import subprocess
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import casadi as ca
@@ -25,59 +43,198 @@ CFLAGS = ["-O2", "-shared", "-fPIC", "-fno-math-errno"]
 #: one-time costs measured in this process: {function name: seconds spent compiling}
 compile_seconds: dict[str, float] = {}
 
+#: a ``.part`` file older than this (s) in the cache folder is a leftover of a killed run
+STALE_PART_SECONDS = 3600.0
+
+_warned = False  # one CacheWarning per process
+
+
+class CacheWarning(RuntimeWarning):
+    """The compiled-code cache could not be used; CasADi's virtual machine runs instead."""
+
+
+class _CacheUnusable(Exception):
+    """Internal: why this entry cannot be compiled or loaded (turned into one warning)."""
+
 
 def cache_dir() -> Path:
-    """Folder of the compiled libraries (``$SHOULDER_CTRL_CACHE`` or ``~/.cache/shoulder_ctrl``)."""
+    """Folder of the compiled libraries (``$SHOULDER_CTRL_CACHE`` or ``~/.cache/shoulder_ctrl``).
+
+    Returns
+    -------
+    pathlib.Path
+        The folder as configured; it may not exist yet and may be relative when
+        ``$SHOULDER_CTRL_CACHE`` is.
+    """
     root = os.environ.get("SHOULDER_CTRL_CACHE")
     return Path(root) if root else Path.home() / ".cache" / "shoulder_ctrl"
 
 
 def compiler() -> str | None:
-    """The C compiler to use, or None when none is available or JIT is disabled."""
-    if os.environ.get("SHOULDER_CTRL_JIT", "1") in ("0", "false", "no"):
+    """The C compiler to use, or None when none is available or JIT is disabled.
+
+    Returns
+    -------
+    str or None
+        Absolute path of ``$CC`` (default ``gcc``) or ``cc``; None when ``SHOULDER_CTRL_JIT``
+        is ``0``, ``false`` or ``no``, or when neither compiler is on ``PATH``.
+    """
+    if _jit_disabled():
         return None
     cc = os.environ.get("CC", "gcc")
     return shutil.which(cc) or shutil.which("cc")
 
 
+def _jit_disabled() -> bool:
+    return os.environ.get("SHOULDER_CTRL_JIT", "1") in ("0", "false", "no")
+
+
 def compiled(fun: ca.Function) -> ca.Function:
-    """Return a compiled equivalent of ``fun`` (or ``fun`` itself when no compiler exists).
+    """Return a compiled equivalent of ``fun`` (or ``fun`` itself when the cache cannot be used).
 
     Parameters
     ----------
     fun : casadi.Function
         Any Function CasADi can generate C code for.
+
+    Returns
+    -------
+    casadi.Function
+        ``casadi.external`` of the verified cached library (rebuilt first when missing or
+        corrupt), with the same inputs, outputs and shapes as ``fun``; or ``fun`` itself when
+        ``SHOULDER_CTRL_JIT=0`` (silently) or when the cache cannot be used (one
+        :class:`CacheWarning` per process).
     """
-    cc = compiler()
-    if cc is None:
+    if _jit_disabled():
         return fun
+    cc = compiler()
+    try:
+        if cc is None:
+            raise _CacheUnusable(f"no C compiler found (CC={os.environ.get('CC', 'gcc')!r}, nor 'cc')")
+        lib = _cached_library(fun, cc)
+        try:
+            return ca.external(fun.name(), str(lib))
+        except RuntimeError as exc:
+            raise _CacheUnusable(f"cannot load {lib}: {_first_line(str(exc), 'Cannot load')}") from None
+    except _CacheUnusable as exc:
+        return _fall_back(fun, str(exc))
+    except (OSError, RuntimeError, ValueError) as exc:  # file system, home folder, code generation
+        return _fall_back(fun, f"{type(exc).__name__}: {_first_line(str(exc))}")
+
+
+def _fall_back(fun: ca.Function, reason: str) -> ca.Function:
+    """Warn once per process that the virtual machine runs instead, and return ``fun``."""
+    global _warned
+    if not _warned:
+        _warned = True
+        warnings.warn(f"cannot use the compiled-code cache ({reason}): {fun.name()!r}, and any later "
+                      f"Function that fails likewise in this process, runs in CasADi's virtual machine "
+                      f"(exact, slower); point SHOULDER_CTRL_CACHE at a writable folder, or set "
+                      f"SHOULDER_CTRL_JIT=0 to silence this warning", CacheWarning, stacklevel=3)
+    return fun
+
+
+def _cached_library(fun: ca.Function, cc: str) -> Path:
+    """Absolute path of a verified library for ``fun``, compiled and published if needed."""
     name = fun.name()
-    with tempfile.TemporaryDirectory() as tmp:
+    configured = cache_dir()
+    try:
+        target_dir = Path(os.path.abspath(configured))  # the only use of the working directory
+    except OSError:
+        raise _CacheUnusable(f"cache path {str(configured)!r} is relative and the working directory "
+                             f"no longer exists") from None
+    with tempfile.TemporaryDirectory(prefix="shoulder_ctrl_cc_") as tmp_name:
+        tmp = Path(tmp_name).absolute()
         cgen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         cgen.add(fun)
-        cwd = os.getcwd()
-        try:
-            os.chdir(tmp)
-            cgen.generate()
-        finally:
-            os.chdir(cwd)
-        src = Path(tmp) / f"{name}.c"
+        src = Path(cgen.generate(f"{tmp}{os.sep}"))
         code = src.read_bytes()
         key = hashlib.sha256(code + " ".join(CFLAGS).encode() + ca.__version__.encode()).hexdigest()[:20]
-        target_dir = cache_dir()
-        target_dir.mkdir(parents=True, exist_ok=True)
         lib = target_dir / f"{name}_{key}.so"
-        if not lib.exists():
-            t0 = time.perf_counter()
-            tmp_lib = Path(tmp) / "lib.so"
-            proc = subprocess.run([cc, *CFLAGS, str(src), "-o", str(tmp_lib), "-lm"],
+        record = target_dir / f"{name}_{key}.json"
+        if _verified(lib, record):
+            return lib
+        try:
+            target_dir.mkdir(parents=True, exist_ok=True)
+        except (FileExistsError, NotADirectoryError):
+            raise _CacheUnusable(f"cache path {target_dir} is not a folder") from None
+        except OSError as exc:
+            raise _CacheUnusable(f"cannot create cache folder {target_dir}: {exc.strerror or exc}") from None
+        if not os.access(target_dir, os.W_OK | os.X_OK):
+            raise _CacheUnusable(f"cache folder {target_dir} is not writable")
+        t0 = time.perf_counter()
+        out = tmp / "lib.so"
+        try:
+            proc = subprocess.run([cc, *CFLAGS, src.name, "-o", out.name, "-lm"], cwd=tmp,
                                   capture_output=True, text=True)
-            if proc.returncode != 0:  # a broken toolchain: fall back to the virtual machine
-                return fun
-            # atomic publish: a concurrent process either sees no file or the whole library
-            fd, part = tempfile.mkstemp(dir=target_dir, suffix=".part")
-            os.close(fd)
-            shutil.copyfile(tmp_lib, part)
-            os.replace(part, lib)
-            compile_seconds[name] = time.perf_counter() - t0
-    return ca.external(name, str(lib))
+        except OSError as exc:
+            raise _CacheUnusable(f"cannot run the C compiler {cc}: {exc.strerror or exc}") from None
+        if proc.returncode != 0:
+            raise _CacheUnusable(f"{cc} failed on {name} (exit {proc.returncode}): "
+                                 f"{_first_line(proc.stderr) or 'no message'}")
+        data = out.read_bytes()
+        _remove_stale_parts(target_dir)
+        _publish(lib, data)  # library first, then its record: a record never vouches for a missing file
+        _publish(record, json.dumps({"size": len(data), "sha256": hashlib.sha256(data).hexdigest(),
+                                     "casadi": ca.__version__}).encode())
+        compile_seconds[name] = time.perf_counter() - t0
+    return lib
+
+
+def _verified(lib: Path, record: Path) -> bool:
+    """True when ``lib`` is a regular file whose size and SHA-256 match ``record``."""
+    try:
+        expected = json.loads(record.read_text(encoding="utf-8"))
+        size, digest = int(expected["size"]), str(expected["sha256"])
+        st = os.stat(lib)
+        if not stat.S_ISREG(st.st_mode) or st.st_size != size or size == 0:
+            return False
+        return hashlib.sha256(lib.read_bytes()).hexdigest() == digest
+    except (OSError, ValueError, KeyError, TypeError):  # missing, unreadable, folder, garbage
+        return False
+
+
+def _publish(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically: a uniquely named ``.part`` file, then ``os.replace``."""
+    _clear_folder(path)
+    fd, part = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.chmod(part, 0o644)
+        os.replace(part, path)
+    except BaseException:
+        try:
+            os.unlink(part)
+        except OSError:
+            pass
+        raise
+
+
+def _clear_folder(path: Path) -> None:
+    """Remove a folder standing where a file must go (``os.replace`` cannot overwrite it)."""
+    if path.is_dir() and not path.is_symlink():
+        aside = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".stale"))
+        try:
+            os.replace(path, aside / "old")  # atomic; a concurrent process may have done it already
+        except FileNotFoundError:
+            pass
+        shutil.rmtree(aside, ignore_errors=True)
+
+
+def _remove_stale_parts(folder: Path) -> None:
+    """Delete ``.part`` files left by killed runs (older than :data:`STALE_PART_SECONDS`)."""
+    now = time.time()
+    for part in folder.glob(".*.part"):
+        try:
+            if now - part.lstat().st_mtime > STALE_PART_SECONDS:
+                part.unlink()
+        except OSError:
+            pass
+
+
+def _first_line(text: str, prefer: str = "", limit: int = 200) -> str:
+    """The first non-blank line of ``text`` (the first containing ``prefer`` if any), cut to ``limit``."""
+    lines = [s.strip() for s in text.splitlines() if s.strip()]
+    line = next((s for s in lines if prefer and prefer in s), lines[0] if lines else "")
+    return line if len(line) <= limit else line[:limit] + "..."
