@@ -1,0 +1,510 @@
+"""C99 sources of an exported controller: header, step/init/reset, Makefile and README.
+
+:func:`render_sources` fills the templates below from a :class:`~.spec.CSpec` and returns
+{file name: text}; it computes nothing. The CasADi-generated file (``<prefix>_casadi.c``) and,
+for the QP law, OSQP's generated sources are written beside these by :mod:`shoulder_ctrl.export`.
+All symbols of the library start with the prefix (default ``shc``).
+"""
+
+from __future__ import annotations
+
+from string import Template
+
+import numpy as np
+
+# ----------------------------------------------------------------------------- header
+_HEADER = Template(r'''/* ${P}.h: controller exported by shoulder_ctrl from scenario "${scenario}".
+ *
+ * Law: ${law_text}.
+ * Reference: ${ref_text}.
+ * Estimator: ${est_text}.
+ * Control period ${P_UP}_DT = ${dt} s (${rate} Hz); torque limits ${tau_max} N*m (${sat_text}).
+ *
+ * Units SI, angles in rad. Every array is double[3] in joint order 1, 2, 3 (theta, tau) or
+ * (alpha, beta, gamma) for the platform's ZYX Euler angles psi: R = Rz(alpha) Ry(beta) Rx(gamma).
+ *
+ * Call pattern at ${rate} Hz (one thread; no heap allocation, no I/O, only libm):
+ *     ${P}_ctx ctx;                          // static or on the stack: sizeof = ${P}_ctx_size()
+ *     ${P}_init(&ctx);                        // once
+ *     ${P}_reset(&ctx, psi_guess, NULL, NULL); // before the loop (NULLs: see ${P}_reset)
+ *     every tick k: t = k * ${P_UP}_DT;
+ *         status = ${P}_step(&ctx, t, theta_measured, tau_out);
+ *         if (status & ${P_UP}_FAULT_MASK) { ... tau_out is ${fault_text}, never NaN ... }
+ *
+ * Not reentrant across contexts for the QP law: OSQP's generated workspace is one static
+ * object, so a process runs one QP controller context at a time.
+ */
+#ifndef ${P_UP}_H
+#define ${P_UP}_H
+
+#include <stddef.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define ${P_UP}_DT ${dt_c}                /* control period, s */
+#define ${P_UP}_DURATION ${duration_c}    /* reference duration, s (${after_text}) */
+
+/* status bits returned by ${P}_step / ${P}_step_state (0: all well) */
+#define ${P_UP}_STATUS_OK          0
+#define ${P_UP}_STATUS_BAD_INPUT   1   /* t, theta, psi or dpsi not finite: fault torque, state kept */
+#define ${P_UP}_STATUS_FK_FAILED   2   /* forward kinematics residual > ${P_UP}_FK_TOL: fault torque */
+#define ${P_UP}_STATUS_SINGULAR    4   /* estimated posture near a singularity: fault torque */
+#define ${P_UP}_STATUS_NONFINITE   8   /* the law gave a non-finite torque: fault torque */
+#define ${P_UP}_STATUS_QP_FAILED  16   /* OSQP did not solve: saturated computed torque (no fault) */
+#define ${P_UP}_STATUS_SATURATED  32   /* information: a command exceeded its limit and was clipped */
+#define ${P_UP}_FAULT_MASK (${P_UP}_STATUS_BAD_INPUT | ${P_UP}_STATUS_FK_FAILED | ${P_UP}_STATUS_SINGULAR | ${P_UP}_STATUS_NONFINITE)
+#define ${P_UP}_FK_TOL ${fk_tol}          /* largest accepted FK residual, rad */
+
+/* work arrays of the CasADi-generated functions (largest sz_arg, sz_res, sz_iw, sz_w) */
+#define ${P_UP}_SZ_ARG ${sz_arg}
+#define ${P_UP}_SZ_RES ${sz_res}
+#define ${P_UP}_SZ_IW ${sz_iw}
+#define ${P_UP}_SZ_W ${sz_w}
+
+/* All state of one controller. Read the fields freely; write them only through the API. */
+typedef struct {
+    double psi_est[3];     /* last good posture estimate, rad (the next FK warm start) */
+    double dpsi_est[3];    /* its rates, rad/s */
+    double theta_prev[3];  /* previous reading, rad */
+    double dtheta_f[3];    /* filtered joint rates, rad/s */
+    double tau_cmd[3];     /* last command before saturation, N*m */
+    double tau_out[3];     /* last torque handed out, N*m */
+    double psi_ref[9];     /* last reference point: psi (rad), dpsi (rad/s), ddpsi (rad/s^2) */
+    double fk_residual;    /* last FK residual, rad */
+    int primed;            /* 0: the next ${P}_step takes its reading as the previous one */
+    int qp_fresh;          /* 1: the next QP starts cold (as after OSQP's setup) */
+    int status;            /* status of the last step */
+    int qp_iterations;     /* OSQP iterations of the last step (QP law) */
+    long long ticks;       /* steps since reset */
+    long long faults;      /* steps since reset with a fault bit */
+    long long qp_failures; /* steps since reset where OSQP did not solve */
+    const double *arg[${P_UP}_SZ_ARG];
+    double *res[${P_UP}_SZ_RES];
+    long long iw[${P_UP}_SZ_IW];
+    double w[${P_UP}_SZ_W];
+} ${P}_ctx;
+
+/* sizeof(${P}_ctx), bytes (for bindings that allocate the context themselves) */
+size_t ${P}_ctx_size(void);
+
+/* Prepare ctx (zeroes it, resets it at the home posture); returns 0. */
+int ${P}_init(${P}_ctx *ctx);
+
+/* Reset the estimator and the solver state; returns 0.
+ *   psi_guess[3]   FK warm start, rad (NULL: home posture 0, 0, 0); picks the assembly mode
+ *   theta_prev[3]  the reading before the first step, rad (NULL: the first step's own reading,
+ *                  so the first rate estimate is dtheta_prev)
+ *   dtheta_prev[3] the filtered joint rates before the first step, rad/s (NULL: zero) */
+int ${P}_reset(${P}_ctx *ctx, const double psi_guess[3], const double theta_prev[3],
+               const double dtheta_prev[3]);
+
+/* One control tick from encoder angles.
+ *   t                  time since the start of the reference, s (t = k * ${P_UP}_DT)
+ *   theta_measured[3]  actuated joint angles at the joints (motor angle / gear ratio), rad
+ *   tau_out[3]         joint torque to apply, N*m, saturated at the limits
+ * Runs: rate estimate, FK warm-started at the last estimate, reference at t, law, saturation.
+ * Returns the status bits. */
+int ${P}_step(${P}_ctx *ctx, double t, const double theta_measured[3], double tau_out[3]);
+
+/* One control tick on a known state (an external estimator, or a simulation with exact state):
+ *   psi[3] rad, dpsi[3] rad/s; the law sees theta = ik(psi), dtheta = K(psi) dpsi.
+ * The encoder estimator's state is not touched. Returns the status bits. */
+int ${P}_step_state(${P}_ctx *ctx, double t, const double psi[3], const double dpsi[3], double tau_out[3]);
+
+/* The reference at t: psi_ref rad, dpsi_ref rad/s, ddpsi_ref rad/s^2 (any may be NULL). */
+void ${P}_reference(${P}_ctx *ctx, double t, double psi_ref[3], double dpsi_ref[3], double ddpsi_ref[3]);
+
+/* A short English text for the lowest set status bit. */
+const char *${P}_status_text(int status);
+
+${plant_decl}
+#ifdef __cplusplus
+}
+#endif
+#endif /* ${P_UP}_H */
+''')
+
+_PLANT_DECL = Template(r'''/* Hardware-in-the-loop plant (generated from the simulator's plant step): one tick of length
+ * ${P_UP}_DT under the held command. x[9] = (psi rad, dpsi rad/s, delivered torque N*m),
+ * u[6] = (tau_cmd N*m, external joint torque N*m); writes x_next[9] and tau_sat[3]. Returns 0. */
+int ${P}_plant_tick(${P}_ctx *ctx, const double x[9], const double u[6], double x_next[9], double tau_sat[3]);
+''')
+
+# ----------------------------------------------------------------------------- source
+_SOURCE = Template(r'''/* ${P}.c: step, init and reset of the controller exported from scenario "${scenario}".
+ * Generated by shoulder_ctrl; the numerics are in ${P}_casadi.c (CasADi) ${qp_note}. */
+#include <math.h>
+#include <string.h>
+#include "${P}.h"
+#include "${P}_casadi.h"
+${qp_include}
+static const double TAU_MAX[3] = {${tau_max_c}};
+static const int SATURATE = ${saturate};
+static const int FAULT_HOLD = ${fault_hold};
+static const double SERIAL_TOL = ${serial_tol};
+static const double PARALLEL_TOL = ${parallel_tol};
+static const double EULER_TOL = ${euler_tol};
+${ref_tables}
+size_t ${P}_ctx_size(void) { return sizeof(${P}_ctx); }
+
+static int finite3(const double *v) { return isfinite(v[0]) && isfinite(v[1]) && isfinite(v[2]); }
+
+#define CALL(fn, c) fn((c)->arg, (c)->res, (casadi_int *)(c)->iw, (c)->w, 0)
+
+${ref_eval}
+void ${P}_reference(${P}_ctx *c, double t, double psi_ref[3], double dpsi_ref[3], double ddpsi_ref[3]) {
+    double r[9];
+    ref_eval(c, t, r);
+    if (psi_ref) memcpy(psi_ref, r, 3 * sizeof(double));
+    if (dpsi_ref) memcpy(dpsi_ref, r + 3, 3 * sizeof(double));
+    if (ddpsi_ref) memcpy(ddpsi_ref, r + 6, 3 * sizeof(double));
+}
+
+/* inverse condition number of a 3x3 matrix (column-major): sqrt(lmin / lmax) of A^T A */
+static double inverse_condition(const double *A) {
+    double B[3][3], q, p1, p2, p, r, phi, e1, e3, C[3][3], det;
+    int i, j, k;
+    for (i = 0; i < 3; i++)
+        for (j = 0; j < 3; j++) {
+            B[i][j] = 0.0;
+            for (k = 0; k < 3; k++) B[i][j] += A[k + 3 * i] * A[k + 3 * j];
+        }
+    p1 = B[0][1] * B[0][1] + B[0][2] * B[0][2] + B[1][2] * B[1][2];
+    q = (B[0][0] + B[1][1] + B[2][2]) / 3.0;
+    if (p1 == 0.0) {
+        e1 = fmax(B[0][0], fmax(B[1][1], B[2][2]));
+        e3 = fmin(B[0][0], fmin(B[1][1], B[2][2]));
+    } else {
+        p2 = (B[0][0] - q) * (B[0][0] - q) + (B[1][1] - q) * (B[1][1] - q) + (B[2][2] - q) * (B[2][2] - q) + 2.0 * p1;
+        p = sqrt(p2 / 6.0);
+        for (i = 0; i < 3; i++)
+            for (j = 0; j < 3; j++) C[i][j] = (B[i][j] - (i == j ? q : 0.0)) / p;
+        det = C[0][0] * (C[1][1] * C[2][2] - C[1][2] * C[2][1]) - C[0][1] * (C[1][0] * C[2][2] - C[1][2] * C[2][0])
+            + C[0][2] * (C[1][0] * C[2][1] - C[1][1] * C[2][0]);
+        r = fmin(1.0, fmax(-1.0, 0.5 * det));
+        phi = acos(r) / 3.0;
+        e1 = q + 2.0 * p * cos(phi);
+        e3 = q + 2.0 * p * cos(phi + 2.0943951023931954923);
+    }
+    if (!(e1 > 0.0)) return 0.0;
+    return sqrt(fmax(e3, 0.0) / e1);
+}
+
+/* 1 when psi is near a singular posture by the model's measures (or not finite) */
+static int singular(${P}_ctx *c, const double *psi) {
+    double serial[3], A[9], euler;
+    c->arg[0] = psi;
+    c->res[0] = serial; c->res[1] = A; c->res[2] = &euler;
+    CALL(${P}_cg_posture, c);
+    if (!(serial[0] >= SERIAL_TOL && serial[1] >= SERIAL_TOL && serial[2] >= SERIAL_TOL)) return 1;
+    if (!(euler >= EULER_TOL)) return 1;
+    return !(inverse_condition(A) >= PARALLEL_TOL);
+}
+
+static int fault(${P}_ctx *c, int status, double tau_out[3]) {
+    int i;
+    for (i = 0; i < 3; i++) {
+        double v = FAULT_HOLD ? c->tau_out[i] : 0.0;
+        tau_out[i] = isfinite(v) ? v : 0.0;
+        c->tau_out[i] = tau_out[i];
+    }
+    c->status = status;
+    c->faults++;
+    return status;
+}
+
+${qp_code}
+/* law (or QP), saturation and bookkeeping; theta == NULL: exact state (law_state) */
+static int command(${P}_ctx *c, double t, const double *psi, const double *dpsi, const double *theta,
+                   const double *dtheta, double tau_out[3]) {
+    double tau[3];
+    int i, status = 0;
+    ref_eval(c, t, c->psi_ref);
+    if (singular(c, psi)) return fault(c, ${P_UP}_STATUS_SINGULAR, tau_out);
+${law_call}
+    if (!finite3(tau)) return fault(c, status | ${P_UP}_STATUS_NONFINITE, tau_out);
+    for (i = 0; i < 3; i++) {
+        double v = tau[i];
+        c->tau_cmd[i] = v;
+        if (SATURATE) {
+            if (fabs(v) > TAU_MAX[i]) status |= ${P_UP}_STATUS_SATURATED;
+            v = fmin(fmax(v, -TAU_MAX[i]), TAU_MAX[i]);
+        }
+        tau_out[i] = v;
+        c->tau_out[i] = v;
+    }
+    c->status = status;
+    return status;
+}
+
+int ${P}_reset(${P}_ctx *c, const double psi_guess[3], const double theta_prev[3], const double dtheta_prev[3]) {
+    int i;
+    for (i = 0; i < 3; i++) {
+        c->psi_est[i] = psi_guess ? psi_guess[i] : 0.0;
+        c->dpsi_est[i] = 0.0;
+        c->theta_prev[i] = theta_prev ? theta_prev[i] : 0.0;
+        c->dtheta_f[i] = dtheta_prev ? dtheta_prev[i] : 0.0;
+        c->tau_cmd[i] = 0.0;
+        c->tau_out[i] = 0.0;
+    }
+    memset(c->psi_ref, 0, sizeof(c->psi_ref));
+    c->primed = theta_prev != NULL;
+    c->qp_fresh = 1;
+    c->status = 0;
+    c->qp_iterations = 0;
+    c->fk_residual = 0.0;
+    c->ticks = c->faults = c->qp_failures = 0;
+    return 0;
+}
+
+int ${P}_init(${P}_ctx *c) {
+    memset(c, 0, sizeof(*c));
+    return ${P}_reset(c, NULL, NULL, NULL);
+}
+
+int ${P}_step(${P}_ctx *c, double t, const double theta_measured[3], double tau_out[3]) {
+    double psi[3], dpsi[3], dth[3], resid;
+    c->ticks++;
+    if (!isfinite(t) || !finite3(theta_measured)) return fault(c, ${P_UP}_STATUS_BAD_INPUT, tau_out);
+    if (!c->primed) {
+        memcpy(c->theta_prev, theta_measured, sizeof(c->theta_prev));
+        c->primed = 1;
+    }
+    c->arg[0] = theta_measured; c->arg[1] = c->theta_prev; c->arg[2] = c->dtheta_f; c->arg[3] = c->psi_est;
+    c->res[0] = psi; c->res[1] = dpsi; c->res[2] = dth; c->res[3] = &resid;
+    CALL(${P}_cg_estimate, c);
+    memcpy(c->theta_prev, theta_measured, sizeof(c->theta_prev));
+    if (finite3(dth)) memcpy(c->dtheta_f, dth, sizeof(dth));
+    c->fk_residual = resid;
+    if (!(resid <= ${P_UP}_FK_TOL) || !finite3(psi) || !finite3(dpsi))
+        return fault(c, ${P_UP}_STATUS_FK_FAILED, tau_out);
+    memcpy(c->psi_est, psi, sizeof(psi));
+    memcpy(c->dpsi_est, dpsi, sizeof(dpsi));
+    return command(c, t, psi, dpsi, theta_measured, dth, tau_out);
+}
+
+int ${P}_step_state(${P}_ctx *c, double t, const double psi[3], const double dpsi[3], double tau_out[3]) {
+    c->ticks++;
+    if (!isfinite(t) || !finite3(psi) || !finite3(dpsi)) return fault(c, ${P_UP}_STATUS_BAD_INPUT, tau_out);
+    return command(c, t, psi, dpsi, NULL, NULL, tau_out);
+}
+
+const char *${P}_status_text(int status) {
+    if (status & ${P_UP}_STATUS_BAD_INPUT) return "input not finite";
+    if (status & ${P_UP}_STATUS_FK_FAILED) return "forward kinematics did not converge";
+    if (status & ${P_UP}_STATUS_SINGULAR) return "posture near a singularity";
+    if (status & ${P_UP}_STATUS_NONFINITE) return "law gave a non-finite torque";
+    if (status & ${P_UP}_STATUS_QP_FAILED) return "QP not solved: saturated computed torque";
+    if (status & ${P_UP}_STATUS_SATURATED) return "command saturated";
+    return "ok";
+}
+${plant_code}''')
+
+_LAW_CALL = Template(r'''    c->res[0] = tau;
+    if (theta) {
+        c->arg[0] = psi; c->arg[1] = dpsi; c->arg[2] = theta; c->arg[3] = dtheta; c->arg[4] = c->psi_ref;
+        CALL(${P}_cg_law, c);
+    } else {
+        c->arg[0] = psi; c->arg[1] = dpsi; c->arg[2] = c->psi_ref;
+        CALL(${P}_cg_law_state, c);
+    }''')
+
+_QP_CALL = Template(r'''    (void)theta; (void)dtheta;
+    status |= qp_command(c, psi, dpsi, tau);''')
+
+_QP_CODE = Template(r'''/* the QP of QPComputedTorque: data from ${P}_cg_qp_pre, solved by OSQP's generated solver
+ * (warm-started from the previous tick; cold after reset, as after OSQP's setup) */
+static int qp_command(${P}_ctx *c, const double *psi, const double *dpsi, double tau[3]) {
+    double Px[6], q[3], l[3], u[3], Ax[9], A[9], b[3], tau_ct[3];
+    const OSQPFloat *x;
+    int i, j, ok;
+    c->arg[0] = psi; c->arg[1] = dpsi; c->arg[2] = c->psi_ref;
+    c->res[0] = Px; c->res[1] = q; c->res[2] = l; c->res[3] = u; c->res[4] = Ax; c->res[5] = A;
+    c->res[6] = b; c->res[7] = tau_ct;
+    CALL(${P}_cg_qp_pre, c);
+    osqp_update_data_vec(&${P}_solver, q, l, u);
+    osqp_update_data_mat(&${P}_solver, Px, OSQP_NULL, 6, Ax, OSQP_NULL, 9);
+    if (c->qp_fresh) {
+        osqp_update_rho(&${P}_solver, ${rho});
+        osqp_cold_start(&${P}_solver);
+        c->qp_fresh = 0;
+    }
+    osqp_solve(&${P}_solver);
+    c->qp_iterations = (int)${P}_solver.info->iter;
+    x = ${P}_solver.solution->x;
+    ok = ${P}_solver.info->status_val == OSQP_SOLVED && isfinite(x[0]) && isfinite(x[1]) && isfinite(x[2]);
+    if (!ok) {
+        c->qp_failures++;
+        for (i = 0; i < 3; i++) tau[i] = fmin(fmax(tau_ct[i], -TAU_MAX[i]), TAU_MAX[i]);
+        return ${P_UP}_STATUS_QP_FAILED;
+    }
+    for (i = 0; i < 3; i++) {
+        double v = b[i];
+        for (j = 0; j < 3; j++) v += A[i + 3 * j] * x[j];
+        tau[i] = fmin(fmax(v, -TAU_MAX[i]), TAU_MAX[i]);
+    }
+    return 0;
+}
+''')
+
+_REF_EXPRESSION = Template(r'''/* expression motion: sampled as it is for every t (as the simulator samples analytic references) */
+static void ref_eval(${P}_ctx *c, double t, double r[9]) {
+    c->arg[0] = &t;
+    c->res[0] = r; c->res[1] = r + 3; c->res[2] = r + 6;
+    CALL(${P}_cg_reference, c);
+}
+''')
+
+_REF_PATH = Template(r'''/* planned path trajectory: s(t) piecewise quadratic (constant sddot per interval), psi(s) from
+ * ${P}_cg_path; t clipped to [0, DURATION]; after the end the final posture is held at rest */
+static void ref_eval(${P}_ctx *c, double t, double r[9]) {
+    double tc = fmin(fmax(t, 0.0), ${P_UP}_DURATION), tau, u, s, sd, p[9];
+    size_t lo = 0, hi = N_KNOTS, mid, i;
+    int j;
+    while (lo < hi) {                      /* number of knots <= tc */
+        mid = (lo + hi) / 2;
+        if (T_KNOTS[mid] <= tc) lo = mid + 1; else hi = mid;
+    }
+    i = lo == 0 ? 0 : lo - 1;
+    if (i > N_KNOTS - 2) i = N_KNOTS - 2;
+    tau = tc - T_KNOTS[i];
+    u = SDDOT[i];
+    s = S_KNOTS[i] + SDOT[i] * tau + 0.5 * u * (tau * tau);
+    s = fmin(fmax(s, S_KNOTS[i]), S_KNOTS[i + 1]);
+    sd = fmax(SDOT[i] + u * tau, 0.0);
+    c->arg[0] = &s;
+    c->res[0] = p; c->res[1] = p + 3; c->res[2] = p + 6;
+    CALL(${P}_cg_path, c);
+    for (j = 0; j < 3; j++) {
+        r[j] = p[j];
+        r[3 + j] = p[3 + j] * sd;
+        r[6 + j] = p[3 + j] * u + p[6 + j] * (sd * sd);
+        if (t > ${P_UP}_DURATION) r[3 + j] = r[6 + j] = 0.0;
+    }
+}
+''')
+
+_PLANT_CODE = Template(r'''
+int ${P}_plant_tick(${P}_ctx *c, const double x[9], const double u[6], double x_next[9], double tau_sat[3]) {
+    c->arg[0] = x; c->arg[1] = u;
+    c->res[0] = x_next; c->res[1] = tau_sat;
+    return CALL(${P}_cg_plant_step, c);
+}
+''')
+
+_MAKEFILE = Template('''# Builds lib${P}.a and lib${P}.so (C99, libm only${qp_make_note}).
+CC ?= cc
+CFLAGS ?= -O2 -fno-math-errno
+CFLAGS += -std=c99 -fPIC ${includes}
+SRCS = ${sources}
+OBJS = $$(SRCS:.c=.o)
+
+all: lib${P}.a lib${P}.so
+
+lib${P}.a: $$(OBJS)
+\tar rcs $$@ $$^
+
+lib${P}.so: $$(OBJS)
+\t$$(CC) -shared -o $$@ $$^ -lm
+
+%.o: %.c
+\t$$(CC) $$(CFLAGS) -c $$< -o $$@
+
+clean:
+\trm -f $$(OBJS) lib${P}.a lib${P}.so
+
+.PHONY: all clean
+''')
+
+_README = Template('''# ${P}: exported controller of scenario `${scenario}`
+
+Generated by `shoulder-ctrl export`. Dependency-free C99 (libm${qp_readme}); no heap
+allocation, no I/O. See `${P}.h` for every unit and array layout.
+
+- Law: ${law_text}
+- Reference: ${ref_text}
+- Estimator: ${est_text}
+- Period ${dt} s (${rate} Hz), torque limits ${tau_max} N*m (${sat_text})
+
+Build: `make` (gives `lib${P}.a` and `lib${P}.so`), or compile the sources
+`${sources}` with any C99 compiler${qp_build}and link with `-lm`.
+
+```c
+#include "${P}.h"
+static ${P}_ctx ctx;
+${P}_init(&ctx);
+${P}_reset(&ctx, psi_home, NULL, NULL);          /* psi_home: FK warm start, rad */
+for (long k = 0; ; k++) {                       /* every ${dt} s */
+    read_encoders(theta);                       /* joint angles, rad */
+    int st = ${P}_step(&ctx, k * ${P_UP}_DT, theta, tau);
+    if (st & ${P_UP}_FAULT_MASK) report(${P}_status_text(st));   /* tau is ${fault_text} */
+    write_torques(tau);                         /* N*m */
+}
+```
+
+On a forward-kinematics failure (residual above ${P_UP}_FK_TOL), a posture near a singularity,
+a non-finite input or a non-finite law output, `${P}_step` returns the status bit and writes
+${fault_text} torque; it never writes NaN. The FK warm start keeps the last good estimate.
+''')
+
+
+def c_double(v: float) -> str:
+    """A C literal that reads back as exactly ``v`` (17 significant digits)."""
+    v = float(v)
+    if not np.isfinite(v):
+        raise ValueError(f"c_double: {v} is not finite")
+    text = repr(v)
+    return text if ("." in text or "e" in text) else text + ".0"
+
+
+def _array(name: str, values) -> str:
+    vals = ", ".join(c_double(v) for v in np.asarray(values, float).reshape(-1))
+    return f"static const double {name}[{len(np.asarray(values).reshape(-1))}] = {{{vals}}};"
+
+
+def render_sources(spec) -> dict[str, str]:
+    """{file name: text} of the header, the step source, the Makefile and the README.
+
+    Parameters
+    ----------
+    spec : shoulder_ctrl.export.spec.CSpec
+        Everything the templates need (names, constants, tables, which law).
+    """
+    P = spec.prefix
+    up = P.upper()
+    qp = spec.law == "qp_computed_torque"
+    fault_text = "the last torque (held)" if spec.fault_hold else "zero"
+    common = dict(P=P, P_UP=up, scenario=spec.scenario, law_text=spec.law_text, ref_text=spec.ref_text,
+                  est_text=spec.est_text, dt=f"{spec.dt:g}", rate=f"{1.0 / spec.dt:g}",
+                  tau_max=", ".join(f"{v:g}" for v in spec.tau_max),
+                  sat_text="saturated" if spec.saturate else "not saturated", fault_text=fault_text)
+    header = _HEADER.substitute(
+        common, dt_c=c_double(spec.dt), duration_c=c_double(spec.duration), fk_tol=c_double(spec.fk_tol),
+        after_text=("sampled beyond it" if spec.ref_kind == "expression" else "then the final posture at rest"),
+        sz_arg=spec.sizes.arg, sz_res=spec.sizes.res, sz_iw=spec.sizes.iw, sz_w=spec.sizes.w,
+        plant_decl=_PLANT_DECL.substitute(common) if spec.with_plant else "")
+    if spec.ref_kind == "path":
+        tables = "\n".join([f"#define N_KNOTS {len(spec.t_knots)}", _array("T_KNOTS", spec.t_knots),
+                            _array("S_KNOTS", spec.s), _array("SDOT", spec.sdot), _array("SDDOT", spec.sddot)])
+        ref_eval = _REF_PATH.substitute(common)
+    else:
+        tables, ref_eval = "", _REF_EXPRESSION.substitute(common)
+    source = _SOURCE.substitute(
+        common, qp_note="and OSQP's generated solver (osqp/)" if qp else "",
+        qp_include=(f'#include "osqp.h"\n#include "{P}_workspace.h"\n' if qp else ""),
+        tau_max_c=", ".join(c_double(v) for v in spec.tau_max), saturate=int(spec.saturate),
+        fault_hold=int(spec.fault_hold), serial_tol=c_double(spec.serial_tol),
+        parallel_tol=c_double(spec.parallel_tol), euler_tol=c_double(spec.euler_tol), ref_tables=tables,
+        ref_eval=ref_eval, qp_code=_QP_CODE.substitute(common, rho=c_double(spec.rho)) if qp else "",
+        law_call=(_QP_CALL if qp else _LAW_CALL).substitute(common),
+        plant_code=_PLANT_CODE.substitute(common) if spec.with_plant else "")
+    includes = " ".join(f"-I{d}" for d in spec.include_dirs)
+    sources = " ".join(spec.sources)
+    makefile = _MAKEFILE.substitute(common, includes=includes, sources=sources,
+                                    qp_make_note=", plus OSQP's generated sources" if qp else "")
+    readme = _README.substitute(common, sources=sources,
+                                qp_readme=" and OSQP's generated sources in `osqp/`" if qp else "",
+                                qp_build=f" (include paths {includes}) " if qp else " ")
+    return {f"{P}.h": header, f"{P}.c": source, "Makefile": makefile, "README.md": readme}

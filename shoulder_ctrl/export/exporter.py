@@ -1,0 +1,291 @@
+"""Export a scenario's controller as a dependency-free C99 library (see :func:`export_controller`)."""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from ..errors import InputError
+from .functions import (WorkSizes, estimator_function, law_functions, posture_function, qp_pre_function,
+                        work_sizes)
+from .reference import ReferenceSpec, reference_spec
+
+_LAW_TEXT = {
+    "pd_feedforward": "joint-space PD + inverse-dynamics feedforward (PDFeedforward)",
+    "computed_torque": "task-space computed torque (ComputedTorque)",
+    "qp_computed_torque": "torque-limit-aware computed torque, one OSQP QP per tick (QPComputedTorque)",
+    "zero_torque": "zero torque (ZeroTorque)",
+}
+
+
+@dataclass(frozen=True)
+class CSpec:
+    """Everything :func:`~.c_sources.render_sources` fills in (names, constants, tables).
+
+    Attributes
+    ----------
+    prefix, scenario, law : str
+        C symbol prefix, scenario name, controller kind.
+    law_text, ref_text, est_text : str
+        One-line descriptions for the header and README.
+    dt, duration, fk_tol : float
+        Control period (s), reference duration (s), accepted FK residual (rad).
+    tau_max : tuple of 3 float
+        N*m.
+    saturate, fault_hold, with_plant : bool
+    ref_kind : {"expression", "path"}
+    t_knots, s, sdot, sddot : ndarray
+        Path timing tables (empty for an expression motion).
+    sizes : WorkSizes
+    serial_tol, parallel_tol, euler_tol : float
+        The model's singularity thresholds.
+    rho : float
+        OSQP's initial rho (QP law).
+    sources, include_dirs : tuple of str
+        C files and include folders, relative to the export folder.
+    """
+
+    prefix: str
+    scenario: str
+    law: str
+    law_text: str
+    ref_text: str
+    est_text: str
+    dt: float
+    duration: float
+    fk_tol: float
+    tau_max: tuple
+    saturate: bool
+    fault_hold: bool
+    with_plant: bool
+    ref_kind: str
+    t_knots: np.ndarray
+    s: np.ndarray
+    sdot: np.ndarray
+    sddot: np.ndarray
+    sizes: WorkSizes
+    serial_tol: float
+    parallel_tol: float
+    euler_tol: float
+    rho: float
+    sources: tuple
+    include_dirs: tuple
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    """What :func:`export_controller` wrote.
+
+    Attributes
+    ----------
+    success : bool
+    message : str
+    out_dir : Path
+    prefix : str
+        C symbol prefix (``<prefix>_step`` ...).
+    kind : str
+        Controller kind.
+    reference_kind : {"expression", "path"}
+    encoders : bool
+        The scenario's controller reads encoders (use ``<prefix>_step``); False: exact state
+        (``<prefix>_step_state`` reproduces the simulation).
+    dt : float
+        s.
+    tau_max : ndarray, shape (3,)
+        N*m.
+    files : tuple of Path
+        Every file written.
+    sources : tuple of str
+        C sources to compile, relative to ``out_dir``.
+    include_dirs : tuple of str
+        Include folders, relative to ``out_dir``.
+    sizes : WorkSizes
+    initial_state : dict
+        {"psi", "dpsi"}: the scenario's initial platform state (rad, rad/s), for resets in tests.
+    """
+
+    success: bool
+    message: str
+    out_dir: Path
+    prefix: str
+    kind: str
+    reference_kind: str
+    encoders: bool
+    dt: float
+    tau_max: np.ndarray
+    files: tuple
+    sources: tuple
+    include_dirs: tuple
+    sizes: WorkSizes
+    initial_state: dict
+
+
+def _check_prefix(prefix: str) -> str:
+    if not re.fullmatch(r"[a-z][a-z0-9_]{0,30}", prefix or ""):
+        raise InputError(f"prefix = {prefix!r}: must be a C identifier of lowercase letters, digits and _ "
+                         "(starting with a letter, at most 31 characters)")
+    return prefix
+
+
+def _generate_casadi(functions: list[ca.Function], prefix: str) -> dict[str, str]:
+    name = f"{prefix}_casadi"
+    cgen = ca.CodeGenerator(f"{name}.c", {"with_header": True, "prefix": f"{prefix}_cg_"})
+    for f in functions:
+        cgen.add(f)
+    with tempfile.TemporaryDirectory() as tmp:
+        cgen.generate(tmp + os.sep)
+        return {p.name: p.read_text() for p in Path(tmp).iterdir()}
+
+
+def _generate_osqp(controller, qp_pre: ca.Function, psi0, dpsi0, r0, prefix: str) -> tuple[dict[str, str], float]:
+    """OSQP's embedded sources (mode 2: vectors and matrices updatable) for the controller's QP.
+
+    The solver is set up exactly as the controller sets it up (same settings), from the QP of
+    the initial state; the C step updates every datum each tick.
+    """
+    Px, q, l, u, Ax, A, _, _ = (np.asarray(v, float).reshape(-1) for v in qp_pre(psi0, dpsi0, r0))
+    controller.reset()
+    controller._setup(Px, q, A.reshape(3, 3, order="F"), l, u)   # the controller's own OSQP settings
+    solver = controller._solver
+    rho = float(solver.settings.rho)
+    files = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        gen = Path(tmp) / "osqp"
+        solver.codegen(str(gen), parameters="matrices", extension_name=None, prefix=f"{prefix}_",
+                       force_rewrite=True)
+        for p in sorted(gen.rglob("*")):
+            rel = p.relative_to(gen).as_posix()
+            if p.is_file() and rel not in ("Makefile", "emosqp.c") and p.suffix in (".c", ".h"):
+                files[f"osqp/{rel}"] = p.read_text()
+    controller.reset()
+    return files, rho
+
+
+def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "zero", with_plant: bool = False,
+                      reference=None) -> ExportResult:
+    """Write a C99 library of ``scenario``'s controller into ``out_dir``.
+
+    The library runs, at one tick, what the simulator's controller side runs: the encoder
+    estimator (filtered differences, warm-started Newton forward kinematics), the reference at
+    t, the law and the saturation (see ``docs/export.md``).
+
+    Parameters
+    ----------
+    scenario : Scenario or path
+        A scenario (``sims/*.toml``).
+    out_dir : path
+        Folder to write (created; existing files of the same names are replaced).
+    prefix : str
+        Prefix of every C symbol.
+    fault : {"zero", "hold"}
+        Torque handed out on a fault (FK failure, singular posture, non-finite value).
+    with_plant : bool
+        Also export the plant's tick (forward dynamics, RK4) for hardware-in-the-loop tests.
+    reference : object, optional
+        The scenario's reference when already built (``scenario.build_reference``).
+
+    Returns
+    -------
+    ExportResult
+
+    Raises
+    ------
+    InputError
+        Unsupported reference kind, bad prefix or fault mode.
+    """
+    from .. import model as model_mod
+    from ..report import write_json, write_text
+    from ..scenario import Scenario, build_controller, build_reference, load_scenario, plant_model_for
+    from ..simulation import FK_TOL, plant_step_function
+    from .c_sources import render_sources
+
+    prefix = _check_prefix(prefix)
+    if fault not in ("zero", "hold"):
+        raise InputError(f"fault = {fault!r}: must be 'zero' or 'hold'")
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    out_dir = Path(out_dir)
+    model = sc.problem.model
+    kind = sc.controller["kind"]
+    controller = build_controller(kind, model, sc.controller)
+    reference = build_reference(sc) if reference is None else reference
+    ref: ReferenceSpec = reference_spec(reference)
+    settings = sc.settings
+    dt = settings.dt
+    sensors = settings.sensors
+    cutoff = sensors.velocity_cutoff
+    alpha = 1.0 if cutoff is None else 1.0 - math.exp(-2 * math.pi * cutoff * dt)   # as the simulator's filter
+    tau_max = np.asarray(model.mechanism.actuators.max_torque, float).reshape(3)
+
+    cg = f"{prefix}_cg_"
+    ref_fun = ref.function
+    ref_fun = ca.Function(cg + ("reference" if ref.kind == "expression" else "path"), ref_fun.sx_in(),
+                          ref_fun(*ref_fun.sx_in()), ref_fun.name_in(), ref_fun.name_out())
+    functions = [estimator_function(model, dt, alpha, cg), posture_function(model, cg), ref_fun]
+    qp = kind == "qp_computed_torque"
+    if qp:
+        qp_pre = qp_pre_function(controller, cg)
+        functions.append(qp_pre)
+    else:
+        functions += law_functions(model, controller, cg)
+    if with_plant:
+        plant = plant_model_for(sc, model)
+        step = plant_step_function(plant, dt, settings.substeps, settings.actuator_lag,
+                                   plant.mechanism.actuators.max_torque, settings.saturate)
+        x, u = ca.MX.sym("x", 9), ca.MX.sym("u", 6)
+        functions.append(ca.Function(cg + "plant_step", [x, u], step(x, u), ["x", "u"], ["x_next", "tau_sat"]))
+    sizes = work_sizes(functions)
+    texts = _generate_casadi(functions, prefix)
+
+    # the scenario's initial state (for simulations that reset the library like the simulator)
+    ref0 = [np.asarray(a, float).reshape(-1, 3)[0] for a in reference.sample(np.array([0.0]))]
+    r0 = np.concatenate(ref0)
+    psi0 = ref0[0] + np.asarray(settings.initial_offset, float)
+    dpsi0 = ref0[1] + np.asarray(settings.initial_rate_offset, float)
+
+    rho = 0.0
+    if qp:
+        osqp_files, rho = _generate_osqp(controller, qp_pre, psi0, dpsi0, r0, prefix)
+        texts.update(osqp_files)
+    sources = [f"{prefix}.c", f"{prefix}_casadi.c"]
+    include_dirs = ["."]
+    if qp:
+        sources += sorted(k for k in texts if k.startswith("osqp/src/") and k.endswith(".c"))
+        sources.append(f"osqp/{prefix}_workspace.c")
+        include_dirs += ["osqp", "osqp/inc/public", "osqp/inc/private"]
+
+    encoders = not sensors.is_exact
+    est = (f"encoders ({sensors.counts_per_rev} counts/rev, read by the caller), rates by backward "
+           f"difference{'' if cutoff is None else f' through a {cutoff:g} Hz first-order low-pass'}, "
+           "psi by warm-started Newton FK" if encoders else
+           "the scenario simulates exact state (use <prefix>_step_state); <prefix>_step estimates from "
+           "encoders by raw differences and warm-started Newton FK")
+    if ref.kind == "expression":
+        ref_text = "expression motion " + ", ".join(reference.expressions) + " (t in s)"
+    else:
+        ref_text = (f"planned path trajectory ({len(ref.t_knots) - 1} intervals, {ref.duration:.6g} s) on the path "
+                    + ", ".join(reference.path.expressions) + " (s in [0, 1])")
+    spec = CSpec(prefix=prefix, scenario=sc.name, law=kind, law_text=_LAW_TEXT[kind], ref_text=ref_text,
+                 est_text=est.replace("<prefix>", prefix), dt=dt, duration=ref.duration, fk_tol=float(FK_TOL),
+                 tau_max=tuple(tau_max), saturate=bool(settings.saturate), fault_hold=fault == "hold",
+                 with_plant=with_plant, ref_kind=ref.kind, t_knots=ref.t_knots, s=ref.s, sdot=ref.sdot,
+                 sddot=ref.sddot, sizes=sizes, serial_tol=model_mod.SERIAL_TOL, parallel_tol=model_mod.PARALLEL_TOL,
+                 euler_tol=model_mod.EULER_TOL, rho=rho, sources=tuple(sources), include_dirs=tuple(include_dirs))
+    texts.update(render_sources(spec))
+    files = [write_text(out_dir / name, text) for name, text in sorted(texts.items())]
+    manifest = {"scenario": sc.name, "scenario_file": str(sc.path), "prefix": prefix, "controller": controller.describe(),
+                "reference": ref.kind, "duration_s": ref.duration, "dt_s": dt, "tau_max_Nm": tau_max,
+                "saturate": bool(settings.saturate), "encoders": encoders, "velocity_alpha": alpha,
+                "fault": fault, "with_plant": with_plant, "sources": sources, "include_dirs": include_dirs,
+                "work": {"arg": sizes.arg, "res": sizes.res, "iw": sizes.iw, "w": sizes.w},
+                "initial_state": {"psi": psi0, "dpsi": dpsi0}}
+    files.append(write_json(out_dir / "export.json", manifest))
+    message = f"exported {kind} of {sc.name} as {prefix}_step ({len(files)} files in {out_dir})"
+    return ExportResult(True, message, out_dir, prefix, kind, ref.kind, encoders, dt, tau_max, tuple(files),
+                        tuple(sources), tuple(include_dirs), sizes, {"psi": psi0, "dpsi": dpsi0})
