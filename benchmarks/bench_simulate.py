@@ -1,9 +1,15 @@
 """Benchmark of the closed-loop simulation: 10 s of simulated time at 1 kHz control.
 
-Run: ``PYTHONPATH=. python3 benchmarks/bench_simulate.py [--repeats N]``
+Run: ``PYTHONPATH=. python3 benchmarks/bench_simulate.py [--repeats N] [--baseline REF | --no-baseline]``
 
-Measured in one run, each as the median of the repeats (wall time of the loop only; set-up and
-the one-time C compilation are reported apart):
+First the issue-13 figures: the whole ``simulate()`` call (set-up, loop and post-processing:
+posture check, joint angles, energy) for PD + feed-forward and computed torque, the same with
+17-bit encoders, and the QP controller, each as the median of the repeats, printed beside the
+same figure of the package at git revision REF (default :data:`BASELINE_REF`, the tree before
+issue 13), measured in the same run: the script exports that revision's ``shoulder_ctrl`` with
+``git archive`` to a temporary folder and runs itself there in a child process
+(``--measure-json``). Then, as before (wall time of the loop only; set-up and the one-time C
+compilation are reported apart):
 
 * ``compiled``: one CasADi Function per tick (controller + saturation + RK4 substeps of the
   plant), ``mapaccum`` over chunks of 500 ticks, compiled to C;
@@ -20,7 +26,12 @@ the one-time C compilation are reported apart):
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -34,6 +45,94 @@ from shoulder_ctrl.simulation import SensorSettings, SimulationSettings, geodesi
 ROOT = Path(__file__).resolve().parents[1]
 SIM_TIME = 10.0
 RATE = 1000.0
+#: the tree before issue 13 (the baseline of the whole-call figures)
+BASELINE_REF = "dcf8a6f"
+
+
+def whole_calls(repeats: int) -> dict:
+    """Median wall and CPU time (s) of whole ``simulate()`` calls, 10 s at 1 kHz, after one warm-up call each.
+
+    Keys: ``pd_feedforward``, ``computed_torque`` (compiled loop), ``pd_feedforward_encoders``
+    (compiled, 17-bit encoders, 200 Hz rate filter), ``qp_computed_torque`` (Python loop, OSQP);
+    ``<key>_cpu`` the process CPU time (less inflated than wall time on a loaded machine; it
+    counts both threads of a threaded map), ``<key>_rms_error_deg`` the run's tracking error.
+    Only the API that the baseline revision has too.
+    """
+    import shoulder_ctrl as pkg
+    problem = load_problem(ROOT / "problems" / "zhang2015_shoulder.toml")
+    model = problem.model.compile()
+    motion = problem.motion
+    pd = PDFeedforward(model, *default_gains(model, "pd_feedforward"))
+    ct = ComputedTorque(model, 900.0, 60.0)
+    qp = QPComputedTorque(model, 900.0, 60.0)
+    base = SimulationSettings(duration=SIM_TIME, control_rate=RATE, initial_offset=(np.radians(5), 0, 0))
+    enc = replace(base, sensors=SensorSettings("encoders", counts_per_rev=131072, velocity_cutoff=200.0))
+    cases = {"pd_feedforward": (pd, replace(base, method="compiled"), repeats),
+             "computed_torque": (ct, replace(base, method="compiled"), repeats),
+             "pd_feedforward_encoders": (pd, replace(enc, method="compiled"), repeats),
+             "qp_computed_torque": (qp, base, max(1, repeats // 2))}
+    out = {"package": str(Path(pkg.__file__).parent)}
+    for key, (ctrl, settings, reps) in cases.items():
+        simulate(model, ctrl, motion, settings)           # warm-up: compiled code loaded, maps built
+        walls, cpus = [], []
+        for _ in range(reps):
+            t0, c0 = time.perf_counter(), time.process_time()
+            r = simulate(model, ctrl, motion, settings)
+            walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
+        out[key] = statistics.median(walls)
+        out[key + "_cpu"] = statistics.median(cpus)
+        out[key + "_rms_error_deg"] = r.metrics()["rms_error_deg"]
+    return out
+
+
+def measure_at_revision(ref: str, script: str, *args: str) -> dict | None:
+    """The JSON that ``script --measure-json args`` prints when run on the package at git revision ``ref``.
+
+    Exports that revision's ``shoulder_ctrl`` with ``git archive`` to a temporary folder and runs
+    the script in a child process with only that folder on ``PYTHONPATH``; None (with a line
+    saying why) when the revision cannot be exported or fails, or the child imported another tree.
+    """
+    with tempfile.TemporaryDirectory(prefix="bench_baseline_") as tmp:
+        try:
+            archive = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "shoulder_ctrl"],
+                                     capture_output=True, check=True).stdout
+            subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
+        except (OSError, subprocess.CalledProcessError) as exc:
+            print(f"(no baseline: cannot export revision {ref}: {exc})")
+            return None
+        env = dict(os.environ, PYTHONPATH=tmp)
+        proc = subprocess.run([sys.executable, script, "--measure-json", *args],
+                              cwd=tmp, env=env, capture_output=True, text=True)
+        if proc.returncode != 0:
+            print(f"(no baseline: revision {ref} failed: {proc.stderr.strip().splitlines()[-1:]})")
+            return None
+        out = json.loads(proc.stdout.strip().splitlines()[-1])
+        if not out["package"].startswith(tmp):
+            print(f"(no baseline: the child imported {out['package']}, not revision {ref})")
+            return None
+        return out
+
+
+def print_whole_calls(now: dict, before: dict | None, ref: str) -> None:
+    """The issue-13 table: whole-call time and times real time, now and at ``ref``."""
+    targets = {"pd_feedforward": 200, "computed_torque": 200, "pd_feedforward_encoders": 100,
+               "qp_computed_torque": 100}
+    print(f"\nwhole simulate() call, {SIM_TIME:g} s at {RATE:g} Hz (medians; baseline = revision {ref}, "
+          "same run)")
+    print(f"{'case':<26}{'now ms':>9}{'x real':>8}{'cpu ms':>9}{'x real':>8}{'target':>8}"
+          f"{'base ms':>9}{'x real':>8}{'cpu ms':>9}{'x real':>8}{'speed-up':>10}{'|d rms err|':>13}")
+    for key, target in targets.items():
+        t, c = now[key], now[key + "_cpu"]
+        row = f"{key:<26}{t * 1e3:>9.1f}{SIM_TIME / t:>8.0f}{c * 1e3:>9.1f}{SIM_TIME / c:>8.0f}{target:>8}"
+        if before:
+            b, bc = before[key], before[key + "_cpu"]
+            same = abs(now[key + "_rms_error_deg"] - before[key + "_rms_error_deg"])
+            row += (f"{b * 1e3:>9.1f}{SIM_TIME / b:>8.0f}{bc * 1e3:>9.1f}{SIM_TIME / bc:>8.0f}"
+                    f"{b / t:>10.1f}{same:>13.1e}")
+        print(row)
+    print("(x real = simulated time / time taken; speed-up = baseline wall / now wall; "
+          "|d rms err| = change of the run's rms tracking error)")
 
 
 def baseline_loop(model, controller_law, reference, duration, dt, tau_max):
@@ -72,7 +171,16 @@ def median_wall(fn, repeats):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--baseline", default=BASELINE_REF, help="git revision of the baseline (default %(default)s)")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the baseline child process")
+    ap.add_argument("--measure-json", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.measure_json:
+        print(json.dumps(whole_calls(args.repeats)))
+        return
+    before = None if args.no_baseline else measure_at_revision(args.baseline, __file__, "--repeats",
+                                                                     str(args.repeats))
+    print_whole_calls(whole_calls(args.repeats), before, args.baseline)
     problem = load_problem(ROOT / "problems" / "zhang2015_shoulder.toml")
     model = problem.model.compile()
     motion = problem.motion

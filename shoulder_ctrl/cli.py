@@ -34,11 +34,21 @@ def _root(version: bool = typer.Option(False, "--version", callback=_version, is
     """Trajectories, controllers and motor selection for a 3-RRR spherical shoulder."""
 
 
+def _check_outputs(kwargs: dict) -> None:
+    """Refuse unusable --out / --json paths before any work (one line, exit 2)."""
+    from .report.writers import check_output_file, check_output_folder
+    if kwargs.get("out") is not None:
+        check_output_folder(Path(kwargs["out"]), "--out")
+    if kwargs.get("json_path") is not None:
+        check_output_file(Path(kwargs["json_path"]), "--json")
+
+
 def guarded(fn):
     """Turn library errors into a one-line message on stderr and the error's exit code."""
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
         try:
+            _check_outputs(kwargs)
             return fn(*args, **kwargs)
         except ShoulderCtrlError as exc:
             typer.echo(f"error: {exc}", err=True)
@@ -96,38 +106,69 @@ def analyze(problem: Path = typer.Argument(..., help="problem file (TOML)"),
     typer.echo(f"wrote {out}")
 
 
+def _stage_progress():
+    """A progress callback for the main job: one line per stage with its elapsed time on stderr
+    (a live line on a terminal, plain lines when piped)."""
+    import time
+    tty = sys.stderr.isatty()
+    t_start = time.perf_counter()
+
+    def progress(k, n, name, elapsed, status):
+        if elapsed is None:
+            if tty:
+                typer.echo(f"[{k}/{n}] {name} ...", err=True, nl=False)
+            return
+        line = f"[{k}/{n}] {name}: {status} in {elapsed:.1f} s (total {time.perf_counter() - t_start:.1f} s)"
+        typer.echo(("\r\033[K" if tty else "") + line, err=True)
+    return progress
+
+
 @app.command()
 @guarded
 def run(problem: Path = typer.Argument(..., help="problem file (TOML)"),
-        out: Path = typer.Option(Path("out/report"), help="report folder")):
-    """The main job: every stage on one problem; writes index.md and summary.json."""
+        out: Path = typer.Option(Path("out/report"), help="report folder (replaced whole at the end)"),
+        exact_state: bool = typer.Option(False, "--exact-state",
+                                         help="simulate with exact state instead of encoders, delay and "
+                                              "differenced velocity"),
+        figures: bool = typer.Option(True, "--figures/--no-figures", help="draw the PNG figures (off for studies)")):
+    """The main job: every stage on one problem; writes index.md (decision first) and summary.json.
+
+    Exit code 0 when every criterion passes (warnings allowed), 1 when any fails, 2 on bad input.
+    """
     from .pipeline import run as run_pipeline
-    index, stages = run_pipeline(problem, out, progress=lambda name: typer.echo(f"stage: {name}", err=True))
-    for s in stages:
-        typer.echo(f"{s.name}: {'ok' if s.success else 'FAILED'}")
-    typer.echo(f"report: {index}")
-    if not all(s.success for s in stages):
+    result = run_pipeline(problem, out, progress=_stage_progress(), realistic_sensing=not exact_state,
+                          figures=figures)
+    for s in result.stages:
+        typer.echo(f"{s.name}: {s.status}" + (f" ({s.deciding()})" if s.status != "pass" and s.deciding() else ""))
+    for v in result.decision.verdicts:
+        if v.status in ("fail", "warn"):
+            typer.echo(f"decision: {v.line()}")
+    typer.echo(f"verdict: {result.decision.status}")
+    typer.echo(f"report: {result.index}")
+    if not result.success:
         raise typer.Exit(1)
 
 
-# --- plan (timing, issue 3): add the `plan` command here -------------------------------------
 @app.command()
 @guarded
 def plan(problem: Path = typer.Argument(..., help="problem file (TOML) with a [path] table"),
-         method: str = typer.Option("topp", help="topp | collocation | ruckig | casadi"),
-         rate: float = typer.Option(1000.0, help="sampling rate of the CSV, Hz"),
+         method: Optional[str] = typer.Option(None, help="topp | smooth | collocation | ruckig | casadi "
+                                              "(default: the problem's [timing], see `plan()`)"),
+         rate: float = typer.Option(1000.0, help="sampling rate of the CSV and the trajectory export, Hz"),
          out: Path = typer.Option(Path("out/plan"), help="folder for CSV, JSON and figures"),
          json_path: Optional[Path] = typer.Option(None, "--json", help="write the summary JSON here")):
     """Time the problem's path under the motors' torque and speed limits."""
     from .errors import InputError
     from .problem import load_problem
-    from .report.timing import write_outputs
+    from .report.timing import write_export, write_outputs
     from .timing import model_for, plan as run_plan
     if not rate > 0:
         raise InputError(f"--rate = {rate:g}: must be > 0 Hz")
     prob = load_problem(problem)
     result = run_plan(prob, method)
     write_outputs(result, model_for(prob), out, rate=rate)
+    if result.trajectory is not None:   # trajectory.csv + trajectory_joint_trajectory.json at --rate
+        write_export(result.trajectory, model_for(prob), out, rate=rate)
     s = result.summary()
     _echo_table(f"plan ({result.method}): {result.duration_s:.4f} s",
                 ["joint", "max |tau| N*m", "max_torque", "max |dtheta| rad/s", "max_speed"],
@@ -187,19 +228,47 @@ def tune(problem: Path = typer.Argument(..., help="problem file (TOML)"),
          out: Path = typer.Option(Path("out/tune"), help="folder for the gains TOML, report and figures"),
          json_path: Optional[Path] = typer.Option(None, "--json", help="write the summary JSON here")):
     """Design PD + feedforward and computed-torque gains, checked over the workspace."""
+    import re
+    import time
+    from .errors import InputError
     from .problem import load_problem
     from .report.tuning import write_outputs
     from .tuning import DesignTarget, tune as run_tune
-    target = DesignTarget(rate_hz=rate, bandwidth_hz=bandwidth, settling_time=settling, damping=damping,
-                          phase_margin_deg=phase_margin, delay_ticks=delay, actuator_lag=lag, velocity=velocity,
-                          velocity_filter_hz=velocity_filter)
-    prob = load_problem(problem)
-    prob.model.compile()
-    result = run_tune(prob, target, lqr=lqr)
+    options = {"bandwidth_hz": "--bandwidth", "bandwidth": "--bandwidth", "settling_time": "--settling",
+               "damping": "--damping", "phase_margin_deg": "--phase-margin", "rate_hz": "--rate",
+               "delay_ticks": "--delay", "actuator_lag": "--lag", "velocity_filter_hz": "--velocity-filter",
+               "velocity": "--velocity"}
+    names = re.compile(r"(?<![\w.-])(" + "|".join(sorted(options, key=len, reverse=True)) + r")(?=( = |:| and ))")
+    start = time.monotonic()
+    held: list[str] = []      # until the design has accepted the target, so a bad value stays one line
+
+    def step(name: str) -> None:
+        line = f"tune: {name} ({time.monotonic() - start:.1f} s)"
+        if name in ("loading the problem", "workspace survey", "PD design per joint"):
+            held.append(line)
+            return
+        for h in held:
+            typer.echo(h, err=True)
+        held.clear()
+        typer.echo(line, err=True)
+
+    try:
+        target = DesignTarget(rate_hz=rate, bandwidth_hz=bandwidth, settling_time=settling, damping=damping,
+                              phase_margin_deg=phase_margin, delay_ticks=delay, actuator_lag=lag, velocity=velocity,
+                              velocity_filter_hz=velocity_filter)
+        step("loading the problem")
+        prob = load_problem(problem)
+        prob.model.compile()
+        result = run_tune(prob, target, lqr=lqr, progress=step)
+    except InputError as exc:      # name the options, not the DesignTarget fields
+        raise InputError(names.sub(lambda m: options[m.group(1)], str(exc))) from None
     if verify:
         from .tuning import verify as run_verify
-        result = run_verify(result, prob)
+        result = run_verify(result, prob,
+                            progress=lambda name: step(name if name == "verdicts" else f"simulating {name}"))
+    step("writing the report and figures")
     write_outputs(result, out)
+    step("done")
     rob = result.robustness
     _echo_table(f"tuned gains: {target.describe()}",
                 ["joint", "Kp N*m/rad", "Kd N*m*s/rad", "bandwidth Hz (min/nom/max J)", "GM dB (min)", "PM deg (min)"],
@@ -215,6 +284,8 @@ def tune(problem: Path = typer.Argument(..., help="problem file (TOML)"),
         typer.echo(f"LQR: worst pole modulus over postures {cmp['lqr_pd']['max_pole_modulus']:.4f} as PD + ff "
                    f"({cmp['lqr_state']['max_pole_modulus']:.4f} full state) against "
                    f"{cmp['pd']['max_pole_modulus']:.4f} for the diagonal PD; {result.lqr.design.message}")
+    for v in result.verdicts:
+        typer.echo(v.line())
     _conclude(result, out, json_path)
 
 
@@ -250,10 +321,20 @@ def select_motors(problem: Path = typer.Argument(..., help="problem file (TOML)"
                               ambient=ambient, codesign=codesign)
     result = run_study(prob, settings, scheduler=scheduler, progress=True)
     write_selection(result, out)
+    terminal = sys.stdout.isatty()          # piped: full names, one tab-separated line per row (no rich table)
     for j, r in enumerate(result.rankings):
         header, rows = result.table(j, top=top, include_rejected=show_rejected, compact=True)
-        _echo_table(f"joint {j + 1}: {r.n_feasible} feasible, {r.n_unverified} unverified, {r.n_rejected} rejected",
-                    header, rows)
+        title = f"joint {j + 1}: {r.n_feasible} feasible, {r.n_unverified} unverified, {r.n_rejected} rejected"
+        if terminal:
+            _echo_table(title, header, rows)
+        else:
+            typer.echo(title)
+            for row in [header, *rows]:
+                typer.echo("\t".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in row))
+    from .criteria import worst
+    for j, verdicts in enumerate(result.verdicts):      # one line per joint: the recommended drive's margins
+        shown = ", ".join(f"{v.name} {v.value:.3g} ({v.status})" for v in verdicts)
+        typer.echo(f"joint {j + 1} margins (rating / need, >= {result.motor_margin:g}): {worst(verdicts)}: {shown}")
     if result.codesign is not None:
         cd = result.codesign
         _echo_table(f"co-design Pareto front: {cd.message}", ["motor", "gearhead", "N", "mass kg (x3)", "cycle s"],
@@ -290,6 +371,14 @@ def main(argv: Optional[list[str]] = None) -> int:
     stderr naming the option, with exit code 2, like every other input error.
     """
     usage_error = _usage_error_class()
+    import signal
+
+    def _terminate(signum, frame):       # SIGTERM unwinds like Ctrl-C: temporary files are removed
+        raise KeyboardInterrupt
+    try:
+        signal.signal(signal.SIGTERM, _terminate)
+    except ValueError:                   # not the main thread (embedded use): leave signals alone
+        pass
     try:
         code = app(args=argv, prog_name="shoulder-ctrl", standalone_mode=False)
     except usage_error as exc:

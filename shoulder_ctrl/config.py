@@ -12,7 +12,9 @@ error instead of a silently ignored setting.
 
 from __future__ import annotations
 
+import csv
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Any, Iterable
@@ -24,16 +26,87 @@ from .errors import ProblemFileError
 _MISSING = object()
 
 
-def _fmt(value: Any) -> str:
+#: the longest value text repeated in a message; longer ones are cut
+MAX_SHOWN = 80
+#: the largest TOML or CSV file read, bytes
+MAX_FILE_BYTES = 100_000_000
+#: the most data rows of a CSV table (motion or reference)
+MAX_CSV_ROWS = 1_000_000
+#: the longest display name (``name`` of a problem or scenario), characters
+MAX_NAME_CHARS = 200
+#: the longest file stem derived from a name, characters
+MAX_STEM_CHARS = 64
+#: the most grid points of a planner's grid or a motion sampled at load
+MAX_GRID_POINTS = 100_000
+#: the most integration steps of one simulation (ticks x substeps)
+MAX_INTEGRATION_STEPS = 20_000_000
+#: the most samples of one time series (a duty cycle, a trajectory written out)
+MAX_SAMPLES = 10_000_000
+
+
+def _fmt_inner(value: Any, depth: int) -> str:
     if isinstance(value, str):
         return repr(value)
     if isinstance(value, float):
         return f"{value:g}"
     if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+        if depth > 3:
+            return "[...]"
+        return "[" + ", ".join(_fmt_inner(v, depth + 1) for v in value[:20]) + (", ..." if len(value) > 20 else "") + "]"
     if isinstance(value, dict):
-        return "{" + ", ".join(str(k) for k in value) + "}"
+        return "{" + ", ".join(_key_text(str(k)) for k in list(value)[:20]) + "}"
     return str(value)
+
+
+def _fmt(value: Any) -> str:
+    """``value`` as shown in a message: one line, at most about :data:`MAX_SHOWN` characters."""
+    text = _fmt_inner(value, 0)
+    if len(text) <= MAX_SHOWN:
+        return text
+    if isinstance(value, str):
+        return f"{text[:MAX_SHOWN - 20]}...' ({len(value)} characters)"
+    if isinstance(value, (list, tuple, dict)):
+        return f"{text[:MAX_SHOWN - 20]}... ({len(value)} entries)"
+    return f"{text[:MAX_SHOWN - 20]}... ({len(text)} characters)"
+
+
+def _key_text(key: str) -> str:
+    """A key as shown in a key path: bare when it is a plain TOML key, else quoted and cut."""
+    if key and len(key) <= 64 and all(ch.isalnum() or ch in "_-" for ch in key) and key.isascii():
+        return key
+    return _fmt(key)
+
+
+def safe_stem(name: str) -> str:
+    """A file-name stem made from a display name.
+
+    Parameters
+    ----------
+    name : str
+        Any text (a scenario's or problem's ``name``).
+
+    Returns
+    -------
+    str
+        Only ``[A-Za-z0-9._-]`` (every other character becomes ``_``), no leading dot,
+        at most :data:`MAX_STEM_CHARS` characters, never empty (``"unnamed"``), so it can
+        never name a folder, a parent folder or an absolute path.
+    """
+    stem = "".join(ch if (ch.isascii() and ch.isalnum()) or ch in "._-" else "_" for ch in str(name))
+    stem = stem.lstrip(".")[:MAX_STEM_CHARS].rstrip(".")
+    return stem or "unnamed"
+
+
+def _toml_error(path: Path, text: str, exc: tomllib.TOMLDecodeError) -> ProblemFileError:
+    """One line for a TOML syntax error, naming a key defined twice."""
+    msg = str(exc).splitlines()[0][:200]
+    m = re.search(r"at line (\d+)", msg)
+    if "overwrite" in msg and m:
+        line = text.splitlines()[int(m.group(1)) - 1] if int(m.group(1)) <= len(text.splitlines()) else ""
+        key = line.split("=", 1)[0].strip() if "=" in line else ""
+        if key:
+            return ProblemFileError(f"{path}: not valid TOML: key {_fmt(key)} is defined twice ({msg})")
+    return ProblemFileError(f"{path}: not valid TOML: {msg}")
 
 
 def read_toml(path: str | Path) -> "Node":
@@ -48,10 +121,116 @@ def read_toml(path: str | Path) -> "Node":
     if not path.is_file():
         raise ProblemFileError(f"{path}: file not found")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ProblemFileError(f"{path}: not valid TOML: {exc}") from None
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ProblemFileError(f"{path}: file is {size} bytes: must be at most {MAX_FILE_BYTES} bytes")
+        text = path.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise ProblemFileError(f"{path}: cannot be read ({exc.strerror or type(exc).__name__})") from None
+    except UnicodeDecodeError as exc:
+        raise ProblemFileError(f"{path}: not valid TOML: byte {exc.start} is not UTF-8") from None
+    text = text.removeprefix("\ufeff")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise _toml_error(path, text, exc) from None
+    except RecursionError:
+        raise ProblemFileError(f"{path}: not valid TOML here: arrays or tables nested too deeply") from None
     return Node(data, str(path), "")
+
+
+def resolve_inside(node: "Node", key: str, base: Path) -> Path:
+    """The file named by the string ``node[key]``, relative to the folder ``base``.
+
+    Raises
+    ------
+    ProblemFileError
+        If the value is absolute, or resolves (after symbolic links) outside ``base``, or the
+        file does not exist.
+    """
+    rel = node.str(key)
+    if not rel or "\0" in rel:
+        raise node.error(key, rel, "must name a file relative to this file's folder")
+    if Path(rel).is_absolute():
+        raise node.error(key, rel, "must be a path relative to this file's folder, not an absolute path")
+    base = Path(base).resolve()
+    target = (base / rel).resolve()
+    if not target.is_relative_to(base):
+        raise node.error(key, rel, f"must name a file inside this file's folder ({base})")
+    if not target.is_file():
+        raise node.error(key, rel, "file not found")
+    return target
+
+
+def read_csv_table(path: Path, required: list[str], groups: tuple = (), *, where: str | None = None,
+                   ) -> tuple[list[str], np.ndarray]:
+    """Read a numeric CSV table with a header line.
+
+    Parameters
+    ----------
+    path : Path
+        The CSV file.
+    required : list of str
+        Columns that must be present.
+    groups : tuple of list of str
+        Optional groups of columns, each taken only when all of its columns are present and
+        every earlier group was taken.
+    where : str, optional
+        The text that starts messages (default: the path).
+
+    Returns
+    -------
+    columns : list of str
+        The columns read, in order.
+    data : ndarray, shape (N, len(columns))
+        Finite values.
+
+    Raises
+    ------
+    ProblemFileError
+        One line, never quoting the file's content: unreadable, not UTF-8, too big, no
+        header, a non-number or non-finite value (naming the line), too many rows.
+    """
+    where = where or str(path)
+    try:
+        size = Path(path).stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ProblemFileError(f"{where}: the file is {size} bytes: must be at most {MAX_FILE_BYTES} bytes")
+        text = Path(path).read_bytes().decode("utf-8-sig")
+    except OSError as exc:
+        raise ProblemFileError(f"{where}: cannot be read ({exc.strerror or type(exc).__name__})") from None
+    except UnicodeDecodeError as exc:
+        raise ProblemFileError(f"{where}: byte {exc.start} is not UTF-8 (a CSV file must be UTF-8 text)") from None
+    lines = text.splitlines()
+    try:
+        reader = csv.reader(lines)
+        header = [h.strip() for h in next(reader, [])]
+        if any(c not in header for c in required):
+            raise ProblemFileError(f"{where}: line 1 is not a header naming the columns {', '.join(required)} "
+                                   f"(a CSV table must have columns {', '.join(required)})")
+        columns = list(required)
+        for group in groups:
+            if not all(c in header for c in group):
+                break
+            columns += list(group)
+        index = [header.index(c) for c in columns]
+        if len(lines) - 1 > MAX_CSV_ROWS:
+            raise ProblemFileError(f"{where}: {len(lines) - 1} lines: a CSV table may have at most {MAX_CSV_ROWS} rows")
+        rows = []
+        for line, row in enumerate(reader, start=2):
+            if not row:
+                continue
+            try:
+                values = [float(row[i]) for i in index]
+            except (IndexError, ValueError):
+                raise ProblemFileError(f"{where}: line {line}: every value of {', '.join(columns)} "
+                                       "must be a number") from None
+            if not all(math.isfinite(v) for v in values):
+                raise ProblemFileError(f"{where}: line {line}: every value must be finite")
+            rows.append(values)
+    except csv.Error as exc:
+        raise ProblemFileError(f"{where}: not a valid CSV file ({str(exc)[:80]})") from None
+    return columns, np.array(rows, float).reshape(-1, len(columns))
 
 
 class Node:
@@ -72,17 +251,30 @@ class Node:
         self.file = file
         self.path = path
         self._used: set[str] = set()
+        self._asked: list[str] = []
 
     # ------------------------------------------------------------------ helpers
     def key_path(self, key: str) -> str:
-        return f"{self.path}.{key}" if self.path else key
+        """The dotted path of ``key`` in this table, as shown in messages."""
+        shown = _key_text(key) if "[" not in key else key
+        return f"{self.path}.{shown}" if self.path else shown
+
+    def where(self, key: str) -> str:
+        """The start of a message about the value of ``key``: ``file: key.path = value``."""
+        return f"{self.file}: {self.key_path(key)} = {_fmt(self.data.get(key))}"
 
     def error(self, key: str, value: Any, rule: str) -> ProblemFileError:
         """Build the one-line error for ``key`` holding ``value`` that breaks ``rule``."""
         return ProblemFileError(f"{self.file}: {self.key_path(key)} = {_fmt(value)}: {rule}")
 
     def missing(self, key: str, what: str = "") -> ProblemFileError:
+        """Build the one-line error for the required ``key`` that is absent (with a did-you-mean)."""
+        import difflib
         extra = f" ({what})" if what else ""
+        unread = [str(k) for k in self.data if k not in self._used]
+        close = difflib.get_close_matches(key, unread, n=1)
+        if close:
+            extra += f"; did you mean {key!r}? (found {_fmt(close[0])})"
         return ProblemFileError(f"{self.file}: {self.key_path(key)}: required key is missing{extra}")
 
     def has(self, key: str) -> bool:
@@ -92,6 +284,8 @@ class Node:
         return list(self.data)
 
     def _get(self, key: str, default: Any):
+        if key not in self._asked:
+            self._asked.append(key)
         if key in self.data:
             self._used.add(key)
             return self.data[key]
@@ -101,17 +295,20 @@ class Node:
 
     def finish(self) -> None:
         """Raise for the first key of this table that no accessor read."""
+        import difflib
+        known = sorted(set(self._asked) | self._used)
         for key in self.data:
             if key not in self._used:
-                raise ProblemFileError(f"{self.file}: {self.key_path(key)}: unknown key "
-                                       f"(known here: {', '.join(sorted(self._used)) or 'none'})")
+                close = difflib.get_close_matches(str(key), known, n=1)
+                hint = f"did you mean {close[0]!r}?" if close else f"known here: {', '.join(known) or 'none'}"
+                raise ProblemFileError(f"{self.file}: {self.key_path(key)}: unknown key ({hint})")
 
     def allow(self, *keys: str) -> None:
         """Raise at once for a key of this table that is not in ``keys`` (with a suggestion)."""
         import difflib
         for key in self.data:
             if key not in keys:
-                close = difflib.get_close_matches(key, keys, n=1)
+                close = difflib.get_close_matches(str(key), keys, n=1)
                 hint = f"did you mean {close[0]!r}?" if close else f"known here: {', '.join(keys)}"
                 raise ProblemFileError(f"{self.file}: {self.key_path(key)}: unknown key ({hint})")
 
@@ -160,7 +357,9 @@ class Node:
             raise self.error(key, value, "must be true or false")
         return value
 
-    def str(self, key: str, default: Any = _MISSING, *, choices: Iterable[str] | None = None):
+    def str(self, key: str, default: Any = _MISSING, *, choices: Iterable[str] | None = None,
+            allow_empty: bool = False):
+        """A string, optionally one of ``choices``; empty only with ``allow_empty``."""
         value = self._get(key, default)
         if value is default and default is not _MISSING:
             return default
@@ -168,6 +367,24 @@ class Node:
             raise self.error(key, value, f"must be a string, not {type(value).__name__}")
         if choices is not None and value not in choices:
             raise self.error(key, value, "must be one of " + ", ".join(repr(c) for c in choices))
+        if value == "" and not allow_empty:
+            raise self.error(key, value, "must not be empty")
+        return value
+
+    def name(self, key: str, default: Any = _MISSING) -> str:
+        """A display name: a non-empty string of at most :data:`MAX_NAME_CHARS` printable characters.
+
+        Output files use :func:`safe_stem` of it, never the name itself.
+        """
+        value = self.str(key, default)
+        if value is default and default is not _MISSING:
+            return default
+        if len(value) > MAX_NAME_CHARS:
+            raise self.error(key, value, f"must be at most {MAX_NAME_CHARS} characters")
+        if any(not ch.isprintable() for ch in value):
+            raise self.error(key, value, "must not contain control characters (newline, tab, NUL, ...)")
+        if not value.strip():
+            raise self.error(key, value, "must not be blank")
         return value
 
     # ---------------------------------------------------------------- arrays

@@ -306,6 +306,7 @@ class QPComputedTorque(Controller):
     def reset(self) -> None:
         self.stats = QPStats()
         self._solver = None
+        self._core = None
 
     def _setup(self, P_upper: np.ndarray, qv, A: np.ndarray, lo, hi):
         import osqp
@@ -317,35 +318,50 @@ class QPComputedTorque(Controller):
         self._solver = osqp.OSQP()
         self._solver.setup(P, qv, Am, lo, hi, verbose=False, warm_starting=True, polishing=False,
                            eps_abs=self.eps, eps_rel=self.eps, max_iter=4000)
+        # the compiled solver behind the Python object: the same update and solve calls without
+        # the wrapper's per-call bookkeeping (its derivative cache and a namespace of every info
+        # field); the bounds are finite (tau_max - b), so the wrapper's clip at OSQP_INFTY is moot
+        self._core = getattr(self._solver, "_solver", None)
+        if self._core is None or not all(hasattr(self._core, k) for k in ("update_data_vec", "update_data_mat",
+                                                                         "solve", "info", "solution")):
+            self._core = None
 
     def torque(self, t: float, estimate: Estimate, reference: ReferencePoint) -> np.ndarray:
         """Joint torques, shape (3,), N*m, within the limits (see the class docstring)."""
         import osqp
         if self._data_c is None:
             self._data_c = FastCall(compiled(self.qp_data))
-        a_ct, A, b, W = (v.copy() for v in self._data_c(
+        a_ct, Ax, b, Wx = (v.copy() for v in self._data_c(
             estimate.psi, estimate.dpsi, reference.psi, reference.dpsi, reference.ddpsi))
-        A, W = A.reshape(3, 3, order="F"), W.reshape(3, 3, order="F")
+        A, W = Ax.reshape(3, 3, order="F"), Wx.reshape(3, 3, order="F")   # Ax, Wx: column-major
         # the upper triangle in CSC order: (0,0), (0,1), (1,1), (0,2), (1,2), (2,2)
-        P_upper = np.array([W[0, 0], W[0, 1], W[1, 1], W[0, 2], W[1, 2], W[2, 2]])
+        P_upper = Wx[[0, 3, 4, 6, 7, 8]]
         qv = -W @ a_ct
         lo, hi = -self.tau_max - b, self.tau_max - b
         if self._solver is None:
             self._setup(P_upper, qv, A, lo, hi)
+        elif self._core is not None:
+            self._core.update_data_vec(q=qv, l=lo, u=hi)
+            self._core.update_data_mat(P_x=P_upper, P_i=None, A_x=Ax, A_i=None)
         else:
-            self._solver.update(q=qv, l=lo, u=hi, Px=P_upper, Ax=A.flatten(order="F"))
+            self._solver.update(q=qv, l=lo, u=hi, Px=P_upper, Ax=Ax)
         tau_ct = A @ a_ct + b
         if np.any(np.abs(tau_ct) > self.tau_max):
             self.stats.active += 1
         t0 = time.perf_counter()
-        res = self._solver.solve(raise_error=False)
+        if self._core is not None:
+            self._core.solve()
+            info, x = self._core.info, self._core.solution.x
+        else:
+            res = self._solver.solve(raise_error=False)
+            info, x = res.info, res.x
         self.stats.solve_times.append(time.perf_counter() - t0)
-        self.stats.iterations.append(int(res.info.iter))
-        if res.info.status_val != osqp.SolverStatus.OSQP_SOLVED or not np.all(np.isfinite(res.x)):
+        self.stats.iterations.append(int(info.iter))
+        if info.status_val != osqp.SolverStatus.OSQP_SOLVED or not np.all(np.isfinite(x)):
             # fall back to the saturated computed torque for this tick, and say so in the stats
             self.stats.failures += 1
             return np.clip(tau_ct, -self.tau_max, self.tau_max)
-        tau = A @ res.x + b
+        tau = A @ x + b
         excess = float(np.max(np.abs(tau) - self.tau_max))
         self.stats.max_clip = max(self.stats.max_clip, excess)
         return np.clip(tau, -self.tau_max, self.tau_max)

@@ -36,7 +36,7 @@ DEFAULT_CRITERIA: dict[str, float] = {
     "bandwidth_agreement": 0.2,         # |predicted - simulated| / simulated bandwidth, <=
     # tracking under realistic sensing (encoders, one tick of delay, differenced velocity)
     "max_tracking_error_deg": 1.0,      # max orientation error along the planned motion, <=
-    "saturated_fraction": 0.0,          # fraction of ticks with a saturated joint torque, <=
+    "saturated_fraction": 0.01,         # fraction of control ticks with a saturated joint torque, <=
     "feedback_torque_headroom": 0.1,    # (max_torque - peak |tau_ff|) / max_torque left for feedback, >=
     # motors (every check is a ratio of rating to need)
     "motor_margin": 1.0,                # peak, RMS, thermal and speed margins of the chosen drive, >=

@@ -31,7 +31,8 @@ and the forward dynamics; friction acts at the joints. All units SI, angles in r
 
 Each Function has a numpy adapter on :attr:`ShoulderModel.np` that takes arrays of shape
 (3,) or (N, 3) and evaluates batches through ``Function.map`` (compiled C when
-:meth:`ShoulderModel.compile` was called).
+:meth:`ShoulderModel.compile` was called; large batches through a compiled map of a fixed block,
+the loop over samples in C) and single samples through buffers prepared at the first call.
 """
 
 from __future__ import annotations
@@ -40,6 +41,7 @@ import casadi as ca
 import numpy as np
 
 from . import kinematics as kin
+from .batch import BlockMap
 from .codegen import compiled
 from .errors import ConvergenceError, SingularPostureError
 from .mechanism import Mechanism
@@ -215,8 +217,7 @@ class ShoulderModel:
         names = names or [n for n in self.functions if n != "fk"]
         for n in names:
             self.np._compiled[n] = compiled(self.functions[n])
-        self.np._maps.clear()
-        self.np._buffers.clear()
+        self.np._clear()
         return self
 
     def check_posture(self, psi, *, serial_tol: float = SERIAL_TOL, parallel_tol: float = PARALLEL_TOL,
@@ -229,25 +230,9 @@ class ShoulderModel:
             Postures, rad.
         """
         psi = np.atleast_2d(np.asarray(psi, float))
-        serial, parallel, euler = self.np.singularity_measures(psi)
-        for k in range(len(psi)):
-            i = int(np.argmin(serial[k]))
-            where = f"posture psi = ({psi[k, 0]:.4f}, {psi[k, 1]:.4f}, {psi[k, 2]:.4f}) rad"
-            if serial[k, i] < serial_tol:
-                raise SingularPostureError(
-                    f"serial singularity of limb {i + 1} at {where}: |U_{i + 1} x V_{i + 1}| = "
-                    f"{serial[k, i]:.3g} < {serial_tol:g} (U and V nearly parallel)",
-                    limb=i + 1, kind="serial", measure=float(serial[k, i]))
-            if parallel[k] < parallel_tol:
-                raise SingularPostureError(
-                    f"parallel singularity at {where}: inverse condition number of the "
-                    f"W_i x V_i matrix = {parallel[k]:.3g} < {parallel_tol:g}",
-                    kind="parallel", measure=float(parallel[k]))
-            if euler[k] < euler_tol:
-                raise SingularPostureError(
-                    f"ZYX Euler-angle representation singularity at {where}: |cos beta| = "
-                    f"{euler[k]:.3g} < {euler_tol:g} (not a singularity of the mechanism)",
-                    kind="euler", measure=float(euler[k]))
+        serial, A, euler = self.np.call("singularity", psi)
+        check_measures(psi, serial, A, euler, serial_tol=serial_tol, parallel_tol=parallel_tol,
+                       euler_tol=euler_tol)
 
     def forward_kinematics(self, theta, psi_guess, *, tol: float = 1e-9) -> np.ndarray:
         """Numerical forward kinematics with a convergence check.
@@ -287,20 +272,49 @@ class NumpyAdapters:
 
     Every adapter takes arrays of shape (3,) (one sample) or (N, 3) (a batch) and returns
     arrays of shape (3,), (3, 3) or scalar per sample, stacked along a leading N axis for a
-    batch. Batches are evaluated with ``Function.map`` in one call (no Python loop).
+    batch. Batches are evaluated with ``Function.map`` in one call (no Python loop); batches of
+    at least ``BLOCK_MIN`` samples of a compiled Function go through a compiled map of
+    ``BLOCK`` samples (:class:`~shoulder_ctrl.batch.BlockMap`: the loop over samples in C).
+    One sample (1-D numpy arrays) goes through buffers prepared at the first call.
     """
+
+    #: samples per compiled block map, and the smallest batch that uses it
+    BLOCK = 512
+    BLOCK_MIN = 2048
 
     def __init__(self, model: ShoulderModel):
         self._model = model
         self._compiled: dict[str, ca.Function] = {}
         self._maps: dict[tuple[str, int], ca.Function] = {}
         self._buffers: dict[str, tuple] = {}
+        self._blocks: dict[str, BlockMap] = {}
 
     def _fun(self, name: str) -> ca.Function:
         return self._compiled.get(name) or self._model.functions[name]
 
+    def _clear(self) -> None:
+        """Forget the maps, blocks and buffers (after the Functions changed)."""
+        self._maps.clear()
+        self._buffers.clear()
+        self._blocks.clear()
+
     def call(self, name: str, *args):
         """Evaluate Function ``name`` on numpy inputs; see the class docstring for shapes."""
+        entry = self._buffers.get(name)
+        if entry is not None:                       # fast path: one sample, arrays of the input shapes
+            try:
+                fast = [a.shape for a in args] == entry[0]
+            except AttributeError:                  # lists, scalars: the general path
+                fast = False
+            if fast:
+                _, flat, _, evaluate, finish, _ = entry
+                try:
+                    np.concatenate(args, out=flat)  # one copy into the inputs' common buffer
+                except (TypeError, ValueError):     # not castable to float: the general path says why
+                    pass
+                else:
+                    evaluate()
+                    return finish()
         args = [np.asarray(a, float) for a in args]
         batched = any(a.ndim == 2 for a in args)
         fun = self._fun(name)
@@ -310,6 +324,29 @@ class NumpyAdapters:
         # an (N, k) C-ordered array is exactly CasADi's column-major k x N matrix: hand the
         # memory to the mapped Function's buffer, no conversion through DM
         cols = [np.ascontiguousarray(np.broadcast_to(a, (n, a.shape[-1]))) for a in args]
+        sizes = [fun.size_out(i) for i in range(fun.n_out())]
+        if n >= self.BLOCK_MIN and name in self._compiled:
+            outs = [o.reshape(n, c, r) for o, (r, c) in zip(self._block(name)(*cols), sizes)]
+        else:
+            outs = self._mapped(name, fun, n, cols, sizes)
+        res = []
+        for o, (r, c) in zip(outs, sizes):
+            if c == 1:
+                res.append(o.reshape(n, r) if r > 1 else o.reshape(n))
+            else:
+                res.append(o.transpose(0, 2, 1))
+        return res[0] if len(res) == 1 else tuple(res)
+
+    def _block(self, name: str) -> BlockMap:
+        blk = self._blocks.get(name)
+        if blk is None:
+            f = self._model.functions[name]
+            blk = BlockMap(compiled(f.map(f"{name}_block{self.BLOCK}", "serial", self.BLOCK, [], [])), self.BLOCK)
+            self._blocks[name] = blk
+        return blk
+
+    def _mapped(self, name: str, fun: ca.Function, n: int, cols, sizes) -> list[np.ndarray]:
+        """Outputs (n, c, r) of ``fun.map(n)`` on ``cols``."""
         key = (name, n)
         entry = self._maps.get(key)
         if entry is None or entry[0] is not fun:
@@ -324,23 +361,15 @@ class NumpyAdapters:
         for i, c in enumerate(cols):
             buf.set_arg(i, memoryview(c))
         outs = []
-        for i in range(fun.n_out()):
-            r, c = fun.size_out(i)
+        for i, (r, c) in enumerate(sizes):
             o = np.empty((n, c, r))
             buf.set_res(i, memoryview(o))
             outs.append(o)
         evaluate()
-        res = []
-        for i, o in enumerate(outs):
-            r, c = fun.size_out(i)
-            if c == 1:
-                res.append(o.reshape(n, r) if r > 1 else o.reshape(n))
-            else:
-                res.append(o.transpose(0, 2, 1))
-        return res[0] if len(res) == 1 else tuple(res)
+        return outs
 
     def _single(self, name: str, fun: ca.Function, args):
-        """One sample through the Function's evaluation buffer (about 10 us, no DM conversion).
+        """One sample through the Function's evaluation buffer, prepared at the first call.
 
         Not thread-safe: the buffer is shared by all calls of this adapter.
         """
@@ -349,22 +378,13 @@ class NumpyAdapters:
             res = [_squeeze(o.full(), fun.size_out(i)) for i, o in enumerate(outs)]
             return res[0] if len(res) == 1 else tuple(res)
         entry = self._buffers.get(name)
-        if entry is None or entry[0] is not fun:
-            buf, evaluate = fun.buffer()
-            ins = [np.zeros(fun.size_in(i)[0] * fun.size_in(i)[1]) for i in range(fun.n_in())]
-            outs = [np.zeros(fun.size_out(i)[::-1]) for i in range(fun.n_out())]
-            for i, a in enumerate(ins):
-                buf.set_arg(i, memoryview(a))
-            for i, a in enumerate(outs):
-                buf.set_res(i, memoryview(a))
-            entry = (fun, buf, evaluate, ins, outs)
-            self._buffers[name] = entry
-        _, _, evaluate, ins, outs = entry   # (outputs are dense: see ShoulderModel)
+        if entry is None:
+            entry = self._buffers[name] = _single_buffers(fun)
+        _, _, ins, evaluate, finish, _ = entry   # (outputs are dense: see ShoulderModel)
         for dst, src in zip(ins, args):
             dst[:] = src.reshape(-1)
         evaluate()
-        res = [_squeeze(o.T.copy(), fun.size_out(i)) for i, o in enumerate(outs)]
-        return res[0] if len(res) == 1 else tuple(res)
+        return finish()
 
     # named adapters ------------------------------------------------------------
     def ik(self, psi):
@@ -430,10 +450,116 @@ class NumpyAdapters:
         """
         psi = np.atleast_2d(np.asarray(psi, float))
         serial, A, euler = self.call("singularity", psi)
-        A = np.asarray(A).reshape(-1, 3, 3)
-        sv = np.linalg.svd(A, compute_uv=False)
-        parallel = sv[:, -1] / sv[:, 0]
+        parallel = _inverse_condition(np.asarray(A).reshape(-1, 3, 3))
         return np.asarray(serial).reshape(-1, 3), parallel, np.asarray(euler).reshape(-1)
+
+
+def check_measures(psi, serial, A, euler, *, serial_tol: float = SERIAL_TOL, parallel_tol: float = PARALLEL_TOL,
+                   euler_tol: float = EULER_TOL) -> None:
+    """:meth:`ShoulderModel.check_posture` on the outputs of the model's ``singularity`` Function.
+
+    Parameters
+    ----------
+    psi : ndarray, shape (N, 3)
+        The postures, rad (named in the message).
+    serial : ndarray, shape (N, 3)
+        |U_i x V_i|.
+    A : ndarray, shape (N, 3, 3)
+        The W_i x V_i matrix (its inverse condition number is the parallel measure).
+    euler : ndarray, shape (N,)
+        |cos beta|.
+
+    Raises
+    ------
+    SingularPostureError
+        For the first posture below a threshold (serial, then parallel, then Euler).
+    """
+    serial, A, euler = np.reshape(serial, (-1, 3)), np.reshape(A, (-1, 3, 3)), np.reshape(euler, -1)
+    # the exact inverse condition number (an SVD) only where its cheap lower bound
+    # |det A| / (|A|_F |adj A|_F) does not already clear the tolerance (NaN included)
+    parallel = np.full(len(A), np.inf)
+    near = ~(_inverse_condition_bound(A) >= parallel_tol)
+    parallel[near] = _inverse_condition(A[near])
+    hit = (serial.min(axis=1) < serial_tol) | (parallel < parallel_tol) | (euler < euler_tol)
+    for k in np.flatnonzero(hit)[:1]:          # the first posture that fails, checked in order
+        i = int(np.argmin(serial[k]))
+        where = f"posture psi = ({psi[k, 0]:.4f}, {psi[k, 1]:.4f}, {psi[k, 2]:.4f}) rad"
+        if serial[k, i] < serial_tol:
+            raise SingularPostureError(
+                f"serial singularity of limb {i + 1} at {where}: |U_{i + 1} x V_{i + 1}| = "
+                f"{serial[k, i]:.3g} < {serial_tol:g} (U and V nearly parallel)",
+                limb=i + 1, kind="serial", measure=float(serial[k, i]))
+        if parallel[k] < parallel_tol:
+            raise SingularPostureError(
+                f"parallel singularity at {where}: inverse condition number of the "
+                f"W_i x V_i matrix = {parallel[k]:.3g} < {parallel_tol:g}",
+                kind="parallel", measure=float(parallel[k]))
+        if euler[k] < euler_tol:
+            raise SingularPostureError(
+                f"ZYX Euler-angle representation singularity at {where}: |cos beta| = "
+                f"{euler[k]:.3g} < {euler_tol:g} (not a singularity of the mechanism)",
+                kind="euler", measure=float(euler[k]))
+
+
+def _inverse_condition(A: np.ndarray) -> np.ndarray:
+    """sigma_min / sigma_max of each of A (N, 3, 3), by SVD; (N,)."""
+    if not len(A):
+        return np.zeros(0)
+    sv = np.linalg.svd(A, compute_uv=False)
+    return sv[:, -1] / sv[:, 0]
+
+
+def _inverse_condition_bound(A: np.ndarray) -> np.ndarray:
+    """A lower bound of sigma_min / sigma_max of each of A (N, 3, 3): |det A| / (|A|_F |adj A|_F), (N,).
+
+    ``sigma_max <= |A|_F`` and ``1 / sigma_min = |A^-1|_2 <= |A^-1|_F = |adj A|_F / |det A|``;
+    the bound is within a factor 3 of the exact value, 0 or NaN where A is singular or not finite.
+    """
+    a = np.ascontiguousarray(np.moveaxis(A, 0, -1))        # (3, 3, N): a[i, j] is A_ij of every sample
+    cof = np.empty_like(a)                                 # cofactors C_ij
+    for i in range(3):
+        i1, i2 = (i + 1) % 3, (i + 2) % 3
+        for j in range(3):
+            j1, j2 = (j + 1) % 3, (j + 2) % 3
+            cof[i, j] = a[i1, j1] * a[i2, j2] - a[i1, j2] * a[i2, j1]
+    det = a[0, 0] * cof[0, 0] + a[0, 1] * cof[0, 1] + a[0, 2] * cof[0, 2]
+    adj = np.sqrt(np.einsum("ijk,ijk->k", cof, cof))
+    fro = np.sqrt(np.einsum("ijk,ijk->k", a, a))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.abs(det) / (fro * adj)
+
+
+def _single_buffers(fun: ca.Function) -> tuple:
+    """(input shapes, input buffer, input views, evaluate, finish, buffer) of one-sample calls of ``fun``.
+
+    The inputs are consecutive views of one flat buffer (filled by one ``np.concatenate``);
+    outputs are dense. ``finish()`` returns the outputs as the adapters do: (r,) copies for column vectors,
+    floats for scalars, (r, c) copies for matrices; a tuple for several outputs. The buffer
+    object is returned to be kept alive with ``evaluate``.
+    """
+    buf, evaluate = fun.buffer()
+    sizes = [fun.nnz_in(i) for i in range(fun.n_in())]
+    flat = np.zeros(sum(sizes))
+    ins = np.split(flat, np.cumsum(sizes)[:-1])
+    outs = [np.zeros(fun.nnz_out(i)) for i in range(fun.n_out())]
+    for i, a in enumerate(ins):
+        buf.set_arg(i, memoryview(a))
+    for i, a in enumerate(outs):
+        buf.set_res(i, memoryview(a))
+    getters = []
+    for o, (r, c) in zip(outs, (fun.size_out(i) for i in range(fun.n_out()))):
+        if c > 1:
+            getters.append(lambda o=o, r=r, c=c: o.reshape(c, r).T.copy())
+        elif r > 1:
+            getters.append(o.copy)
+        else:
+            getters.append(lambda o=o: float(o[0]))
+    if len(getters) == 1:
+        finish = getters[0]
+    else:
+        def finish():
+            return tuple(g() for g in getters)
+    return [(k,) for k in sizes], flat, ins, evaluate, finish, buf
 
 
 def _squeeze(a: np.ndarray, size: tuple[int, int]):

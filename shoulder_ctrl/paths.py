@@ -35,7 +35,7 @@ from .batch import BatchFunction  # noqa: F401  (re-exported for timing)
 from .config import Node
 from .errors import InputError
 from .kinematics import rotation_zyx
-from .motion import ExpressionError, parse_expression
+from .motion import ExpressionError, parse_expression, parse_motion
 
 
 class Path:
@@ -268,20 +268,13 @@ def path_from_table(node: Node) -> Path:
     """
     kind = node.str("kind", choices=("expression", "waypoints", "point_to_point"))
     if kind == "expression":
-        exprs = []
-        s = ca.SX.sym("s")
-        for key in ("alpha", "beta", "gamma"):
-            text = node.str(key)
-            try:
-                e = parse_expression(text, {"s": s})
-                val = float(ca.Function("check", [s], [e])(0.5))
-            except ExpressionError as exc:
-                raise node.error(key, text, str(exc)) from None
-            if not np.isfinite(val):
-                raise node.error(key, text, "must be finite on s in [0, 1]")
-            exprs.append(text)
+        texts = {key: node.str(key) for key in ("alpha", "beta", "gamma")}
+        try:
+            parse_motion(texts, "s", np.linspace(0.0, 1.0, 1001))
+        except ExpressionError as exc:
+            raise node.error(exc.key, texts[exc.key], str(exc)) from None
         node.finish()
-        return ExpressionPath(tuple(exprs))
+        return ExpressionPath(tuple(texts.values()))
     if kind == "waypoints":
         pts = node.data.get("waypoints")
         if not isinstance(pts, list) or len(pts) < 2:

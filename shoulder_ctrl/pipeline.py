@@ -1,22 +1,37 @@
 """The main job, ``shoulder-ctrl run``: every stage on one problem, one report folder.
 
-Each stage is a function ``stage(problem, out_dir, context) -> StageReport`` that reads what
-earlier stages left in ``context`` (a dict: e.g. the planned trajectory) and writes its own
-files into ``out_dir``. Later issues append their stages to :data:`STAGES`.
+Each stage is a function ``stage(problem, out_dir, context) -> StageReport`` registered in
+:data:`STAGES`: it calls the computation (a package of its own), leaves its result in
+``context`` for later stages, and hands the result to its renderer in :mod:`shoulder_ctrl.report`,
+which writes the stage's files into ``out_dir`` and returns the :class:`StageReport`. A stage that
+does not apply to the problem returns a ``skipped`` report with the reason. Data flows one way:
+problem -> model -> timing -> tuning -> simulation -> motors -> report.
+
+:func:`run` checks ``out_dir`` before any work, builds the report in a hidden folder beside it and
+replaces ``out_dir`` whole at the end (a failed or interrupted run leaves no mixture of old and new
+files), and opens ``index.md`` with the :class:`~shoulder_ctrl.decision.Decision`.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+import time
+
 from .problem import Problem, load_problem
 from .report import StageReport, write_report
+from .report.index import skipped_stage
 
 
 def _analysis(problem: Problem, out_dir: Path, context: dict) -> StageReport:
+    """The paper's analysis of the problem's ``[motion]`` (skipped without one)."""
     from .analysis import analyze, paper_grid_analysis
     from .report.analysis import analysis_section
+    if problem.motion is None:
+        return skipped_stage("analysis", "Dynamic analysis of the motion (paper Figs 4-6)",
+                             "the problem has no [motion] table to analyse")
     return analysis_section(analyze(problem), out_dir, paper_grid_analysis(problem))
 
 
@@ -27,7 +42,8 @@ def _plan(problem: Problem, out_dir: Path, context: dict) -> StageReport:
     from .report.timing import infeasible_report, no_path_report, plan_report
     from .timing import model_for, plan
     if "path" not in problem.raw:
-        return no_path_report()
+        rep = no_path_report()
+        return skipped_stage(rep.name, rep.title, "the problem has no [path] table to time")
     try:
         result = plan(problem)
     except InfeasibleError as exc:
@@ -43,7 +59,13 @@ def _simulate(problem: Problem, out_dir: Path, context: dict, *, extra_time: flo
     with each stage controller and the gains in ``context["gains"]``; ``sim_<kind>.*`` files."""
     from .report.simulation import stage_report
     from .simulation import simulate_controllers
-    runs = simulate_controllers(problem, context.get("trajectory"), context.get("gains"), extra_time=extra_time)
+    from .simulation.stage import realistic_sensors
+    sensors = realistic_sensors(context.get("tuning")) if context.get("realistic_sensing", True) else None
+    runs = simulate_controllers(problem, context.get("trajectory"), context.get("gains"), extra_time=extra_time,
+                                sensors=sensors)
+    if runs.skipped:
+        return skipped_stage("simulate", "Closed-loop simulation", runs.skipped)
+    context["simulation"] = runs
     return stage_report(runs, out_dir)
 
 
@@ -87,27 +109,75 @@ STAGES: list[tuple[str, Callable[[Problem, Path, dict], StageReport]]] = [
 ]
 
 
-def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[[str], None] | None = None,
-        compile: bool = True) -> tuple[Path, list[StageReport]]:
+@dataclass(frozen=True)
+class RunResult:
+    """What the main job produced.
+
+    Attributes
+    ----------
+    index : Path
+        The summary page (``index.md``).
+    stages : tuple of StageReport
+    decision : Decision
+        The decision block (its ``status`` is the run's verdict).
+    """
+
+    index: Path
+    stages: tuple
+    decision: object
+
+    @property
+    def success(self) -> bool:
+        """No stage and no decision criterion failed (warnings allowed)."""
+        return self.decision.status != "fail" and all(s.status != "fail" for s in self.stages)
+
+
+def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[..., None] | None = None,
+        compile: bool = True, realistic_sensing: bool = True, figures: bool = True) -> RunResult:
     """Run every stage on a problem file and write the report folder.
+
+    Parameters
+    ----------
+    problem_path : str or Path
+        The problem file.
+    out_dir : str or Path
+        The report folder: checked before any work, replaced whole at the end.
+    progress : callable, optional
+        Called as ``progress(index, total, name, elapsed_s, status)``: once before each stage
+        (``elapsed_s`` and ``status`` None) and once after it.
+    compile : bool
+        Compile the model's functions first.
+    realistic_sensing : bool
+        Simulate with encoders, the designed delay and differenced velocity (default); False: exact state.
+    figures : bool
+        Write the PNG figures (False for studies: the page then links no figure).
 
     Returns
     -------
-    index : Path
-        The summary page (``index.md``).
-    stages : list of StageReport
+    RunResult
     """
+    from .decision import decide
+    from .report.figures import figures_enabled
+    from .report.writers import StagedFolder, check_output_folder
     problem = load_problem(problem_path)
+    final = check_output_folder(Path(out_dir), "--out", must_be_report=True)
     if compile:
         problem.model.compile()
-    out_dir = Path(out_dir)
-    context: dict = {}
+    context: dict = {"realistic_sensing": realistic_sensing}
     reports = []
-    for name, stage in STAGES:
-        if progress:
-            progress(name)
-        reports.append(stage(problem, out_dir, context))
-    preamble = (f"Problem: `{problem.path}` ({problem.description or problem.name}). "
-                "All units SI, angles in rad. Machine-readable figures: [summary.json](summary.json).")
-    index = write_report(out_dir, f"shoulder_ctrl report: {problem.name}", reports, preamble)
-    return index, reports
+    with StagedFolder(final) as tmp, figures_enabled(figures):
+        for k, (name, stage) in enumerate(STAGES):
+            if progress:
+                progress(k + 1, len(STAGES), name, None, None)
+            t0 = time.perf_counter()
+            rep = stage(problem, tmp, context)
+            reports.append(rep)
+            if progress:
+                progress(k + 1, len(STAGES), name, time.perf_counter() - t0, rep.status)
+        decision = decide(problem, context, [r.status for r in reports])
+        preamble = (f"Problem: `{problem.path}` ({problem.description or problem.name}). "
+                    "All units SI, angles in rad. Machine-readable figures: [summary.json](summary.json) "
+                    "(layout: docs/outputs.md).")
+        write_report(tmp, f"shoulder_ctrl report: {problem.name}", reports, preamble, decision.to_dict(),
+                     {"problem": {"name": problem.name, "path": str(problem.path)}})
+    return RunResult(final / "index.md", tuple(reports), decision)

@@ -55,19 +55,28 @@ Schema (SI units, angles in rad)::
 
 from __future__ import annotations
 
-import csv
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
-from .config import Node, read_toml
+from .config import Node, read_csv_table, read_toml, resolve_inside
 from .errors import ProblemFileError
 from .mechanism import Actuators, Mechanism, RigidBody, cube_body, paper_rod_links
-from .motion import ExpressionError, Motion, parse_expression
+from .motion import ExpressionError, Motion, parse_motion
 
 _AXIS_TOL = 1e-9
+#: points of the time grid on which an expression motion must be finite at load
+MOTION_CHECK_POINTS = 2001
+#: longest motion, s (a day)
+MAX_DURATION = 86_400.0
+#: physical bounds of the mechanism's values (SI): lengths and offsets m, masses kg, inertias kg*m^2
+MAX_LENGTH, MAX_MASS, MAX_INERTIA = 10.0, 1e4, 1e4
+#: shortest link, m (0.1 mm: a shorter rod has no mass a float can hold)
+MIN_LENGTH = 1e-4
+#: slowest joint speed bound, rad/s (a path of a few rad at this speed takes hours to grid)
+MIN_SPEED = 1e-3
 
 
 @dataclass(frozen=True)
@@ -122,11 +131,14 @@ def load_problem(path: str | Path) -> Problem:
         On any unknown key, wrong type, missing required key or non-physical value.
     """
     root = read_toml(path)
+    if root.has("problem") and root.has("controller") and not root.has("mechanism"):
+        raise ProblemFileError(f"{path}: this is a scenario file, not a problem: a problem has [mechanism], "
+                               "[mass_model] and [actuators] (see problems/*.toml)")
     root.allow("name", "description", "gravity", "mechanism", "mass_model", "payload", "actuators",
                "motion", "criteria", *EXTENSION_TABLES)
-    name = root.str("name", Path(path).stem)
-    description = root.str("description", "")
-    gravity = root.vector("gravity", 3, np.array([0.0, 0.0, -9.81]))
+    name = root.name("name", Path(path).stem)
+    description = root.str("description", "", allow_empty=True)
+    gravity = root.vector("gravity", 3, np.array([0.0, 0.0, -9.81]), ge=-100, le=100)   # m/s^2
     mech_node = root.table("mechanism")
     U = _axes(mech_node, "base_axes")
     V0 = _axes(mech_node, "platform_axes")
@@ -160,7 +172,27 @@ def load_problem(path: str | Path) -> Problem:
     root.ignore(*EXTENSION_TABLES)
     root.finish()
     mech = Mechanism(U, V0, mode, frames, conns, platform, payload, gravity, actuators, name)
-    return Problem(name, Path(path), mech, motion, root.data, description, criteria)
+    problem = Problem(name, Path(path), mech, motion, root.data, description, criteria)
+    _validate_extensions(problem)
+    return problem
+
+
+def _validate_extensions(problem: Problem) -> None:
+    """Validate the tables later stages read (``[path]``, ``[timing]``, ``[selection]``) now.
+
+    Each is checked by the same function its stage uses, so a broken table is refused when the
+    file is loaded, whatever the command.
+    """
+    raw = problem.raw
+    if "path" in raw:
+        from .paths import problem_path
+        problem_path(problem)
+    if "timing" in raw:
+        from .timing.options import timing_options
+        timing_options(problem)
+    if "selection" in raw:
+        from .motors.study import study_settings
+        study_settings(problem)
 
 
 def _axes(node: Node, key: str) -> np.ndarray:
@@ -179,9 +211,11 @@ def _axes(node: Node, key: str) -> np.ndarray:
 
 
 def _rigid_body(node: Node, name: str) -> RigidBody:
-    mass = node.float("mass", gt=0)
-    com = node.vector("com", 3, np.zeros(3))
+    mass = node.float("mass", gt=0, le=MAX_MASS)
+    com = node.vector("com", 3, np.zeros(3), ge=-MAX_LENGTH, le=MAX_LENGTH)
     inertia = node.matrix("inertia", (3, 3))
+    if np.abs(inertia).max() > MAX_INERTIA:
+        raise node.error("inertia", inertia.tolist(), f"entries must lie in [-{MAX_INERTIA:g}, {MAX_INERTIA:g}] kg*m^2")
     if not np.allclose(inertia, inertia.T, rtol=1e-9, atol=1e-15):
         raise node.error("inertia", inertia.tolist(), "must be symmetric")
     eig = np.linalg.eigvalsh(inertia)
@@ -213,14 +247,20 @@ def _per_limb(node: Node, key: str) -> tuple:
     return (body,) * 3
 
 
+def _length(node: Node, key: str) -> float:
+    """A link length in [MIN_LENGTH, MAX_LENGTH] m."""
+    value = node.float(key, gt=0, le=MAX_LENGTH)
+    if value < MIN_LENGTH:
+        raise node.error(key, value, f"must be >= {MIN_LENGTH:g} m (a shorter link has no mass a float can hold)")
+    return value
+
+
 def _mass_model(node: Node):
     kind = node.str("kind", choices=("rods", "rigid"))
     if kind == "rods":
-        l1 = node.float("l1", gt=0)
-        l2 = node.float("l2", gt=0)
-        l3 = node.float("l3", gt=0)
-        rho = node.float("rod_density", gt=0)
-        rho0 = node.float("platform_density", gt=0)
+        l1, l2, l3 = (_length(node, key) for key in ("l1", "l2", "l3"))
+        rho = node.float("rod_density", gt=0, le=1e5)            # kg/m
+        rho0 = node.float("platform_density", gt=0, le=1e5)      # kg/m^3
         frame, conn = paper_rod_links(l1, l2, l3, rho)
         return (frame,) * 3, (conn,) * 3, cube_body("platform", l2, rho0)
     frames = _per_limb(node, "frame_link")
@@ -238,15 +278,16 @@ def _actuators(node: Node) -> Actuators:
         return node.vector(key, 3, np.full(3, float(default)), broadcast=True, **bounds)
 
     act = Actuators(
-        max_torque=per_joint("max_torque", gt=0),
-        max_speed=per_joint("max_speed", gt=0),
-        rotor_inertia=per_joint("rotor_inertia", 0.0, ge=0),
-        gear_ratio=per_joint("gear_ratio", 1.0, gt=0),
-        viscous_friction=per_joint("viscous_friction", 0.0, ge=0),
-        coulomb_friction=per_joint("coulomb_friction", 0.0, ge=0),
-        coulomb_smoothing=node.float("coulomb_smoothing", 0.01, gt=0),
-        max_acceleration=node.vector("max_acceleration", 3, None, broadcast=True, gt=0),
-        no_load_speed=node.vector("no_load_speed", 3, None, broadcast=True, gt=0),
+        max_torque=per_joint("max_torque", gt=0, le=1e5),                 # N*m
+        # a slowest speed bounds the duration a planner must grid (limits of work)
+        max_speed=per_joint("max_speed", ge=MIN_SPEED, le=1e4),          # rad/s
+        rotor_inertia=per_joint("rotor_inertia", 0.0, ge=0, le=1.0),      # kg*m^2
+        gear_ratio=per_joint("gear_ratio", 1.0, gt=0, le=1e5),
+        viscous_friction=per_joint("viscous_friction", 0.0, ge=0, le=1e5),
+        coulomb_friction=per_joint("coulomb_friction", 0.0, ge=0, le=1e5),
+        coulomb_smoothing=node.float("coulomb_smoothing", 0.01, gt=0, le=100),
+        max_acceleration=node.vector("max_acceleration", 3, None, broadcast=True, ge=1e-3, le=1e7),
+        no_load_speed=node.vector("no_load_speed", 3, None, broadcast=True, gt=0, le=1e5),
     )
     if act.no_load_speed is not None:
         for i in range(3):
@@ -261,23 +302,18 @@ def _actuators(node: Node) -> Actuators:
 def _motion(node: Node, base: Path) -> Motion:
     kind = node.str("kind", choices=("expression", "table"))
     if kind == "expression":
-        exprs = []
-        for key in ("alpha", "beta", "gamma"):
-            text = node.str(key)
-            try:
-                import casadi as ca
-                t = ca.SX.sym("t")
-                e = parse_expression(text, {"t": t})
-                ca.Function("check", [t], [e])(0.0)
-            except ExpressionError as exc:
-                raise node.error(key, text, str(exc)) from None
-            exprs.append(text)
-        duration = node.float("duration", gt=0)
+        texts = {key: node.str(key) for key in ("alpha", "beta", "gamma")}
+        duration = node.float("duration", gt=0, le=MAX_DURATION)
+        try:
+            parse_motion(texts, "t", np.linspace(0.0, duration, MOTION_CHECK_POINTS))
+        except ExpressionError as exc:
+            raise node.error(exc.key, texts[exc.key], str(exc)) from None
         node.finish()
-        return Motion("expression", duration, tuple(exprs))
+        return Motion("expression", duration, tuple(texts.values()))
     if node.has("csv"):
-        fname = node.str("csv")
-        table = _read_csv_motion(node, base.parent / fname, fname)
+        target = resolve_inside(node, "csv", base.parent)
+        _, table = read_csv_table(target, ["t", "alpha", "beta", "gamma"],
+                                  where=node.where("csv"))
     else:
         cols = [node.vector(k) for k in ("t", "alpha", "beta", "gamma")]
         n = len(cols[0])
@@ -285,29 +321,17 @@ def _motion(node: Node, base: Path) -> Motion:
             if len(c) != n:
                 raise node.error(k, f"{len(c)} samples", f"must have as many samples as t ({n})")
         table = np.stack(cols, axis=1)
+    # a CSV's content is never quoted: its rule names the key that names the file
+    fail = ((lambda rule: ProblemFileError(f"{node.where('csv')}: {rule}")) if node.has("csv") else
+            (lambda rule: node.error("t", table[:, 0].tolist(), rule)))
     if len(table) < 4:
-        raise node.error("t", table[:, 0].tolist(), "a table motion needs at least 4 samples")
+        raise fail(f"a table motion needs at least 4 samples, found {len(table)}")
     if np.any(np.diff(table[:, 0]) <= 0):
-        raise node.error("t", table[:, 0].tolist(), "times must be strictly increasing")
-    duration = node.float("duration", float(table[-1, 0] - table[0, 0]), gt=0)
+        raise fail("times must be strictly increasing")
+    if not table[-1, 0] - table[0, 0] <= MAX_DURATION:
+        raise fail(f"the samples span {table[-1, 0] - table[0, 0]:g} s: at most {MAX_DURATION:g} s")
+    duration = node.float("duration", float(table[-1, 0] - table[0, 0]), gt=0, le=MAX_DURATION)
     node.finish()
     table = table.copy()
     table[:, 0] -= table[0, 0]
     return Motion("table", duration, (), table)
-
-
-def _read_csv_motion(node: Node, path: Path, shown: str) -> np.ndarray:
-    if not path.is_file():
-        raise node.error("csv", shown, f"file not found ({path})")
-    with path.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        need = ["t", "alpha", "beta", "gamma"]
-        if reader.fieldnames is None or any(k not in reader.fieldnames for k in need):
-            raise node.error("csv", shown, f"must have columns {', '.join(need)} (found {reader.fieldnames})")
-        rows = []
-        for line, row in enumerate(reader, start=2):
-            try:
-                rows.append([float(row[k]) for k in need])
-            except (TypeError, ValueError):
-                raise ProblemFileError(f"{path}: line {line}: every value of {', '.join(need)} must be a number") from None
-    return np.array(rows, float).reshape(-1, 4)

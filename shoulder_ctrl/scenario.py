@@ -66,16 +66,15 @@ Schema (SI units, angles in rad; every table but ``[controller]`` is optional)::
 
 from __future__ import annotations
 
-import csv
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from .config import Node, read_toml
+from .config import MAX_INTEGRATION_STEPS, Node, read_csv_table, read_toml, resolve_inside
 from .errors import InputError, ProblemFileError, SolverError
 from .mechanism import RigidBody
-from .problem import Problem, _rigid_body, load_problem
+from .problem import MAX_DURATION, Problem, _rigid_body, load_problem
 from .simulation import Disturbance, SensorSettings, SimulationResult, SimulationSettings, simulate
 from .controllers import CONTROLLER_KINDS
 
@@ -131,39 +130,30 @@ class TableReference:
 
 
 def read_csv_reference(path: Path, node: Node | None = None, key: str = "file") -> TableReference:
-    """Read a CSV reference (header t, alpha, beta, gamma [, dalpha.., ddalpha..])."""
-    def fail(value, rule):
-        if node is not None:
-            return node.error(key, value, rule)
-        return ProblemFileError(f"{path}: {rule}")
+    """Read a CSV reference (header t, alpha, beta, gamma [, dalpha.., ddalpha..]).
 
-    if not path.is_file():
-        raise fail(str(path), "file not found")
-    with path.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        names = [n.strip() for n in (reader.fieldnames or [])]
-        if any(c not in names for c in _CSV_COLS):
-            raise fail(str(path), f"must have columns {', '.join(_CSV_COLS)} (found {names})")
-        cols = list(_CSV_COLS)
-        has_d = all(c in names for c in _CSV_D)
-        has_dd = has_d and all(c in names for c in _CSV_DD)
-        cols += _CSV_D if has_d else []
-        cols += _CSV_DD if has_dd else []
-        rows = []
-        for line, row in enumerate(reader, start=2):
-            row = {k.strip(): v for k, v in row.items() if k is not None}
-            try:
-                rows.append([float(row[c]) for c in cols])
-            except (TypeError, ValueError):
-                raise ProblemFileError(f"{path}: line {line}: every value of {', '.join(cols)} must be a number") from None
-    data = np.array(rows, float).reshape(-1, len(cols))
+    Parameters
+    ----------
+    path : Path
+        The CSV file.
+    node, key : Node and str, optional
+        The scenario table and key that name the file (for messages).
+
+    Raises
+    ------
+    ProblemFileError
+        One line; the file's content is never quoted.
+    """
+    where = node.where(key) if node is not None else str(path)
+    if not Path(path).is_file():
+        raise ProblemFileError(f"{where}: file not found")
+    cols, data = read_csv_table(Path(path), _CSV_COLS, (_CSV_D, _CSV_DD), where=where)
+    has_d, has_dd = len(cols) >= 7, len(cols) >= 10
     if len(data) < 4:
-        raise ProblemFileError(f"{path}: a CSV reference needs at least 4 rows, found {len(data)}")
-    if not np.all(np.isfinite(data)):
-        raise ProblemFileError(f"{path}: every value must be finite")
+        raise ProblemFileError(f"{where}: a CSV reference needs at least 4 rows, found {len(data)}")
     if np.any(np.diff(data[:, 0]) <= 0):
         k = int(np.argmax(np.diff(data[:, 0]) <= 0))
-        raise ProblemFileError(f"{path}: line {k + 3}: t = {data[k + 1, 0]:g} s: times must be strictly increasing")
+        raise ProblemFileError(f"{where}: line {k + 3}: t = {data[k + 1, 0]:g} s: times must be strictly increasing")
     return TableReference(data[:, 0], data[:, 1:4], data[:, 4:7] if has_d else None,
                           data[:, 7:10] if has_dd else None)
 
@@ -211,8 +201,8 @@ def load_scenario(path: str | Path) -> Scenario:
     """
     path = Path(path)
     root = read_toml(path)
-    name = root.str("name", path.stem)
-    description = root.str("description", "")
+    name = root.name("name", path.stem)
+    description = root.str("description", "", allow_empty=True)
     if not root.has("problem") and root.has("mechanism"):
         raise ProblemFileError(f"{path}: this is a problem file, not a scenario: a scenario names its "
                                "problem with problem = \"...\" (see sims/*.toml)")
@@ -221,22 +211,22 @@ def load_scenario(path: str | Path) -> Scenario:
     if not prob_path.is_file():
         raise root.error("problem", prob_rel, f"file not found ({prob_path})")
     problem = load_problem(prob_path)
-    duration = root.float("duration", None, gt=0)
-    extra_time = root.float("extra_time", 0.0, ge=0)
+    duration = root.float("duration", None, gt=0, le=MAX_DURATION)
+    extra_time = root.float("extra_time", 0.0, ge=0, le=MAX_DURATION)
     if duration is not None and extra_time:
         raise root.error("extra_time", extra_time, "give either duration or extra_time, not both")
 
-    ref = {"kind": "motion"}
+    ref, csv_duration = {"kind": "motion"}, 0.0
     if root.has("reference"):
         rn = root.table("reference")
         kind = rn.str("kind", choices=("motion", "plan", "csv"))
         ref = {"kind": kind}
         if kind == "plan":
-            ref["method"] = rn.str("method", "topp")
+            from .timing.options import METHODS
+            ref["method"] = rn.str("method", "topp", choices=METHODS)
         elif kind == "csv":
-            fname = rn.str("file")
-            ref["file"] = path.parent / fname
-            read_csv_reference(ref["file"], rn, "file")     # validate now
+            ref["file"] = resolve_inside(rn, "file", path.parent)
+            csv_duration = read_csv_reference(ref["file"], rn, "file").duration     # validate now
         rn.finish()
     if ref["kind"] == "motion" and problem.motion is None:
         raise ProblemFileError(f"{path}: reference.kind = 'motion': the problem {prob_rel} has no [motion]")
@@ -251,11 +241,11 @@ def load_scenario(path: str | Path) -> Scenario:
             raise cn.error("bandwidth", cn.data.get("bandwidth", cn.data.get("damping")),
                            "give either kp and kd or bandwidth and damping, not both")
         if has_gains:
-            ctrl["kp"] = cn.vector("kp", 3, broadcast=True, ge=0)
-            ctrl["kd"] = cn.vector("kd", 3, broadcast=True, ge=0)
+            ctrl["kp"] = cn.vector("kp", 3, broadcast=True, ge=0, le=1e9)
+            ctrl["kd"] = cn.vector("kd", 3, broadcast=True, ge=0, le=1e9)
         else:
-            ctrl["bandwidth"] = cn.float("bandwidth", 30.0, gt=0)
-            ctrl["damping"] = cn.float("damping", 1.0, gt=0)
+            ctrl["bandwidth"] = cn.float("bandwidth", 30.0, gt=0, le=1e4)     # rad/s
+            ctrl["damping"] = cn.float("damping", 1.0, gt=0, le=100)
     if kind == "qp_computed_torque":
         ctrl["weight"] = cn.str("weight", "identity", choices=("identity", "mass"))
         ctrl["eps"] = cn.float("eps", 1e-7, gt=0, lt=1e-2)
@@ -264,7 +254,7 @@ def load_scenario(path: str | Path) -> Scenario:
     rate, substeps, sampling, method = 1000.0, 1, "zoh", "auto"
     if root.has("control"):
         c = root.table("control")
-        rate = c.float("rate", rate, gt=0, le=1e6)
+        rate = c.float("rate", rate, gt=0, le=1e5)      # Hz
         substeps = c.int("substeps", substeps, ge=1, le=1000)
         sampling = c.str("sampling", sampling, choices=("zoh", "continuous"))
         method = c.str("method", method, choices=("auto", "compiled", "python"))
@@ -279,10 +269,10 @@ def load_scenario(path: str | Path) -> Scenario:
         else:
             sensors = SensorSettings(
                 "encoders",
-                counts_per_rev=tuple(s.vector("counts_per_rev", 3, np.zeros(3), broadcast=True, ge=0)),
-                noise_std=tuple(s.vector("noise_std", 3, np.zeros(3), broadcast=True, ge=0)),
+                counts_per_rev=tuple(s.vector("counts_per_rev", 3, np.zeros(3), broadcast=True, ge=0, le=2.0 ** 32)),
+                noise_std=tuple(s.vector("noise_std", 3, np.zeros(3), broadcast=True, ge=0, le=1.0)),   # rad
                 delay_ticks=s.int("delay_ticks", 0, ge=0, le=1000),
-                velocity_cutoff=s.float("velocity_cutoff", None, gt=0),
+                velocity_cutoff=s.float("velocity_cutoff", None, gt=0, le=1e5),   # Hz
                 seed=s.int("seed", 0, ge=0))
         s.finish()
 
@@ -299,7 +289,7 @@ def load_scenario(path: str | Path) -> Scenario:
         if mn.has("payload_scale") and mn.has("payload"):
             raise mn.error("payload", "{...}", "give either payload_scale or [mismatch.payload], not both")
         if mn.has("payload_scale"):
-            scale = mn.float("payload_scale", gt=0)
+            scale = mn.float("payload_scale", gt=0, le=100)
             base = problem.mechanism.payload
             if base is None:
                 raise mn.error("payload_scale", scale, f"the problem {prob_rel} has no [payload] to scale")
@@ -316,14 +306,15 @@ def load_scenario(path: str | Path) -> Scenario:
     offset, rate_offset = np.zeros(3), np.zeros(3)
     if root.has("initial"):
         i = root.table("initial")
-        offset = i.vector("offset", 3, offset)
-        rate_offset = i.vector("rate_offset", 3, rate_offset)
+        offset = i.vector("offset", 3, offset, ge=-np.pi, le=np.pi)                  # rad
+        rate_offset = i.vector("rate_offset", 3, rate_offset, ge=-100, le=100)      # rad/s
         i.finish()
 
     disturbance = None
     if root.has("disturbance"):
         d = root.table("disturbance")
-        disturbance = Disturbance(tuple(d.vector("torque", 3)), d.float("start", ge=0), d.float("duration", ge=0))
+        disturbance = Disturbance(tuple(d.vector("torque", 3, ge=-1e5, le=1e5)), d.float("start", ge=0, le=MAX_DURATION),
+                                  d.float("duration", ge=0, le=MAX_DURATION))
         d.finish()
 
     criteria = {}
@@ -331,10 +322,17 @@ def load_scenario(path: str | Path) -> Scenario:
         cr = root.table("criteria")
         for key in ("max_error_deg", "rms_error_deg", "final_error_deg"):
             if cr.has(key):
-                criteria[key] = cr.float(key, gt=0)
+                criteria[key] = cr.float(key, gt=0, le=180)
         cr.finish()
     root.finish()
 
+    span = duration if duration is not None else (
+        problem.motion.duration + extra_time if ref["kind"] == "motion" else
+        csv_duration + extra_time if ref["kind"] == "csv" else None)
+    if span is not None and span * rate * substeps > MAX_INTEGRATION_STEPS:
+        raise ProblemFileError(f"{path}: control.rate = {rate:g} Hz x substeps = {substeps} over {span:g} s is "
+                               f"{span * rate * substeps:.3g} integration steps: must be at most "
+                               f"{MAX_INTEGRATION_STEPS:.3g} (lower the rate, the substeps or the duration)")
     if sampling == "continuous" and (sensors.kind != "exact" or lag > 0):
         raise ProblemFileError(f"{path}: control.sampling = 'continuous': needs sensors.kind = 'exact' and "
                                "actuators.lag = 0")

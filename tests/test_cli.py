@@ -41,8 +41,9 @@ def test_bad_argument_exits_2(tmp_path):
 def test_run_writes_report(tmp_path):
     out = tmp_path / "report"
     res = runner.invoke(app, ["run", str(PAPER_PROBLEM), "--out", str(out)])
-    assert res.exit_code == 0, res.output
     summary = json.loads((out / "summary.json").read_text())
+    # the exit code follows the run's verdict (issue 11): 0 when nothing fails, 1 when a criterion fails
+    assert res.exit_code == (1 if summary["status"] == "fail" else 0), res.output
     assert summary["analysis"]["success"] is True
     page = (out / "index.md").read_text()
     assert "fig4_joint_rates.png" in page and "| quantity |" in page

@@ -416,7 +416,7 @@ def test_local_threads_and_dask_cluster_agree(paper_problem, shipped):
 
 
 def test_bad_scheduler_address_is_an_input_error(paper_problem, test_catalog_path, monkeypatch):
-    monkeypatch.setattr(mo, "SCHEDULER_TIMEOUT_S", 1)
+    monkeypatch.setattr("shoulder_ctrl.motors.runner.SCHEDULER_TIMEOUT_S", 1)
     with pytest.raises(InputError, match=r"--scheduler tcp://127\.0\.0\.1:1: cannot connect"):
         mo.select(paper_problem, mo.load_catalog(test_catalog_path), ["motion"], dt=1e-2,
                   scheduler="tcp://127.0.0.1:1")

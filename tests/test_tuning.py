@@ -456,7 +456,7 @@ def test_every_problem_tunes(path):
     prob = shoulder_ctrl.load_problem(path)
     prob.model.compile()
     r = T.tune(prob, T.DesignTarget(bandwidth_hz=8.0))
-    assert r.success, r.message
+    assert r.design_success, r.design_message
     assert r.bandwidth_hz == pytest.approx([8.0] * 3, rel=1e-6)
 
 

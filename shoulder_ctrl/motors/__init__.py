@@ -22,6 +22,7 @@ Modules, in the order the data flows:
 * :mod:`.checks`: the physics of a candidate on a load and the vectorised checks (:func:`evaluate_chunk`);
 * :mod:`.runner`: candidate blocks on local threads or a Dask cluster, the progress bar;
 * :mod:`.selection`: :func:`select`, the worst case over the cycles, :func:`rank`, :class:`SelectionResult`;
+* :mod:`.decision`: voltage-variant groups, the margin verdicts and the decision block of a selection;
 * :mod:`.pareto`: co-design, each candidate with its own time-optimal cycle (:func:`codesign`, Pareto front);
 * :mod:`.study`: ``[selection]`` settings and the one-call :func:`run_study` (and the main job's variant).
 """
@@ -30,13 +31,15 @@ from .catalog import (DEFAULT_CATALOG, DIRECT_DRIVE, GEAR_NUMBERS, MOTOR_NUMBERS
                       CatalogRow, GearheadSpec, MotorSpec, candidates, load_catalog)
 from .checks import (CHECKS, FAIL, FEASIBLE, NA, PASS, REJECTED, SKIP, STATUS_NAMES, UNVERIFIED, VERDICTS,
                      _load_features, candidate_losses, evaluate_chunk, missing_keys, operating_points)
-from .loads import DutyCycle, JointLoad, cycle_from_motion, duty_cycle, joint_loads, load_model, read_cycle_csv
+from .decision import MARGIN_CHECKS, VariantGroups, decision_entry, joint_verdicts, objective_note, variant_groups
+from .loads import (MAX_CYCLE_SAMPLES, DutyCycle, JointLoad, check_cycle_size, cycle_from_motion, duty_cycle,
+                    joint_loads, load_model, read_cycle_csv)
 from .options import COPPER_COEFFICIENT, OBJECTIVES, REFERENCE_TEMPERATURE_C, SizingOptions
 from .pareto import (CodesignOptions, CodesignPoint, CodesignResult, _planner_limits, codesign, codesign_one,
                      pareto_front)
 from .runner import SCHEDULER_TIMEOUT_S
 from .selection import CycleEvaluation, JointRanking, SelectionResult, rank, select
-from .study import StudySettings, default_cycles, run_study, stage_study, study_settings
+from .study import MIN_DT_S, StudySettings, default_cycles, run_study, stage_study, study_settings
 from .thermal import ThermalSteadyState, periodic_thermal, thermal_matrices, thermal_transient
 
 __all__ = [
@@ -44,11 +47,12 @@ __all__ = [
     "GearheadSpec", "MotorSpec", "candidates", "load_catalog",
     "CHECKS", "FAIL", "FEASIBLE", "NA", "PASS", "REJECTED", "SKIP", "STATUS_NAMES", "UNVERIFIED", "VERDICTS",
     "candidate_losses", "evaluate_chunk", "missing_keys", "operating_points",
-    "DutyCycle", "JointLoad", "cycle_from_motion", "duty_cycle", "joint_loads", "load_model", "read_cycle_csv",
+    "MARGIN_CHECKS", "VariantGroups", "decision_entry", "joint_verdicts", "objective_note", "variant_groups",
+    "MAX_CYCLE_SAMPLES", "check_cycle_size", "DutyCycle", "JointLoad", "cycle_from_motion", "duty_cycle", "joint_loads", "load_model", "read_cycle_csv",
     "COPPER_COEFFICIENT", "OBJECTIVES", "REFERENCE_TEMPERATURE_C", "SizingOptions",
     "CodesignOptions", "CodesignPoint", "CodesignResult", "codesign", "codesign_one", "pareto_front",
     "SCHEDULER_TIMEOUT_S",
     "CycleEvaluation", "JointRanking", "SelectionResult", "rank", "select",
-    "StudySettings", "default_cycles", "run_study", "stage_study", "study_settings",
+    "MIN_DT_S", "StudySettings", "default_cycles", "run_study", "stage_study", "study_settings",
     "ThermalSteadyState", "periodic_thermal", "thermal_matrices", "thermal_transient",
 ]

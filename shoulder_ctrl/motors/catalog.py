@@ -38,7 +38,7 @@ MOTOR_NUMBERS: dict[str, dict] = {
     "rotor_inertia_kgm2": _POS,
     "thermal_resistance_winding_housing_K_W": _POS, "thermal_resistance_housing_ambient_K_W": _POS,
     "thermal_time_constant_winding_s": _POS, "thermal_time_constant_motor_s": _POS,
-    "max_winding_temperature_C": {"gt": -273.15},
+    "max_winding_temperature_C": {"gt": 25.0, "le": 400.0},   # above room temperature, below any insulation class
     "mass_kg": _POS, "cost": {"ge": 0.0},
 }
 #: numeric gearhead keys: key -> bounds
@@ -46,7 +46,7 @@ GEAR_NUMBERS: dict[str, dict] = {
     "ratio": {"ge": 1.0}, "efficiency": {"gt": 0.0, "le": 1.0},
     "max_continuous_torque_Nm": _POS, "max_intermittent_torque_Nm": _POS,
     "momentary_peak_torque_Nm": _POS, "nominal_input_speed_rad_s": _POS,
-    "max_input_speed_rad_s": _POS, "inertia_kgm2": {"ge": 0.0}, "mass_kg": _POS,
+    "max_input_speed_rad_s": _POS, "inertia_kgm2": _POS, "mass_kg": _POS,
     "backlash_rad": {"ge": 0.0}, "stages": {"gt": 0.0}, "cost": {"ge": 0.0},
 }
 _REQUIRED_TEXT = ("id", "manufacturer", "source")
@@ -65,6 +65,8 @@ class CatalogRow:
         Datasheet numbers by key (SI units, names as in :data:`MOTOR_NUMBERS` or
         :data:`GEAR_NUMBERS`).
     notes : str
+    cost_currency : str
+        Currency of the ``cost`` value (e.g. ``"EUR"``), '' when not given.
     """
 
     id: str
@@ -75,6 +77,7 @@ class CatalogRow:
     order_number: str = ""
     type: str = ""
     notes: str = ""
+    cost_currency: str = ""
 
     def get(self, key: str) -> float:
         """The value of ``key``, or NaN when the datasheet gives none."""
@@ -137,7 +140,7 @@ def _row(node: Node, numbers: dict[str, dict], kind: str, cls):
             raise node.error(key, value, "must not be empty")
         text[key] = value
     for key in _OPTIONAL_TEXT:
-        text[key] = node.str(key, "")
+        text[key] = node.str(key, "", allow_empty=True)
     values = {}
     for key, bounds in numbers.items():
         v = node.float(key, None, **bounds)
@@ -150,7 +153,7 @@ def _row(node: Node, numbers: dict[str, dict], kind: str, cls):
     _consistency(node, values, kind)
     return cls(id=text["id"], manufacturer=text["manufacturer"], source=text["source"], values=values,
                series=text["series"], order_number=text["order_number"], type=text["type"],
-               notes=text["notes"])
+               notes=text["notes"], cost_currency=text["cost_currency"])
 
 
 def _consistency(node: Node, v: dict, kind: str) -> None:
@@ -196,8 +199,8 @@ def load_catalog(path: str | Path | None = None) -> Catalog:
     path = Path(path) if path is not None else DEFAULT_CATALOG
     root = read_toml(path)
     _check_known(root, ["name", "description", "motor", "gearhead"], "catalogue")
-    name = root.str("name", "")
-    root.str("description", "")
+    name = root.str("name", "", allow_empty=True)
+    root.str("description", "", allow_empty=True)
     motor_nodes = root.tables("motor", [])
     gear_nodes = root.tables("gearhead", [])
     root.finish()

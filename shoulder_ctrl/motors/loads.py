@@ -62,6 +62,40 @@ class DutyCycle:
         return np.concatenate([[0.0], np.cumsum(self.weight)[:-1]])
 
 
+#: most samples a duty cycle may have: the checks hold arrays of (chunk_size x samples x 3) floats
+MAX_CYCLE_SAMPLES = 100_000
+
+
+def check_cycle_size(duration: float, dt: float, what: str) -> int:
+    """The number of sample intervals of a cycle, refused up front when it is too many.
+
+    Parameters
+    ----------
+    duration, dt : float
+        Length of the moving part and the largest sample spacing, s.
+    what : str
+        Names the cycle in the message (a file, ``cycle 'motion'``).
+
+    Returns
+    -------
+    int
+        ``ceil(duration / dt)`` (at least 2).
+
+    Raises
+    ------
+    InputError
+        ``dt`` not a finite number > 0, or more than :data:`MAX_CYCLE_SAMPLES` samples (the message
+        names ``what``, the duration, ``--dt`` and the limit).
+    """
+    if not (dt > 0 and math.isfinite(dt)):
+        raise InputError(f"--dt = {dt:g} s: must be a finite number > 0")
+    n = duration / dt
+    if not n <= MAX_CYCLE_SAMPLES:
+        raise InputError(f"{what}: {duration:g} s at --dt = {dt:g} s is {n:.3g} samples, over the limit of "
+                         f"{MAX_CYCLE_SAMPLES:,}: give a larger --dt (or [selection] dt) or a shorter cycle")
+    return max(int(math.ceil(n - 1e-9)), 2)
+
+
 def cycle_from_motion(motion, name: str, *, dt: float = 1e-3, dwell: float = 0.0) -> DutyCycle:
     """Sample anything with ``.duration`` and ``.sample(t) -> (psi, dpsi, ddpsi)`` as a duty cycle.
 
@@ -74,14 +108,12 @@ def cycle_from_motion(motion, name: str, *, dt: float = 1e-3, dwell: float = 0.0
     dwell : float
         Rest at the final posture, s (>= 0).
     """
-    if not dt > 0:
-        raise InputError(f"dt = {dt:g} s: must be > 0")
     if not dwell >= 0:
         raise InputError(f"dwell = {dwell:g} s: must be >= 0")
     duration = float(motion.duration)
     if not duration > 0:
         raise InputError(f"cycle {name!r}: duration = {duration:g} s: must be > 0")
-    n = max(int(math.ceil(duration / dt - 1e-9)), 2)
+    n = check_cycle_size(duration, dt, f"cycle {name!r}")
     t = np.linspace(0.0, duration, n + 1)
     psi, dpsi, ddpsi = (np.asarray(a, float).reshape(-1, 3) for a in motion.sample(t))
     h = duration / n
@@ -130,6 +162,7 @@ def read_cycle_csv(path: str | Path, *, dt: float = 1e-3, dwell: float = 0.0) ->
     if np.any(np.diff(table[:, 0]) <= 0) or not np.all(np.isfinite(table)):
         raise InputError(f"--cycle {path}: column t must be finite and strictly increasing")
     table[:, 0] -= table[0, 0]
+    check_cycle_size(float(table[-1, 0]), dt, f"--cycle {path}")      # before any spline or grid is built
     motion = Motion("table", float(table[-1, 0]), (), table)
     return cycle_from_motion(motion, path.name, dt=dt, dwell=dwell)
 

@@ -258,7 +258,7 @@ def pareto_front(mass: np.ndarray, cycle_time: np.ndarray) -> np.ndarray:
 
 
 def codesign(problem, cand: CandidateSet, options: SizingOptions, copt: CodesignOptions | None = None, *,
-             scheduler=None, progress: bool = False, workers: int | None = None, dwell: float = 0.0,
+             scheduler=None, progress=False, workers: int | None = None, dwell: float = 0.0,
              dt: float = 1e-3, indices: Sequence[int] | None = None) -> CodesignResult:
     """Cycle time vs mass: every candidate (on all joints) with its own time-optimal cycle.
 
@@ -271,6 +271,9 @@ def codesign(problem, cand: CandidateSet, options: SizingOptions, copt: Codesign
     copt : CodesignOptions
     scheduler : str or distributed.Client, optional
         Run the candidates on a Dask cluster.
+    progress : bool or callable
+        True: a progress bar on a terminal, else lines on stderr with counts and elapsed time;
+        a callable gets ``(description, done, total, elapsed_s)`` per candidate (see ``runner._Progress``).
     workers : int, optional
         Local processes (default 1: sequential; the planner holds the GIL).
     indices : sequence of int, optional
@@ -286,7 +289,7 @@ def codesign(problem, cand: CandidateSet, options: SizingOptions, copt: Codesign
     indices = [int(i) for i in indices]
     light = dataclasses.replace(problem)                       # no cached model: cheap to ship
     params = [{k: v[i:i + 1] for k, v in cand.params.items()} for i in indices]
-    bar = _Progress(bool(progress), len(indices), f"co-design: {len(indices)} candidates")
+    bar = _Progress(progress, len(indices), f"co-design: {len(indices)} candidates")
     results: list[dict] = []
     try:
         if scheduler is not None:

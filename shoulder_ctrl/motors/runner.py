@@ -6,6 +6,8 @@ The same blocks give the same results whichever backend runs them.
 from __future__ import annotations
 
 import os
+import sys
+import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable
 
@@ -18,6 +20,8 @@ from .options import SizingOptions
 
 #: seconds to wait for a Dask scheduler before giving up
 SCHEDULER_TIMEOUT_S = 10
+#: seconds between progress lines of a long step when stderr is not a terminal
+PROGRESS_LINE_S = 10.0
 
 
 def _chunks(n: int, size: int) -> list[slice]:
@@ -111,22 +115,46 @@ class _Runner:
 
 
 class _Progress:
-    """A rich progress bar (on stderr) or nothing."""
+    """Progress of one step over ``total`` units (candidate blocks, candidates).
 
-    def __init__(self, enabled: bool, total: int, description: str):
-        self.bar = None
-        if enabled:
+    ``enabled`` True: a rich progress bar when stderr is a terminal, else one line on stderr when the
+    step is complete (and one every :data:`PROGRESS_LINE_S` seconds while it runs), e.g.
+    ``sizing 260 candidates x 2 cycle(s): 6/6 in 0.41 s``. A callable is called as
+    ``progress(description, done, total, elapsed_s)`` after every unit. False: nothing.
+    """
+
+    def __init__(self, enabled, total: int, description: str):
+        self.bar, self.callback, self.stream = None, None, None
+        self.description, self.total, self.done = description, int(total), 0
+        self.t0 = self.last = time.perf_counter()
+        if callable(enabled) and not isinstance(enabled, bool):
+            self.callback = enabled
+        elif enabled and sys.stderr.isatty():
             from rich.console import Console
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
             self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                                 TimeElapsedColumn(), console=Console(stderr=True), transient=True)
             self.bar.start()
             self.task = self.bar.add_task(description, total=total)
+        elif enabled:
+            self.stream = sys.stderr
+
+    def _line(self, elapsed: float) -> None:
+        print(f"{self.description}: {self.done}/{self.total} in {elapsed:.2f} s", file=self.stream, flush=True)
 
     def __call__(self, n: int = 1):
+        self.done += n
+        now = time.perf_counter()
         if self.bar is not None:
             self.bar.advance(self.task, n)
+        if self.callback is not None:
+            self.callback(self.description, self.done, self.total, now - self.t0)
+        if self.stream is not None and self.done < self.total and now - self.last >= PROGRESS_LINE_S:
+            self.last = now
+            self._line(now - self.t0)
 
     def close(self):
         if self.bar is not None:
             self.bar.stop()
+        if self.stream is not None and self.done == self.total:     # an interrupted step: its error says why
+            self._line(time.perf_counter() - self.t0)

@@ -15,10 +15,12 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from ..criteria import criteria_for, worst
 from ..errors import InputError
 from .catalog import Catalog, CandidateSet, candidates, load_catalog
 from .checks import (CHECKS, FAIL, FEASIBLE, NA, REJECTED, SKIP, UNVERIFIED, VERDICTS, _load_features,
                      missing_keys)
+from .decision import VariantGroups, decision_entry, joint_verdicts, objective_note, variant_groups
 from .loads import DutyCycle, JointLoad, duty_cycle, joint_loads, load_model
 from .options import OBJECTIVES, SizingOptions
 from .runner import _chunks, _Progress, _Runner
@@ -106,6 +108,14 @@ class SelectionResult:
     backend : str
     elapsed_s : float
     codesign : CodesignResult or None
+    verdicts : tuple of 3 tuples of Verdict
+        Per joint, the recommended drive's ``peak_margin``, ``rms_margin``, ``thermal_margin`` and
+        ``speed_margin`` (rating / need) against ``motor_margin``; every one fails at a joint without
+        a feasible candidate (see :func:`~shoulder_ctrl.motors.decision.joint_verdicts`).
+    variants : VariantGroups or None
+        Voltage variants of one motor with one gearhead, grouped (the tables show a group once).
+    motor_margin : float
+        The threshold of the verdicts (``criteria.motor_margin`` of the problem).
     """
 
     success: bool
@@ -120,6 +130,9 @@ class SelectionResult:
     backend: str = ""
     elapsed_s: float = 0.0
     codesign: Any = None
+    verdicts: tuple = ()
+    variants: VariantGroups | None = None
+    motor_margin: float = 1.0
 
     # ------------------------------------------------------------------ queries
     def status(self, check: str) -> np.ndarray:
@@ -168,10 +181,33 @@ class SelectionResult:
             return "skipped " + ", ".join(skips)
         return "binding " + self.binding_check(c, j)
 
+    def _grouped(self, joint: int) -> list[tuple[int, int, list[int]]]:
+        """Ranked (verdict, head, other variants) of one joint: one entry per variant group and verdict."""
+        r = self.rankings[joint]
+        group = self.variants.group if self.variants is not None else np.arange(len(self.candidates))
+        entries, where = [], {}
+        for c in r.order:
+            c = int(c)
+            key = (int(group[c]), int(r.verdict[c]))
+            if key in where:
+                entries[where[key]][2].append(c)
+            else:
+                where[key] = len(entries)
+                entries.append((int(r.verdict[c]), c, []))
+        return entries
+
+    def also(self, joint: int, others: list[int]) -> str:
+        """The other variants of a group, e.g. ``"also: 24 V (651607), 36 V (651608)"`` ('' when none)."""
+        if not others or self.variants is None:
+            return ""
+        return "also: " + ", ".join(self.variants.label[c] for c in others)
+
     def table(self, joint: int, top: int | None = 10, *, include_rejected: bool = True,
               compact: bool = False) -> tuple[list[str], list[list]]:
         """Ranked rows for one joint: header and rows (feasible, unverified, then rejected).
 
+        Voltage variants of one motor with one gearhead and the same verdict are one row: the best
+        variant, the others in the last column (``also: 24 V (651607), ...``); ranks count rows.
         ``top`` limits the feasible and the unverified rows each (None: all); rejected rows
         (every one with its reason) follow when ``include_rejected``. ``compact`` gives fewer
         columns (for a terminal) with the check names instead of the full reasons.
@@ -179,35 +215,29 @@ class SelectionResult:
         r = self.rankings[joint]
         cs = self.candidates
         if compact:
-            rows, counts = [], {FEASIBLE: 0, UNVERIFIED: 0, REJECTED: 0}
-            for rank_, c in enumerate(r.order, start=1):
-                v = int(r.verdict[c])
-                counts[v] += 1
-                if (v != REJECTED and top is not None and counts[v] > top) or (v == REJECTED and not include_rejected):
-                    continue
-                mass = cs.mass[c]
-                rows.append([rank_, cs.motor_ids[c], cs.gear_ids[c], float(cs.ratio[c]),
-                             float(mass) if np.isfinite(mass) else "?", VERDICTS[v],
-                             float(r.min_margin[c]) if np.isfinite(r.min_margin[c]) else "-", self.short_reason(c, joint)])
-            return ["#", "motor", "gearhead", "N", "kg", "verdict", "margin", "checks"], rows
-        header = ["rank", "motor", "gearhead", "N", "mass kg", "verdict", "min margin", "binding",
-                  "peak tau_m N*m", "rms tau_m N*m", "T_w degC", "reason / note"]
+            header = ["#", "motor", "gearhead", "N", "kg", "verdict", "margin", "checks", "variants"]
+        else:
+            header = ["rank", "motor", "gearhead", "N", "mass kg", "verdict", "min margin", "binding",
+                      "peak tau_m N*m", "rms tau_m N*m", "T_w degC", "reason / note", "variants"]
         rows, counts = [], {FEASIBLE: 0, UNVERIFIED: 0, REJECTED: 0}
-        for rank, c in enumerate(r.order, start=1):
-            v = int(r.verdict[c])
+        for rank_, (v, c, others) in enumerate(self._grouped(joint), start=1):
             counts[v] += 1
-            if v != REJECTED and top is not None and counts[v] > top:
-                continue
-            if v == REJECTED and not include_rejected:
+            if (v != REJECTED and top is not None and counts[v] > top) or (v == REJECTED and not include_rejected):
                 continue
             mass = cs.mass[c]
-            rows.append([rank, cs.motor_ids[c], cs.gear_ids[c], float(cs.ratio[c]),
-                         float(mass) if np.isfinite(mass) else "unknown", VERDICTS[v],
-                         float(r.min_margin[c]) if np.isfinite(r.min_margin[c]) else "-",
+            margin = float(r.min_margin[c]) if np.isfinite(r.min_margin[c]) else "-"
+            if compact:
+                rows.append([rank_, cs.motor_ids[c], cs.gear_ids[c], float(cs.ratio[c]),
+                             float(mass) if np.isfinite(mass) else "?", VERDICTS[v], margin,
+                             self.short_reason(c, joint), self.also(joint, others)])
+                continue
+            rows.append([rank_, cs.motor_ids[c], cs.gear_ids[c], float(cs.ratio[c]),
+                         float(mass) if np.isfinite(mass) else "unknown", VERDICTS[v], margin,
                          self.binding_check(c, joint),
                          _num(self.checks["peak_torque.value"][c, joint]),
                          _num(self.checks["rms_torque.value"][c, joint]),
-                         _num(self.checks["winding_max_C"][c, joint]), self.reason(c, joint)])
+                         _num(self.checks["winding_max_C"][c, joint]), self.reason(c, joint),
+                         self.also(joint, others)])
         return header, rows
 
     def for_cycle(self, k: int) -> "SelectionResult":
@@ -219,7 +249,8 @@ class SelectionResult:
         msg = f"cycle {e.cycle.name}: " + ("; ".join(f"joint {j + 1}: {self.candidates.label(r.best)}"
                                                      for j, r in enumerate(rankings)) if ok else "no feasible candidate at some joint")
         return dataclasses.replace(self, success=ok, message=msg, evaluations=(e,), checks=checks,
-                                   rankings=rankings, codesign=None)
+                                   rankings=rankings, codesign=None,
+                                   verdicts=joint_verdicts(checks, rankings, self.motor_margin))
 
     def best(self, joint: int) -> dict | None:
         c = self.rankings[joint].best
@@ -228,6 +259,23 @@ class SelectionResult:
         cs = self.candidates
         return {"motor": cs.motor_ids[c], "gearhead": cs.gear_ids[c], "ratio": float(cs.ratio[c]),
                 "mass_kg": float(cs.mass[c]) if np.isfinite(cs.mass[c]) else None, "index": c}
+
+    def decision(self) -> list[dict]:
+        """What to buy, per joint: motor, gearhead, ratio, mass, cost and the four margins.
+
+        Returns
+        -------
+        list of 3 dict
+            See :func:`~shoulder_ctrl.motors.decision.decision_entry` (keys ``motor_id``,
+            ``motor_name``, ``gearhead_id``, ``gearhead_name``, ``ratio``, ``mass_kg``, ``cost``,
+            ``cost_currency``, ``margins``), plus ``status``: the worst of the joint's verdicts.
+        """
+        out = []
+        for j, r in enumerate(self.rankings):
+            entry = decision_entry(self.catalog, self.candidates, self.checks, r.best, j)
+            entry["status"] = worst(self.verdicts[j]) if self.verdicts else ("pass" if r.best is not None else "fail")
+            out.append(entry)
+        return out
 
     def summary(self) -> dict:
         """JSON-able summary (see the CLI's ``--json``)."""
@@ -251,11 +299,14 @@ class SelectionResult:
             for chk in CHECKS:
                 counts[chk] = int(np.sum(self.checks[f"{chk}.status"][:, j] == FAIL))
             entry["rejections_by_check"] = counts
+            entry["verdicts"] = [v.to_dict() for v in self.verdicts[j]] if self.verdicts else []
             entry["load"] = {e.cycle.name: {k: (v[j] if isinstance(v, np.ndarray) else v)
                                             for k, v in e.load.summary().items()} for e in self.evaluations}
             joints.append(entry)
         return {"success": self.success, "message": self.message, "catalog": self.catalog.path,
-                "objective": self.options.objective, "n_candidates": len(self.candidates),
+                "objective": self.options.objective,
+                "objective_note": objective_note(self.candidates, self.options.objective) or None,
+                "decision": self.decision(), "n_candidates": len(self.candidates),
                 "n_motors": len(self.catalog.motors), "n_gearheads": len(self.catalog.gearheads),
                 "cycles": [{"name": e.cycle.name, "duration_s": e.cycle.duration, "dwell_s": e.cycle.dwell,
                             "n_samples": len(e.cycle.t)} for e in self.evaluations],
@@ -309,8 +360,9 @@ def rank(checks: dict, cand: CandidateSet, objective: str) -> tuple:
         mm = np.nan_to_num(min_margin, nan=-np.inf)
         if objective == "mass":
             primary, secondary = cand.mass, -mm
-        elif objective == "cost":
-            primary, secondary = cand.cost, np.nan_to_num(cand.mass, nan=np.inf)
+        elif objective == "cost":       # known cost: by cost, then mass; unknown cost: by margin
+            primary = cand.cost
+            secondary = np.where(np.isfinite(primary), np.nan_to_num(cand.mass, nan=np.inf), -mm)
         else:
             primary, secondary = -mm, np.nan_to_num(cand.mass, nan=np.inf)
         unknown = ~np.isfinite(primary)
@@ -324,7 +376,7 @@ def rank(checks: dict, cand: CandidateSet, objective: str) -> tuple:
 
 
 def _study_notes(catalog: Catalog, cand: CandidateSet, checks: dict, options: SizingOptions, loads) -> list[str]:
-    notes = []
+    notes = [objective_note(cand, options.objective)] if objective_note(cand, options.objective) else []
     p = cand.params
     if not np.isfinite(p["tau_peak"]).any():
         notes.append("no motor in the catalogue has peak_torque_Nm: peak torque is checked against the stall "
@@ -349,10 +401,6 @@ def _study_notes(catalog: Catalog, cand: CandidateSet, checks: dict, options: Si
     if no_tmax.any():
         notes.append(f"{int(no_tmax.sum())} candidates have no max_winding_temperature_C: ratings are taken at the "
                      "computed winding temperature, or at 25 degC without a thermal model, and the temperature check is skipped")
-    nm = int((~np.isfinite(cand.mass)).sum())
-    if nm and options.objective == "mass":
-        notes.append(f"{nm} of {len(cand)} candidates have no mass (motor or gearhead mass_kg missing): "
-                     "ranked after those with a known mass, by margin")
     notes.append(f"thermal model: two-node datasheet network, ambient {options.ambient_temperature_C:g} degC, "
                  f"R(T) = R_25 (1 + {options.copper_coefficient:g} (T - 25)), k_t(T) = k_t25 (1 + "
                  f"{options.magnet_coefficient:g} (T - 25)); copper losses only")
@@ -380,8 +428,10 @@ def select(problem, catalog: Catalog | None = None, cycles: Sequence = ("motion"
     scheduler : str or distributed.Client, optional
         Address of a Dask scheduler; the candidate blocks then run there (same blocks, same
         results as the local run).
-    progress : bool
-        Show a progress bar on stderr.
+    progress : bool or callable
+        True: a progress bar on stderr when it is a terminal, else one line per step on stderr
+        (``sizing 260 candidates x 2 cycle(s): 6/6 in 0.41 s``); a callable gets
+        ``(description, done, total, elapsed_s)`` after every candidate block.
     dt, dwell : float
         Sample spacing and rest time per cycle, s (for cycles given as specifications).
     workers : int, optional
@@ -402,12 +452,18 @@ def select(problem, catalog: Catalog | None = None, cycles: Sequence = ("motion"
         raise InputError("cycles: at least one duty cycle is needed")
     model = load_model(problem)
     loads = []
-    for spec in cycles:
-        cyc = spec if isinstance(spec, DutyCycle) else duty_cycle(problem, spec, dt=dt, dwell=dwell)
-        loads.append(joint_loads(problem, cyc, model))
+    names = ", ".join(spec.name if isinstance(spec, DutyCycle) else str(spec) for spec in cycles)
+    step = _Progress(progress, len(cycles), f"duty cycles and joint loads ({names})")
+    try:
+        for spec in cycles:
+            cyc = spec if isinstance(spec, DutyCycle) else duty_cycle(problem, spec, dt=dt, dwell=dwell)
+            loads.append(joint_loads(problem, cyc, model))
+            step(1)
+    finally:
+        step.close()
     runner = _Runner(scheduler, workers)
     n_blocks = len(_chunks(len(cand), options.chunk_size)) * len(loads)
-    bar = _Progress(bool(progress), n_blocks, f"sizing {len(cand)} candidates x {len(loads)} cycle(s)")
+    bar = _Progress(progress, n_blocks, f"sizing {len(cand)} candidates x {len(loads)} cycle(s)")
     try:
         evals = []
         for ld in loads:
@@ -428,10 +484,18 @@ def select(problem, catalog: Catalog | None = None, cycles: Sequence = ("motion"
             details.append(f"joint {j}: {r.n_unverified} unverified, {r.n_rejected} rejected")
         message = "no candidate passes every check at " + "; ".join(details)
     else:
-        picks = []
-        for j, r in enumerate(rankings):
-            c = r.best
-            picks.append(f"joint {j + 1}: {cand.label(c)}")
-        message = f"{len(cand)} candidates on {len(loads)} cycle(s); best by {options.objective}: " + "; ".join(picks)
+        # known values rank first: a winner without one means no feasible candidate of its joint has one
+        values = {"mass": cand.mass, "cost": cand.cost}.get(options.objective)
+        unknown = [values is not None and not np.isfinite(values[r.best]) for r in rankings]
+        obj = options.objective
+        picks = [f"joint {j + 1}: {cand.label(r.best)}" + (f" (by margin: {obj} unknown for every feasible candidate)"
+                                                          if unknown[j] and not all(unknown) else "")
+                 for j, r in enumerate(rankings)]
+        how = (f"best by margin ({obj} unknown for every feasible candidate)" if all(unknown)
+               else f"best by {obj}")
+        message = f"{len(cand)} candidates on {len(loads)} cycle(s); {how}: " + "; ".join(picks)
+    threshold = criteria_for(problem)["motor_margin"]
     return SelectionResult(not empty, message, catalog, cand, options, tuple(evals), checks, rankings,
-                           tuple(notes), backend, time.perf_counter() - t0)
+                           tuple(notes), backend, time.perf_counter() - t0,
+                           verdicts=joint_verdicts(checks, rankings, threshold),
+                           variants=variant_groups(catalog, cand), motor_margin=threshold)

@@ -23,6 +23,10 @@ from .pareto import CodesignOptions, codesign
 from .selection import SelectionResult, select
 
 
+#: smallest sample spacing of a duty cycle, s
+MIN_DT_S = 1e-6
+
+
 @dataclass(frozen=True)
 class StudySettings:
     """Everything a study needs besides the problem (from ``[selection]`` and the CLI).
@@ -112,8 +116,10 @@ def study_settings(problem, *, catalog=None, cycles=None, objective=None, dt=Non
         f_dt = dt
     if dwell is not None:
         f_dwell = dwell
-    if not f_dt > 0:
-        raise InputError(f"--dt = {f_dt:g} s: must be > 0")
+    if not (f_dt > 0 and math.isfinite(f_dt)):
+        raise InputError(f"--dt = {f_dt:g} s: must be a finite number > 0")
+    if f_dt < MIN_DT_S:         # refused before any planning; longer grids meet MAX_CYCLE_SAMPLES later
+        raise InputError(f"--dt = {f_dt:g} s: must be >= {MIN_DT_S:g} s (finer sampling adds nothing to the checks)")
     if not f_dwell >= 0:
         raise InputError(f"--dwell = {f_dwell:g} s: must be >= 0")
     if codesign is not None:
@@ -125,7 +131,7 @@ def study_settings(problem, *, catalog=None, cycles=None, objective=None, dt=Non
                          CodesignOptions(**ckw) if do_codesign else None)
 
 
-def run_study(problem, settings: StudySettings, *, scheduler=None, progress: bool = False,
+def run_study(problem, settings: StudySettings, *, scheduler=None, progress=False,
               workers: int | None = None, context_cycles: Sequence[DutyCycle] = ()) -> SelectionResult:
     """Catalogue, cycles, checks, ranking and (optionally) co-design in one call.
 
@@ -135,6 +141,8 @@ def run_study(problem, settings: StudySettings, *, scheduler=None, progress: boo
     settings : StudySettings
     scheduler : str, optional
         Dask scheduler address.
+    progress : bool or callable
+        Per step (sizing, co-design): counts and elapsed time, see :func:`~shoulder_ctrl.motors.select`.
     context_cycles : sequence of DutyCycle
         Ready cycles used instead of the specifications of the same name (the main job passes
         the trajectory its plan stage made as "plan:topp").

@@ -8,12 +8,31 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from contextlib import contextmanager
+from contextvars import ContextVar
+
 from .writers import _atomic_write
+
+#: whether :func:`save_figure` writes PNG files (``shoulder-ctrl run --no-figures`` turns it off)
+_FIGURES: ContextVar[bool] = ContextVar("shoulder_ctrl_figures", default=True)
+
+
+@contextmanager
+def figures_enabled(enabled: bool):
+    """Within the block, :func:`save_figure` writes PNGs only if ``enabled`` (studies skip the drawing)."""
+    token = _FIGURES.set(bool(enabled))
+    try:
+        yield
+    finally:
+        _FIGURES.reset(token)
 
 
 def save_figure(fig, path: Path) -> Path:
-    """Save a matplotlib figure as PNG, atomically, and close it."""
+    """Save a matplotlib figure as PNG, atomically, and close it (only close it when figures are off)."""
     import matplotlib.pyplot as plt
+    if not _FIGURES.get():
+        plt.close(fig)
+        return Path(path)
 
     def w(p: Path):
         fig.savefig(p, format="png", dpi=110)

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import safe_stem
 from ..motors.checks import CHECKS, FAIL, FEASIBLE, STATUS_NAMES, UNVERIFIED, VERDICTS, candidate_losses, operating_points
 from ..motors.pareto import CodesignResult
 from ..motors.selection import SelectionResult
@@ -188,7 +189,7 @@ def write_selection(result: SelectionResult, out_dir: str | Path) -> list[Path]:
     files = [write_text(out / "candidates.csv", candidates_csv(result)), write_json(out / "selection.json", result.summary())]
     if len(result.evaluations) > 1:
         for k, e in enumerate(result.evaluations):
-            safe = "".join(ch if ch.isalnum() else "_" for ch in e.cycle.name)
+            safe = safe_stem(e.cycle.name)
             files.append(write_text(out / f"candidates_{safe}.csv", candidates_csv(result.for_cycle(k))))
     files.append(save_figure(plot_operating_points(result), out / "operating_points.png"))
     files.append(save_figure(plot_thermal(result), out / "thermal.png"))
@@ -198,9 +199,40 @@ def write_selection(result: SelectionResult, out_dir: str | Path) -> list[Path]:
     return files
 
 
+def _ratio(x) -> str:
+    return "n/a" if x is None else ("inf" if x == math.inf else f"{x:.3g}")
+
+
+def decision_markdown(result: SelectionResult) -> str:
+    """The recommended drive per joint with its four margin verdicts, as a Markdown table.
+
+    Margins are rating / need (dimensionless, ``>= criteria.motor_margin`` passes); mass and cost
+    read "unknown" when the catalogue gives none.
+    """
+    rows = []
+    for e, verdicts in zip(result.decision(), result.verdicts or ((),) * 3):
+        statuses = {v.name: v.status for v in verdicts}
+        cost = ("unknown" if e["cost"] is None else f"{e['cost']:g} {e['cost_currency'] or ''}".strip())
+        rows.append([e["joint"], e["motor_id"] or "none feasible", e["gearhead_id"] or "-",
+                     "-" if e["ratio"] is None else f"{e['ratio']:g}",
+                     "unknown" if e["mass_kg"] is None else f"{e['mass_kg']:.4g}", cost]
+                    + [f"{_ratio(e['margins'][k])} ({statuses.get(k, 'n/a')})" for k in e["margins"]]
+                    + [e["status"]])
+    header = ["joint", "motor", "gearhead", "N", "mass kg", "cost", "peak margin", "RMS margin",
+              "thermal margin", "speed margin", "verdict"]
+    failed = [v.line() for vs in result.verdicts for v in vs if v.status in ("fail", "warn")]
+    text = markdown_table(header, rows)
+    text += (f"\n\nMargins are rating / need (>= {result.motor_margin:g} passes, `criteria.motor_margin`): peak torque "
+             "rating / peak motor torque, nominal / RMS torque, allowed / computed winding rise, "
+             "maximum / peak motor speed.")
+    if failed:
+        text += "\n\n" + "\n".join(f"- {line}" for line in dict.fromkeys(failed))
+    return text
+
+
 def selection_markdown(result: SelectionResult, top: int = 5, prefix: str = "") -> str:
-    """The report section: per-joint tables, notes, links."""
-    lines = [result.message, "",
+    """The report section: the decision with its verdicts, per-joint tables, notes, links."""
+    lines = [result.message, "", decision_markdown(result), "",
              f"{len(result.candidates)} candidates ({len(result.catalog.motors)} motors x "
              f"({len(result.catalog.gearheads)} gearheads{' + direct drive' if result.options.direct_drive else ''})) "
              f"from `{result.catalog.path}`, cycles: "

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import safe_stem
 from ..simulation.angles import AXES
 from ..simulation.metrics import time_series
 from ..simulation.result import SimulationResult
@@ -69,7 +70,7 @@ def write_outputs(result: SimulationResult, out_dir: str | Path, stem: str | Non
     Returns the written paths. ``json_path`` writes the summary there as well.
     """
     out_dir = Path(out_dir)
-    stem = stem or result.name
+    stem = safe_stem(stem or result.name)     # a name from a file never becomes a path
     files = [write_csv(out_dir / f"{stem}.csv", time_series(result))]
     summary = result.summary()
     files.append(write_json(out_dir / f"{stem}.json", summary))

@@ -46,6 +46,67 @@ def write_trajectory_json(traj: Trajectory, path) -> Path:
     return write_json(Path(path), traj.to_dict())
 
 
+EXPORT_JOINTS = ("joint1", "joint2", "joint3")
+
+
+def export_columns(smp) -> dict[str, np.ndarray]:
+    """The control-rate export of :class:`~shoulder_ctrl.trajectory.TrajectorySamples`: columns t (s),
+    theta1..3 (rad), dtheta1..3 (rad/s), ddtheta1..3 (rad/s^2), tau_ff1..3 (N*m), each shape (N,)."""
+    cols = {"t": smp.t}
+    for name in ("theta", "dtheta", "ddtheta", "tau_ff"):
+        for j in range(3):
+            cols[f"{name}{j + 1}"] = getattr(smp, name)[:, j]
+    return cols
+
+
+def joint_trajectory(smp, joint_names=EXPORT_JOINTS) -> dict:
+    """The samples in the layout of ROS 2 ``trajectory_msgs/JointTrajectory`` (a dict).
+
+    ``joint_names`` and ``points``: one per sample with positions (rad), velocities (rad/s),
+    accelerations (rad/s^2), effort (N*m, the feed-forward torque), each a list of 3, and
+    ``time_from_start`` as {sec, nanosec} (builtin_interfaces/Duration). ``header`` is left
+    empty (stamp 0, frame_id "").
+    """
+    points = []
+    for i, t in enumerate(smp.t):
+        sec = int(np.floor(t))
+        nsec = int(round((t - sec) * 1e9))
+        if nsec >= 1_000_000_000:
+            sec, nsec = sec + 1, nsec - 1_000_000_000
+        points.append({"positions": smp.theta[i].tolist(), "velocities": smp.dtheta[i].tolist(),
+                       "accelerations": smp.ddtheta[i].tolist(), "effort": smp.tau_ff[i].tolist(),
+                       "time_from_start": {"sec": sec, "nanosec": nsec}})
+    return {"header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""}, "joint_names": list(joint_names),
+            "points": points}
+
+
+def write_export(traj: Trajectory, model, out_dir, *, rate: float, prefix: str = "trajectory") -> list[Path]:
+    """Write ``<prefix>.csv`` (:func:`export_columns`) and ``<prefix>_joint_trajectory.json``
+    (:func:`joint_trajectory`) of ``traj`` sampled at ``rate`` Hz into ``out_dir``; returns the files."""
+    smp = traj.evaluate(model, rate=rate)
+    out_dir = Path(out_dir)
+    return [write_csv(out_dir / f"{prefix}.csv", export_columns(smp)),
+            write_json(out_dir / f"{prefix}_joint_trajectory.json", joint_trajectory(smp))]
+
+
+def tradeoff_figure(rates, durations, baseline_s, file, *, headroom: float = 1.0) -> Path:
+    """Duration against torque-rate limit (np.inf drawn at the right edge), the torque-only
+    optimum as a line. ``rates`` (N*m/s) and ``durations`` (s): shape (N,)."""
+    rates, durations = np.asarray(rates, float), np.asarray(durations, float)
+    finite = np.isfinite(rates)
+    fig, ax = new_figure()
+    a = ax[0, 0]
+    a.semilogx(rates[finite], durations[finite], "o-", label=f"smooth, headroom {headroom:g}")
+    if (~finite).any():
+        a.axhline(durations[~finite][0], color="C1", ls=":", label="no torque-rate limit")
+    a.axhline(baseline_s, color="k", ls="--", lw=0.8, label="torque-only optimum")
+    a.set_xlabel("max torque rate (N*m/s)")
+    a.set_ylabel("duration (s)")
+    a.grid(alpha=0.3, which="both")
+    a.legend(fontsize=8)
+    return save_figure(fig, Path(file))
+
+
 def write_outputs(result: TimingResult, model, out_dir, *, rate: float = 1000.0, prefix: str = "plan") -> list[Path]:
     """Write ``<prefix>.csv`` (samples at ``rate`` Hz), ``<prefix>.json`` (summary and the
     trajectory's knots) and figures of torque and speed against their limits into ``out_dir``.
@@ -134,7 +195,25 @@ def plan_report(result: TimingResult, model, out_dir, *, rate: float = 1000.0) -
           "![torque](plan_torque.png)", "", "![speed](plan_speed.png)"]
     if lim.has_envelope:
         md += ["", "![torque against speed](plan_torque_speed.png)"]
+    if result.method == "smooth":
+        md += ["", _smooth_section(result)]
     return StageReport("plan", TITLE, s, "\n".join(md), bool(result.success), tuple(files))
+
+
+def _smooth_section(result: TimingResult) -> str:
+    """Before (torque-only under the same headroom) and after (drive limits): duration and peak
+    torque rate per joint against its limit."""
+    d, lim = result.details, result.limits
+    rows = [[j + 1, float(d["peak_torque_rate"][j]), float(lim.max_torque_rate[j]), float(d["peak_jerk"][j]),
+             float(lim.max_jerk[j])] for j in range(3)]
+    return "\n".join([
+        "### Drive limits: before and after", "",
+        f"Torque-only optimum under the same headroom ({d['torque_headroom']:g} of max_torque): "
+        f"{d['torque_only_duration_s']:.4f} s (torque steps at grid points); with the drive limits: "
+        f"{result.duration_s:.4f} s (x {result.duration_s / d['torque_only_duration_s']:.4f}), continuous "
+        "feed-forward torque.", "",
+        markdown_table(["joint", "peak |dtau/dt| (N*m/s)", "max_torque_rate (N*m/s)", "peak |jerk| (rad/s^3)",
+                        "max_jerk (rad/s^3)"], rows)])
 
 
 def no_path_report() -> StageReport:

@@ -121,7 +121,9 @@ def report_markdown(result: TuningResult, prefix: str = "tune_") -> str:
              "joint by discrete-time pole placement (the requested pair is a root of 1 + L(z), with sampling, "
              "delay, lag and the velocity estimator in L). Step = set-point step with D on the measurement "
              "(= recovery from an initial offset under PD + feedforward); margins from L broken at the plant input.",
-             "", f"**{'OK' if result.success else 'FAILED'}**: {result.message}", ""]
+             "", f"**{result.status}**: {result.message}", ""]
+    if result.verdicts:
+        lines += [verdict_markdown(result.verdicts), ""]
     lines.append(markdown_table(["joint", "Kp (N*m/rad)", "Kd (N*m*s/rad)", "w_n (rad/s)", "zeta",
                                  "largest valid bandwidth (Hz)"],
                                 [[j + 1, result.kp[j], result.kd[j], jd.wn, jd.zeta, jd.bandwidth_max_hz]
@@ -175,6 +177,14 @@ def report_markdown(result: TuningResult, prefix: str = "tune_") -> str:
     lines += ["", f"![Bode]({prefix}bode.png)", "", f"![step]({prefix}step.png)", "", f"![poles]({prefix}poles.png)",
               "", f"![inertia]({prefix}inertia.png)"]
     return "\n".join(lines)
+
+
+def verdict_markdown(verdicts) -> str:
+    """The verdict table: criterion, value, threshold, rule, status, detail (one row per :class:`Verdict`)."""
+    def num(x):
+        return "n/a" if x is None or not math.isfinite(x) else f"{x:.4g}"
+    return markdown_table(["criterion", "value", "threshold", "rule", "status", "detail"],
+                          [[v.name, num(v.value), num(v.threshold), v.rule, v.status, v.detail] for v in verdicts])
 
 
 def lqr_markdown(cmp: LQRComparison, target: DesignTarget) -> str:

@@ -73,3 +73,110 @@ def write_csv(path: Path, columns: dict[str, np.ndarray]) -> Path:
         np.savetxt(p, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
 
     return _atomic_write(path, w)
+
+
+def check_output_file(path: Path, option: str = "--json") -> Path:
+    """Refuse, before any work, an output file path that cannot be written.
+
+    Raises
+    ------
+    InputError
+        When ``path`` is a folder, or its folder cannot be created or written (naming ``option``).
+    """
+    from ..errors import InputError
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{option} {path}: is a folder; give a file name")
+    parent = path.parent if str(path.parent) else Path(".")
+    check_output_folder(parent, option, must_be_report=False)
+    return path
+
+
+def check_output_folder(path: Path, option: str = "--out", *, must_be_report: bool = False) -> Path:
+    """Refuse, before any work, an output folder that cannot be used.
+
+    Parameters
+    ----------
+    path : Path
+        The folder (created later if absent).
+    option : str
+        The option that named it, for the message.
+    must_be_report : bool
+        Also refuse an existing non-empty folder that holds no earlier report (``index.md`` or
+        ``summary.json``), since the main job replaces the folder whole.
+
+    Raises
+    ------
+    InputError
+        Naming ``option``, the path and the rule.
+    """
+    from ..errors import InputError
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{option} {path}: exists and is not a folder")
+    created = []                          # create it and write a probe file (the only sure test),
+    probe_dir = path.absolute()           # then remove what was created: bad input writes nothing
+    while not probe_dir.exists() and probe_dir.parent != probe_dir:
+        created.append(probe_dir)
+        probe_dir = probe_dir.parent
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(dir=path, prefix=".probe.", suffix=".part")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise InputError(f"{option} {path}: cannot write there ({exc.strerror or exc})") from None
+    finally:
+        for d in created:
+            try:
+                d.rmdir()
+            except OSError:
+                pass
+    if must_be_report and path.is_dir() and any(path.iterdir()) and not (
+            (path / "index.md").exists() or (path / "summary.json").exists()):
+        raise InputError(f"{option} {path}: folder holds other files and no earlier report "
+                         "(index.md); give a new or empty folder, or an earlier report folder to replace")
+    return path
+
+
+class StagedFolder:
+    """Build a folder under a hidden temporary name beside it and put it in place at the end.
+
+    ``with StagedFolder(out) as tmp: ...`` writes into ``tmp``; on a normal exit the earlier
+    ``out`` (if any) is replaced whole by ``tmp``, so no stale file of an earlier run survives
+    beside the new ones; on an exception (or an interruption) ``tmp`` is removed and ``out`` is
+    left as it was. Hidden leftovers of killed runs older than an hour are removed on entry.
+    """
+
+    def __init__(self, out_dir: Path):
+        self.out = Path(out_dir).absolute()
+        self.tmp: Path | None = None
+
+    def __enter__(self) -> Path:
+        import time
+        parent = self.out.parent
+        parent.mkdir(parents=True, exist_ok=True)
+        for old in parent.glob(f".{self.out.name}.*.tmp"):
+            try:
+                if time.time() - old.stat().st_mtime > 3600:
+                    import shutil
+                    shutil.rmtree(old, ignore_errors=True)
+            except OSError:
+                pass
+        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".tmp", dir=parent))
+        os.chmod(self.tmp, 0o755)
+        return self.tmp
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        import shutil
+        if exc_type is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            return False
+        old = None
+        if self.out.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".tmp", dir=self.out.parent))
+            os.replace(self.out, old / "previous")
+        os.replace(self.tmp, self.out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+        return False

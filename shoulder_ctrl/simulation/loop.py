@@ -7,7 +7,9 @@
   :func:`~shoulder_ctrl.simulation.sensors.encoder_tick_function`);
 * ``_run_python``: a Python loop over ticks (sensor, controller, compiled RK4 substeps),
 
-and packs the :class:`~shoulder_ctrl.simulation.result.SimulationResult`.
+then post-processes every tick in one pass of one compiled Function (:func:`post_function`:
+joint angles, reference joint angles, energy, singularity measures for the posture check) and
+packs the :class:`~shoulder_ctrl.simulation.result.SimulationResult`.
 """
 
 from __future__ import annotations
@@ -16,12 +18,14 @@ import time
 from dataclasses import asdict
 from typing import Callable
 
+import casadi as ca
 import numpy as np
 
-from ..batch import FastCall
+from ..batch import BlockMap, FastCall
 from ..codegen import compiled
 from ..controllers import Controller, Estimate, ReferencePoint
 from ..errors import ConvergenceError, InputError, SingularPostureError
+from ..model import check_measures
 from .plant import _cached, _compiled_chunk, _zoh_tick, substep_function
 from .result import SimulationResult
 from .sensors import _EncoderSensor, _encoder_chunk, _ExactSensor, _state_functions
@@ -145,23 +149,53 @@ def simulate(model, controller: Controller, reference, settings: SimulationSetti
         qp = controller.stats.summary()
         if qp["failures"] and success:
             success, message = False, f"OSQP failed on {qp['failures']} of {qp['ticks']} ticks"
+    # every tick's joint angles, reference joint angles, energy and singularity measures in one
+    # pass of one compiled Function (the states of ticks 0..m: m + 1 rows)
+    theta, theta_ref, energy, serial, A, euler = _post_block(plant)(
+        np.ascontiguousarray(X[:m + 1, 0:3]), np.ascontiguousarray(X[:m + 1, 3:6]),
+        np.ascontiguousarray(psi_ref[:m + 1]))
+    A = A.reshape(-1, 3, 3).transpose(0, 2, 1)   # column-major nonzeros of each 3 x 3
+    energy, euler = energy[:, 0], euler[:, 0]
     if success:
         try:
-            plant.check_posture(np.vstack([psi, final[None, 0:3]]))
+            check_measures(X[:m + 1, 0:3], serial, A, euler)
         except SingularPostureError as exc:
             success, message = False, f"the platform reached a singular posture: {exc}"
-    theta = plant.np.ik(psi) if m else np.zeros((0, 3))
-    theta_ref = plant.np.ik(psi_ref[:m]) if m else np.zeros((0, 3))
-    energy = None
-    if m and np.all(np.isfinite(psi)) and np.all(np.isfinite(dpsi)):
-        energy = plant.np.kinetic_energy(psi, dpsi) + plant.np.potential_energy(psi)
+    theta, theta_ref = theta[:m], theta_ref[:m]
+    if not (m and np.all(np.isfinite(psi)) and np.all(np.isfinite(dpsi))):
+        energy = None
     return SimulationResult(
         success=success, message=message, t=t[:m], psi=psi, dpsi=dpsi, psi_est=est_psi, dpsi_est=est_dpsi,
         psi_ref=psi_ref[:m], dpsi_ref=dpsi_ref[:m], ddpsi_ref=ddpsi_ref[:m], theta=np.atleast_2d(theta).reshape(m, 3),
         theta_ref=np.atleast_2d(theta_ref).reshape(m, 3), tau_cmd=tau_cmd, tau=tau, tau_max=tau_max,
         final_psi=final[0:3].copy(), final_dpsi=final[3:6].copy(), dt=dt, controller=controller.describe(),
         settings=_settings_dict(settings, duration), method=method, wall_time=wall, setup_time=setup, qp=qp,
-        energy=None if energy is None else np.asarray(energy).reshape(m), name=name)
+        energy=None if energy is None else energy[:m].copy(), name=name)
+
+
+#: samples per block of the compiled post-processing Function
+POST_BLOCK = 512
+
+
+def post_function(plant) -> ca.Function:
+    """The per-tick post-processing of a run as one Function.
+
+    ``post(psi, dpsi, psi_ref) -> (theta, theta_ref, energy, serial, A, euler)``: ik(psi),
+    ik(psi_ref) (rad), kinetic + potential energy (J) and the outputs of the plant's
+    ``singularity`` Function, the same expressions as the model's Functions (one sample;
+    mapped over ticks by ``_post_block``).
+    """
+    psi, dpsi, pr = ca.SX.sym("psi", 3), ca.SX.sym("dpsi", 3), ca.SX.sym("psi_ref", 3)
+    serial, A, euler = plant.singularity(psi)
+    outs = [plant.ik(psi), plant.ik(pr), plant.kinetic_energy(psi, dpsi) + plant.potential_energy(psi),
+            serial, ca.densify(A), euler]
+    return ca.Function("sim_post", [psi, dpsi, pr], outs, ["psi", "dpsi", "psi_ref"],
+                       ["theta", "theta_ref", "energy", "serial", "A", "euler"], {"cse": True})
+
+
+def _post_block(plant) -> BlockMap:
+    return _cached(plant, ("post_block", POST_BLOCK), lambda: BlockMap(compiled(post_function(plant).map(
+        f"sim_post_block{POST_BLOCK}", "serial", POST_BLOCK, [], [])), POST_BLOCK))
 
 
 def _settings_dict(settings: SimulationSettings, duration: float) -> dict:
@@ -242,6 +276,15 @@ def _reference_inputs(reference, n, dt, settings, psi_ref, dpsi_ref, ddpsi_ref) 
 FK_TOL = 1e-9
 
 
+def _padded_rows(a: np.ndarray, pad: int, fill: float | None = None) -> np.ndarray:
+    """``a`` (n, k) as a C-ordered array with ``pad`` more rows: ``fill``, or the last row repeated."""
+    a = np.asarray(a, float)
+    if not pad:
+        return np.ascontiguousarray(a)
+    tail = np.repeat(a[-1:], pad, axis=0) if fill is None else np.full((pad, a.shape[1]), fill)
+    return np.vstack([a, tail])
+
+
 def _run_compiled(plant, model, controller, settings, n, dt, x0, R, dist, tau_max, progress, t_setup):
     chunk = CHUNK          # one compiled size for every run (short runs are padded)
     n_chunks = -(-n // chunk)
@@ -252,31 +295,33 @@ def _run_compiled(plant, model, controller, settings, n, dt, x0, R, dist, tau_ma
         sensor.reset(x0[0:3], x0[3:6])
         z0 = np.concatenate([x0, sensor.estimator_state()])
         fun = _encoder_chunk(plant, model, controller, settings, dt, tau_max, sensor, chunk)
-        W = np.vstack([sensor.noise[:n], np.zeros((pad, 3))]).T
     else:
         z0 = x0
         fun = _compiled_chunk(plant, controller, dt, settings.substeps, settings.actuator_lag, tau_max,
                               settings.saturate, settings.sampling, chunk)
-    if pad:
-        R = np.hstack([R, np.repeat(R[:, -1:], pad, axis=1)])
-    D = np.vstack([dist, np.zeros((pad, 3))]).T
+    # every tick's data is one row of a C-ordered (ticks, k) array, which is exactly CasADi's
+    # column-major k x ticks matrix: the chunks are read from and written to these arrays in
+    # place through the Function's buffer (no conversion through DM)
+    R = _padded_rows(R.T, pad)
+    D = _padded_rows(dist, pad, 0.0)
+    W = _padded_rows(sensor.noise[:n], pad, 0.0) if encoders else None
     setup = time.perf_counter() - t_setup
     nz, ny = len(z0), (13 if encoders else 6)
     Z = np.empty((n_chunks * chunk + 1, nz))
     Y = np.empty((n_chunks * chunk, ny))
     Z[0] = z0
-    z = z0
+    buf, evaluate = fun.buffer()
     failure = ""
     t0 = time.perf_counter()
     m = n
     for c in range(n_chunks):
         sl = slice(c * chunk, (c + 1) * chunk)
-        args = (z, R[:, sl], D[:, sl], W[:, sl]) if encoders else (z, R[:, sl], D[:, sl])
-        Zc, Yc = fun(*args)
-        Zc, Yc = np.asarray(Zc).T, np.asarray(Yc).T
-        Z[c * chunk + 1:(c + 1) * chunk + 1] = Zc
-        Y[sl] = Yc
-        z = Zc[-1]
+        Zc, Yc = Z[c * chunk + 1:(c + 1) * chunk + 1], Y[sl]
+        for i, a in enumerate((Z[c * chunk], R[sl], D[sl]) + ((W[sl],) if encoders else ())):
+            buf.set_arg(i, memoryview(a))
+        buf.set_res(0, memoryview(Zc))
+        buf.set_res(1, memoryview(Yc))
+        evaluate()
         bad = ~np.all(np.isfinite(Zc), axis=1)
         fk_bad = (Yc[:, 12] > FK_TOL) | ~np.isfinite(Yc[:, 12]) if encoders else np.zeros(chunk, bool)
         fk_bad[min(chunk, n - c * chunk):] = False          # padding ticks do not count

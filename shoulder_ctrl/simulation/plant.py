@@ -36,9 +36,19 @@ def _cached(model, key, build):
     return store[key]
 
 
+_LAW_KEYS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
 def _law_key(controller: Controller) -> str:
+    # the hash of the serialised law (about 1.4 ms), once per controller and law object
+    law = controller.law
+    hit = _LAW_KEYS.get(controller)
+    if hit is not None and hit[0] is law:
+        return hit[1]
     import hashlib
-    return hashlib.sha256(controller.law.serialize().encode()).hexdigest()[:16]
+    key = hashlib.sha256(law.serialize().encode()).hexdigest()[:16]
+    _LAW_KEYS[controller] = (law, key)
+    return key
 
 
 def _rk4_tick(plant, dt: float, substeps: int, psi, dpsi, torque_at):

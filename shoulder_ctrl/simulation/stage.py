@@ -10,10 +10,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from ..controllers import default_gains, make_controller
 from .loop import simulate
 from .result import SimulationResult
-from .settings import SimulationSettings
+from .settings import SensorSettings, SimulationSettings
 
 #: controllers the main job's simulation stage runs, in this order
 STAGE_CONTROLLERS = ("pd_feedforward", "computed_torque", "qp_computed_torque")
@@ -41,6 +43,9 @@ class StageSimulations:
         Per run: ``"tuned"`` or the default gains' description.
     results : tuple of SimulationResult
         Per run, the closed-loop result (``result.name`` is ``"sim_<kind>"``).
+    sensing : str
+        The sensing of the runs in words (e.g. ``"encoders 4096 counts/rev, 1 tick delay, differenced
+        velocity"`` or ``"exact state"``).
     """
 
     source: str = ""
@@ -51,6 +56,7 @@ class StageSimulations:
     kinds: tuple[str, ...] = ()
     gain_origins: tuple[str, ...] = ()
     results: tuple[SimulationResult, ...] = ()
+    sensing: str = "exact state"
 
     @property
     def success(self) -> bool:
@@ -67,11 +73,38 @@ class StageSimulations:
             s = result.summary()
             s["gains"] = origin
             runs[kind] = s
-        return {"reference": self.source, "rate_hz": self.rate_hz, "runs": runs}
+        return {"reference": self.source, "rate_hz": self.rate_hz, "sensing": self.sensing, "runs": runs}
+
+
+def describe_sensing(sensors: SensorSettings | None) -> str:
+    """The sensing of a run in words, for reports."""
+    if sensors is None or sensors.is_exact:
+        return "exact state"
+    counts = np.broadcast_to(np.asarray(sensors.counts_per_rev, float), (3,))
+    res = "unquantised encoders" if not np.any(counts) else f"encoders {counts[0]:g} counts/rev"
+    vel = "differenced velocity" + (f" filtered at {sensors.velocity_cutoff:g} Hz" if sensors.velocity_cutoff else "")
+    return f"{res}, {sensors.delay_ticks} tick{'s' if sensors.delay_ticks != 1 else ''} delay, {vel}"
+
+
+def realistic_sensors(tuning=None, counts_per_rev: float = 4096.0) -> SensorSettings:
+    """The main job's default sensing: encoders, the delay and velocity filter the gains were designed for.
+
+    Parameters
+    ----------
+    tuning : TuningResult, optional
+        The tuned design (its ``target`` gives ``delay_ticks`` and ``velocity_filter_hz``);
+        default one tick of delay and raw differences.
+    counts_per_rev : float
+        Encoder resolution, counts per motor revolution.
+    """
+    target = getattr(tuning, "target", None)
+    delay = int(target.delay_ticks) if target is not None else 1
+    cutoff = target.velocity_filter_hz if target is not None else None
+    return SensorSettings("encoders", counts_per_rev=counts_per_rev, delay_ticks=delay, velocity_cutoff=cutoff)
 
 
 def simulate_controllers(problem, trajectory=None, gains: dict | None = None, *,
-                         extra_time: float = 0.5) -> StageSimulations:
+                         extra_time: float = 0.5, sensors: SensorSettings | None = None) -> StageSimulations:
     """Track ``trajectory`` (or else the problem's motion) with each of :data:`STAGE_CONTROLLERS`.
 
     Exact state, at ``gains["rate_hz"]`` (default 1 kHz), with the gains
@@ -88,6 +121,8 @@ def simulate_controllers(problem, trajectory=None, gains: dict | None = None, *,
         ``context["gains"]`` of the main job.
     extra_time : float
         s at rest after a planned trajectory.
+    sensors : SensorSettings, optional
+        Sensing of every run (default exact state; the main job passes :func:`realistic_sensors`).
 
     Returns
     -------
@@ -103,7 +138,8 @@ def simulate_controllers(problem, trajectory=None, gains: dict | None = None, *,
     gains = gains or {}
     rate = float(gains.get("rate_hz", 1000.0))
     model = problem.model
-    settings = SimulationSettings(duration=float(reference.duration) + extra_time, control_rate=rate)
+    settings = SimulationSettings(duration=float(reference.duration) + extra_time, control_rate=rate,
+                                  **({"sensors": sensors} if sensors is not None else {}))
     origins, results = [], []
     for kind in STAGE_CONTROLLERS:
         g = gains.get("computed_torque" if kind == "qp_computed_torque" else kind)
@@ -116,4 +152,4 @@ def simulate_controllers(problem, trajectory=None, gains: dict | None = None, *,
         origins.append(origin)
     return StageSimulations(source=source, reference_duration=float(reference.duration), extra_time=extra_time,
                             rate_hz=rate, kinds=STAGE_CONTROLLERS, gain_origins=tuple(origins),
-                            results=tuple(results))
+                            results=tuple(results), sensing=describe_sensing(sensors))

@@ -12,6 +12,9 @@
   solved with IPOPT: the check of toppra's optimality.
 * ``"collocation"``: free minimum-time point-to-point (the path is not fixed).
 * ``"ruckig"``: jerk-limited point-to-point / through the path's waypoints, made torque-feasible.
+* ``"smooth"``: time-optimal along the path under torque headroom, torque-rate and jerk limits
+  (C2 in time, continuous feed-forward torque; :mod:`.smooth`); the default when any of the
+  ``[timing]`` keys torque_headroom, max_torque_rate, max_jerk, zero_end_acceleration is set.
 
 Modules (one idea each; none is named like the function it defines, so that
 ``shoulder_ctrl.timing.topp`` is always the function):
@@ -27,6 +30,7 @@ Modules (one idea each; none is named like the function it defines, so that
 :mod:`.convex`                :func:`convex_topp` (CasADi + IPOPT)
 :mod:`.free_path`             :func:`collocation` (free point-to-point, CasADi + IPOPT)
 :mod:`.ruckig_chain`          :func:`ruckig_plan` (ruckig segments through the waypoints)
+:mod:`.smooth`                :func:`smooth_topp` (torque-rate / jerk limited, CasADi + IPOPT)
 :mod:`.planner`               :func:`plan`, the front that dispatches to the methods
 ============================  ==================================================================
 
@@ -62,8 +66,9 @@ from .planner import plan
 from .reachability import topp
 from .result import CheckResult, TimingResult
 from .ruckig_chain import ruckig_plan
+from .smooth import SplinePathTrajectory, smooth_topp
 
 __all__ = ["plan", "topp", "convex_topp", "collocation", "ruckig_plan", "Limits", "TimingResult",
-           "CheckResult", "DEFAULTS", "METHODS", "timing_options", "model_for", "coefficients",
+           "CheckResult", "DEFAULTS", "METHODS", "smooth_topp", "SplinePathTrajectory", "timing_options", "model_for", "coefficients",
            "curvature_grid", "check_path", "check_trajectory", "envelope_ratio", "tightened_scale",
            "problem_path"]

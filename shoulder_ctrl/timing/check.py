@@ -64,7 +64,10 @@ def check_trajectory(model, traj: Trajectory, limits: Limits, *, rate: float = 1
     """Re-sample ``traj`` at ``rate`` Hz and ``per_interval`` samples per interval of ``knots``.
 
     Every sample is evaluated with the model's exact joint rates, accelerations and inverse
-    dynamics (friction included). Ratios |value| / limit per kind; with a speed-torque envelope
+    dynamics (friction included); the torque rate and the joint jerk are the finite differences
+    of the torque and of the joint accelerations between consecutive samples (samples closer
+    than 1e-7 s merged), with the trajectory also sampled at 10 x ``rate`` and 1 us either side
+    of every knot when either is limited. Ratios |value| / limit per kind; with a speed-torque envelope
     also "envelope": |tau| / (T (1 - |dtheta| / no_load_speed)), the torque over the torque the
     envelope allows at that speed (see :func:`envelope_ratio`).
 
@@ -80,20 +83,34 @@ def check_trajectory(model, traj: Trajectory, limits: Limits, *, rate: float = 1
         # left (the planners' accelerations jump at grid points, so both one-sided limits count)
         frac = np.append(np.arange(per_interval) / per_interval, 1.0 - 1e-9)
         t.append((knots[:-1, None] + np.diff(knots)[:, None] * frac[None, :]).ravel())
+    if np.isfinite(limits.max_torque_rate).any() or np.isfinite(limits.max_jerk).any():
+        # rates are differences: sample 10x finer, and 1 us either side of every knot and end
+        # (one-sided derivatives there, where a rate peaks at a boundary)
+        edges = np.array([0.0, traj.duration]) if knots is None else np.asarray(knots, float)
+        t += [traj.time_grid(10 * rate), np.clip(np.concatenate([edges - 1e-6, edges + 1e-6]), 0.0, traj.duration)]
     t = np.unique(np.concatenate(t))
     psi, dpsi, ddpsi = traj.sample(t)
-    dth, ddth, tau = (np.abs(v) for v in _joint_quantities(model, psi, dpsi, ddpsi))
+    dth, ddth, tau = _joint_quantities(model, psi, dpsi, ddpsi)
+    keep = np.concatenate([[True], np.diff(t) > 1e-7])
+    dt = np.diff(t[keep])[:, None]
+    tau_rate, jerk = np.abs(np.diff(tau[keep], axis=0) / dt), np.abs(np.diff(ddth[keep], axis=0) / dt)
+    dth, ddth, tau = np.abs(dth), np.abs(ddth), np.abs(tau)
     r = {"torque": tau / limits.max_torque, "speed": dth / limits.max_speed,
          "acceleration": ddth / limits.max_acceleration}
+    for name, value, lim in (("torque_rate", tau_rate, limits.max_torque_rate), ("jerk", jerk, limits.max_jerk)):
+        if np.isfinite(lim).any():
+            r[name] = value / lim
     if limits.has_envelope:
         r["envelope"] = envelope_ratio(limits, tau, dth)
     ratios = {k: v.max(axis=0) for k, v in r.items()}
     kind = max(ratios, key=lambda k: ratios[k].max())
     j = int(np.argmax(ratios[kind]))
-    worst = {"kind": kind, "joint": j + 1, "t": float(t[int(np.argmax(r[kind][:, j]))]),
+    t_of = t[keep][1:] if kind in ("torque_rate", "jerk") else t
+    worst = {"kind": kind, "joint": j + 1, "t": float(t_of[int(np.argmax(r[kind][:, j]))]),
              "ratio": float(ratios[kind][j])}
     viol = max(0.0, max(float(v.max()) for v in ratios.values()) - 1.0)
-    return CheckResult(viol, ratios, worst, len(t), tau.max(axis=0), dth.max(axis=0), ddth.max(axis=0))
+    return CheckResult(viol, ratios, worst, len(t), tau.max(axis=0), dth.max(axis=0), ddth.max(axis=0),
+                       tau_rate.max(axis=0), jerk.max(axis=0))
 
 
 def envelope_ratio(limits: Limits, tau, dtheta) -> np.ndarray:

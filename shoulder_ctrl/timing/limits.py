@@ -34,6 +34,10 @@ class Limits:
         (np.inf: no envelope on that joint, the default).
     peak_torque : N*m or None
         T_i of the envelope (its torque at zero speed); None: ``max_torque``.
+    max_torque_rate : N*m/s
+        |dtau_i/dt| limit (np.inf: none, the default; imposed by ``method = "smooth"``).
+    max_jerk : rad/s^3
+        |dddtheta_i| limit (np.inf: none, the default; imposed by ``method = "smooth"``).
     """
 
     max_torque: np.ndarray
@@ -41,6 +45,8 @@ class Limits:
     max_acceleration: np.ndarray
     no_load_speed: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
     peak_torque: np.ndarray | None = None
+    max_torque_rate: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
+    max_jerk: np.ndarray = field(default_factory=lambda: np.full(3, np.inf))
 
     @classmethod
     def from_actuators(cls, act) -> "Limits":
@@ -70,15 +76,27 @@ class Limits:
         envelope line T (1 - |dtheta| / no_load_speed) as a whole (its no-load speed is kept)."""
         peak = None if not self.has_envelope else self.envelope_torque * envelope
         return Limits(self.max_torque * torque, self.max_speed * speed, self.max_acceleration * acceleration,
-                      self.no_load_speed, peak)
+                      self.no_load_speed, peak, self.max_torque_rate, self.max_jerk)
+
+    def tightened(self, scale: dict) -> "Limits":
+        """Limits with each kind multiplied by ``scale[kind]`` (shape (3,); kinds "torque", "speed",
+        "acceleration", "envelope", "torque_rate", "jerk"; a missing kind keeps its limit)."""
+        one = np.ones(3)
+        out = self.scaled(scale.get("torque", one), scale.get("speed", one), scale.get("acceleration", one),
+                          scale.get("envelope", one))
+        return Limits(out.max_torque, out.max_speed, out.max_acceleration, out.no_load_speed, out.peak_torque,
+                      self.max_torque_rate * scale.get("torque_rate", one), self.max_jerk * scale.get("jerk", one))
 
     def as_dict(self) -> dict:
         """Arrays by name (max_torque, max_speed, max_acceleration; with an envelope also
-        no_load_speed and envelope_torque), each shape (3,)."""
+        no_load_speed and envelope_torque; max_torque_rate and max_jerk where set), each shape (3,)."""
         out = {"max_torque": self.max_torque, "max_speed": self.max_speed,
                "max_acceleration": self.max_acceleration}
         if self.has_envelope:
             out["no_load_speed"] = self.no_load_speed
             out["envelope_torque"] = self.envelope_torque
+        for name in ("max_torque_rate", "max_jerk"):
+            if np.isfinite(getattr(self, name)).any():
+                out[name] = getattr(self, name)
         return out
 

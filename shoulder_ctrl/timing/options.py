@@ -1,10 +1,23 @@
-"""The planner's methods, the defaults of its options and the problem file's ``[timing]`` table."""
+"""The planner's methods, the defaults of its options and the problem file's ``[timing]`` table.
+
+Drive limits in ``[timing]`` (imposed by ``method = "smooth"``, :mod:`.smooth`):
+
+* ``torque_headroom``: fraction of max_torque the feed-forward may use, in (0, 1] (default 1);
+* ``max_torque_rate``: |dtau/dt| per joint, N*m/s, > 0, a number or a 3-list (default none);
+* ``max_jerk``: |dddtheta| per joint, rad/s^3, > 0, a number or a 3-list (default none);
+* ``zero_end_acceleration`` (alias ``rest_to_rest_acceleration``): bool, zero path
+  acceleration at both ends (default false).
+"""
 
 from __future__ import annotations
 
+from ..config import MAX_GRID_POINTS
 from ..errors import ProblemFileError
 
-METHODS = ("topp", "casadi", "collocation", "ruckig")
+METHODS = ("topp", "casadi", "collocation", "ruckig", "smooth")
+
+#: the ``[timing]`` keys of the drive limits; when any is set, :func:`plan` defaults to "smooth"
+SMOOTH_KEYS = ("torque_headroom", "max_torque_rate", "max_jerk", "zero_end_acceleration")
 
 #: defaults of the options of :func:`plan` (also the keys of a problem's ``[timing]`` table)
 DEFAULTS = {
@@ -33,11 +46,19 @@ def timing_options(problem) -> dict:
         out["method"] = node.str("method", choices=METHODS)
     for key in ("grid_points", "max_retime", "casadi_grid_points", "collocation_intervals"):
         if node.has(key):
-            out[key] = node.int(key, ge=0 if key == "max_retime" else 3)
-    for key, kw in (("check_rate", {"gt": 0}), ("tolerance", {"gt": 0, "lt": 0.1}),
+            out[key] = node.int(key, ge=0 if key == "max_retime" else 3, le=100 if key == "max_retime" else MAX_GRID_POINTS)
+    for key, kw in (("check_rate", {"gt": 0, "le": 1e5}), ("tolerance", {"gt": 0, "lt": 0.1}),
                     ("torque_rate_weight", {"ge": 0}), ("ruckig_jerk_factor", {"gt": 0})):
         if node.has(key):
             out[key] = node.float(key, **kw)
+    if node.has("torque_headroom"):
+        out["torque_headroom"] = node.float("torque_headroom", gt=0, le=1)
+    for key in ("max_torque_rate", "max_jerk"):
+        if node.has(key):
+            out[key] = [float(v) for v in node.vector(key, 3, gt=0, broadcast=True)]
+    for key in ("zero_end_acceleration", "rest_to_rest_acceleration"):
+        if node.has(key):
+            out["zero_end_acceleration"] = node.bool(key)
     node.finish()
     return out
 

@@ -20,12 +20,15 @@ class CheckResult:
     max_violation : float
         max(0, max over samples and joints of |value| / limit - 1) (0.001 = 0.1 %).
     ratios : dict
-        For "torque", "speed", "acceleration": shape (3,) max |value| / limit per joint; with a
-        speed-torque envelope also "envelope" (see :func:`envelope_ratio`; 0 on joints without).
+        For "torque", "speed", "acceleration" (and "torque_rate", "jerk" where limited): max |value| /
+        limit per joint (0 where a limit is infinite); with a speed-torque envelope also
+        "envelope" (see :func:`envelope_ratio`; 0 on joints without).
     worst : dict
         Where the largest ratio occurs: kind, joint (1-based), t.
     n_samples : int
     max_abs_torque, max_abs_joint_rate, max_abs_joint_acceleration : ndarray, shape (3,)
+    max_abs_torque_rate, max_abs_jerk : ndarray, shape (3,)
+        max |dtau/dt| (N*m/s) and |dddtheta| (rad/s^3) by finite differences on the fine grid.
     """
 
     max_violation: float
@@ -35,6 +38,8 @@ class CheckResult:
     max_abs_torque: np.ndarray
     max_abs_joint_rate: np.ndarray
     max_abs_joint_acceleration: np.ndarray
+    max_abs_torque_rate: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    max_abs_jerk: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,8 @@ The design works on plants taken from the dynamic model, one module per idea:
 * :mod:`.predict`: the tick-by-tick prediction from the linearised plant (:func:`predict_response`)
   and step figures.
 * :mod:`.result`: :func:`tune` runs the design for a problem and returns a :class:`TuningResult`.
+* :mod:`.verdicts`: each criterion of :mod:`shoulder_ctrl.criteria` judged on the result
+  (:func:`tuning_verdicts`); ``TuningResult.success`` follows them.
 * :mod:`.verification`: :func:`verify` runs the gains through the simulator against the
   predictions; :func:`tune_and_verify` is the main job's tuning.
 
@@ -40,6 +42,7 @@ from .result import TuningResult, tune
 from .survey import (InertiaSurvey, _unmap, check_gains, coupled_closed_loop, coupled_poles, dominant_pole_stats,
                      gravity_stiffness_function, scheduled_gains, workspace_inertia)
 from .target import DEFAULT_BANDWIDTH_HZ, DEFAULT_DAMPING, DEFAULT_RATE_HZ, DesignTarget
+from .verdicts import judged, tuning_verdicts
 from .verification import _sim_loop, mismatched_plant, tune_and_verify, verify
 
 __all__ = ["DEFAULT_BANDWIDTH_HZ", "DEFAULT_DAMPING", "DEFAULT_RATE_HZ", "DesignTarget", "JointPlant", "SampledLoop",
@@ -49,4 +52,4 @@ __all__ = ["DEFAULT_BANDWIDTH_HZ", "DEFAULT_DAMPING", "DEFAULT_RATE_HZ", "Design
            "check_gains", "delay_augmented", "lqr_weights", "LQRDesign", "design_lqr", "LQRComparison",
            "lqr_comparison", "linearisation_function", "joint_linearisation", "LoopSettings", "predict_response",
            "bandwidth_from_step", "step_metrics", "TuningResult", "tune", "mismatched_plant", "verify",
-           "tune_and_verify", "HoldReference", "QuinticMove", "quintic_move"]
+           "tune_and_verify", "tuning_verdicts", "judged", "HoldReference", "QuinticMove", "quintic_move"]

@@ -98,6 +98,8 @@ def predict_response(plant_model, controller_model, reference, kp, kd, loop: Loo
     tick; the controller is run as the simulator runs it: tau = tau_ff + Kp (theta_ref - theta_m) +
     Kd (dtheta_ref - v) with tau_ff from the *controller's* model, encoder readings theta_m
     quantised and delayed, v the filtered backward difference, saturation at ``max_torque``.
+    The smoothed Coulomb friction is not linearised (its slope at rest is far steeper than the
+    friction the error's rates see): its torque at each tick's predicted joint rate is applied.
     kp, kd are (3,) (the diagonal law the simulator's PDFeedforward runs) or (3, 3) gain matrices
     of a coupled PD law (the LQR comparison, :func:`lqr_comparison`), applied as Kp @ error.
 
@@ -122,6 +124,17 @@ def predict_response(plant_model, controller_model, reference, kp, kd, loop: Loo
     theta_r = np.unwrap(pm.np.ik(psi_r), axis=0)
     dtheta_r = pm.np.joint_rates(psi_r, dpsi_r)
     A_th, A_om, M = joint_linearisation(pm, psi_r[:-1], dpsi_r[:-1], ddpsi_r[:-1])
+    # the smoothed Coulomb friction c tanh(dtheta / s) is kept as the nonlinearity it is: its slope
+    # c / s at the reference rate (largest at rest) would act as viscous damping far beyond the
+    # smoothing band the error's rates leave at once, so it is taken out of A_omega and its actual
+    # torque at each tick's joint rate is applied instead
+    act = pm.mechanism.actuators
+    c_fric = np.asarray(getattr(act, "coulomb_friction", np.zeros(3)), float) * np.ones(3)
+    s_fric = float(getattr(act, "coulomb_smoothing", 1.0))
+    coulomb = bool(np.any(c_fric > 0))
+    if coulomb:
+        slope = c_fric / s_fric / np.cosh(dtheta_r[:-1] / s_fric) ** 2          # (n, 3)
+        A_om = A_om - slope[:, :, None] * np.eye(3)
     lag = loop.actuator_lag
     Ac, Bc = _continuous_plant(M, A_om, A_th, lag)
     Ad, Bd = _zoh(Ac, Bc, ts)
@@ -163,7 +176,9 @@ def predict_response(plant_model, controller_model, reference, kp, kd, loop: Loo
             x[6:9] = us - tau_star[0]
         first = False
         e_out[k], tau_out[k] = e, u
-        x = Ad[k] @ x + Bu[k] @ (us - tau_star[k]) + Bw[k] @ w[k]
+        f_c = (c_fric * (np.tanh((dtheta_r[k] + x[3:6]) / s_fric) - np.tanh(dtheta_r[k] / s_fric))
+               if coulomb else 0.0)
+        x = Ad[k] @ x + Bu[k] @ (us - tau_star[k] - f_c) + Bw[k] @ w[k]
     K = pm.np.velocity_map(psi_r[:-1])
     dpsi_err = np.linalg.solve(K, e_out[..., None])[..., 0]
     return {"t": t[:-1], "e": e_out, "tau": tau_out, "saturated": sat, "psi": psi_r[:-1] + dpsi_err,

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..criteria import criteria_for
 from .design import JointDesign, design_computed_torque, design_pd, stability_limit
 from .loop import SampledLoop, joint_loop
 from .lqr import LQRComparison, lqr_comparison
@@ -19,6 +20,7 @@ from .plant import JointPlant
 from .survey import (InertiaSurvey, check_gains, coupled_poles, dominant_pole_stats, scheduled_gains,
                      workspace_inertia)
 from .target import _CASES, DesignTarget
+from .verdicts import judged
 
 
 @dataclass(frozen=True)
@@ -28,9 +30,10 @@ class TuningResult:
     Attributes
     ----------
     success : bool
-        All loops stable at min / nominal / max inertia with positive margins and the coupled
-        loop stable at every sampled posture.
+        The design's own check passed (all loops stable at min / nominal / max inertia with
+        positive margins, the coupled loop stable at every sampled posture) and no verdict failed.
     message : str
+        The design's message, or the failing criteria with their values and thresholds.
     target : DesignTarget
     kp, kd : ndarray, shape (3,)
         Joint-space PD gains (PD + feedforward), N*m/rad, N*m*s/rad.
@@ -52,6 +55,12 @@ class TuningResult:
     lqr : LQRComparison or None
         The LQR design on the linearised coupled model and its comparison with the PD
         (``tune(..., lqr=True)``).
+    verdicts : tuple of Verdict
+        Each criterion judged on these numbers (:func:`shoulder_ctrl.tuning.verdicts.tuning_verdicts`).
+    criteria : dict
+        The thresholds the verdicts used (:func:`shoulder_ctrl.criteria.criteria_for`).
+    design_success, design_message : bool, str
+        The design's own check alone, before the criteria.
     """
 
     success: bool
@@ -72,6 +81,16 @@ class TuningResult:
     traces: tuple = field(default=(), repr=False, compare=False)
     scheduled_poles: np.ndarray | None = field(default=None, repr=False)
     lqr: LQRComparison | None = None
+    verdicts: tuple = ()
+    criteria: dict = field(default_factory=dict)
+    design_success: bool = True
+    design_message: str = ""
+
+    @property
+    def status(self) -> str:
+        """The worst verdict: ``"pass"``, ``"warn"`` or ``"fail"`` (``"fail"`` too when the design's check failed)."""
+        from ..criteria import worst
+        return "fail" if not self.success else worst(self.verdicts)
 
     @property
     def gain_margin_db_min(self) -> float:
@@ -137,6 +156,8 @@ class TuningResult:
                                 "wn_over_limit": ct.wn / self.ct_stability_limit[self.target.delay_ticks]},
             "lqr": None if self.lqr is None else self.lqr.summary(),
             "message": self.message,
+            "status": self.status,
+            "verdicts": [v.to_dict() for v in self.verdicts],
         }
         if self.verification is not None:
             out["verification"] = self.verification
@@ -179,7 +200,7 @@ class TuningResult:
 
 
 def tune(problem, target: DesignTarget | None = None, *, trajectory=None, survey: InertiaSurvey | None = None,
-         extent: float = math.pi / 4, lqr: bool = False) -> TuningResult:
+         extent: float = math.pi / 4, lqr: bool = False, progress=None) -> TuningResult:
     """Design PD + feedforward and computed-torque gains for a problem, checked over the workspace.
 
     Parameters
@@ -194,6 +215,8 @@ def tune(problem, target: DesignTarget | None = None, *, trajectory=None, survey
     lqr : bool
         Also design the LQR on the linearised coupled model at home and compare it with the PD
         (:func:`lqr_comparison`, matched to the PD's smallest design bandwidth; about 1 s).
+    progress : callable(str), optional
+        Called with the name of each step as it starts (survey, design, coupled poles, LQR, verdicts).
 
     Raises
     ------
@@ -201,20 +224,24 @@ def tune(problem, target: DesignTarget | None = None, *, trajectory=None, survey
         If the target cannot be met (one line with the reason).
     """
     target = target or DesignTarget()
+    step = progress or (lambda name: None)
     model = problem.model
     act = problem.mechanism.actuators
     if survey is None:
+        step("workspace survey")
         survey = workspace_inertia(model, extent=extent, trajectory=trajectory if trajectory is not None
                                    else problem.motion)
     friction = np.asarray(act.viscous_friction, float)
     ts, d = target.sample_time, target.delay_ticks
     J_design = survey.effective(target.design_inertia)
     joints = []
+    step("PD design per joint")
     for j in range(3):
         plant = JointPlant(float(J_design[j]), float(friction[j]), target.actuator_lag, ts, d)
         joints.append(design_pd(plant, target))
     kp = np.array([jd.kp for jd in joints])
     kd = np.array([jd.kd for jd in joints])
+    step("robustness and coupled poles")
     robustness, poles, problems = check_gains(survey, friction, kp, kd, target)
     stable_all = bool(np.abs(poles).max() < 1.0)
     kps, kds = scheduled_gains(kp, kd, survey, survey.M_theta)
@@ -227,7 +254,11 @@ def tune(problem, target: DesignTarget | None = None, *, trajectory=None, survey
            f"{len(survey.psi)} sampled postures" if success else "; ".join(problems))
     cmp = None
     if lqr:
+        step("LQR comparison")
         cmp = lqr_comparison(survey, friction, kp, kd, target, float(min(j.figures.bandwidth_hz for j in joints)),
                              model=model, pd_poles=poles)
-    return TuningResult(success, msg, target, kp, kd, tuple(joints), robustness, survey, poles, stable_all, ct,
-                        limits, friction, None, problem.name, scheduled_poles=sched, lqr=cmp)
+    result = TuningResult(success, msg, target, kp, kd, tuple(joints), robustness, survey, poles, stable_all, ct,
+                          limits, friction, None, problem.name, scheduled_poles=sched, lqr=cmp,
+                          design_success=success, design_message=msg)
+    step("verdicts")
+    return judged(result, criteria_for(problem))

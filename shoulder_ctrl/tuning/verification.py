@@ -17,6 +17,7 @@ from .loop import pole_frequency
 from .predict import LoopSettings, bandwidth_from_step, predict_response, step_metrics
 from .result import TuningResult, tune
 from .target import _CASES, DesignTarget
+from .verdicts import judged
 
 
 def mismatched_plant(problem, scale: float = 1.2):
@@ -78,10 +79,14 @@ def verify(result: TuningResult, problem, *, offset_deg: float = 1.0, counts_per
       ``counts_per_rev`` encoders (quantisation);
     * computed torque (task space, the tuned Kp = w_n^2, Kd = 2 zeta w_n) recovering from the offset.
 
+    progress : callable(str), optional
+        Called with the name of each simulated case as it starts (and "verdicts" at the end).
+
     Returns
     -------
     TuningResult
-        A copy with ``verification = {"rows": [...], "cases": {...}, "note": str}``.
+        A copy with ``verification = {"rows": [...], "cases": {...}, "note": str}`` and the verdicts
+        recomputed (the bandwidth agreement joins them).
     """
     from dataclasses import replace
 
@@ -150,7 +155,8 @@ def verify(result: TuningResult, problem, *, offset_deg: float = 1.0, counts_per
                              "predicted, linearised coupled": 1e3 * mp["settling_time"],
                              "simulated": 1e3 * ms["settling_time"]})
             cases[f"{sname}, {cname}"] = {"success": sim.success, "message": sim.message,
-                                          "saturated_fraction": float(np.mean(np.abs(sim.tau_cmd) > tmax))}
+                                          "saturated_fraction": float(np.mean(np.abs(sim.tau_cmd) > tmax)),
+                                          "predicted_saturated_fraction": float(np.mean(pred["saturated"]))}
             traces.append((f"{sname}, {cname}", sim.t, e_sim, pred["e"], joints))
 
     # the posture where the coupled loop is least damped, offset along its heaviest inertia direction
@@ -176,7 +182,8 @@ def verify(result: TuningResult, problem, *, offset_deg: float = 1.0, counts_per
     cases[f"{sname}, nominal"] = {"success": sim.success, "message": sim.message, "psi": psi_w,
                                   "direction": v, "M_theta_eigenvalue": float(lam[-1]),
                                   "coupled_dominant_zeta": float(zeta_slow[k_w]),
-                                  "saturated_fraction": float(np.mean(np.abs(sim.tau_cmd) > tmax))}
+                                  "saturated_fraction": float(np.mean(np.abs(sim.tau_cmd) > tmax)),
+                                  "predicted_saturated_fraction": float(np.mean(pred["saturated"]))}
     traces.append(("least-damped posture, heaviest direction", sim.t, -sim.joint_error, pred["e"], [0, 1, 2]))
 
     # trajectories
@@ -254,7 +261,9 @@ def verify(result: TuningResult, problem, *, offset_deg: float = 1.0, counts_per
     ver = {"rows": rows, "cases": cases, "note": note, "mismatch": mm_what, "offset_deg": offset_deg,
            "counts_per_rev": counts_per_rev, "sensors": {"kind": sens0.kind, "delay_ticks": sens0.delay_ticks,
                                                           "velocity_cutoff": sens0.velocity_cutoff}}
-    return replace(result, verification=ver, traces=tuple(traces))
+    if progress:
+        progress("verdicts")
+    return judged(replace(result, verification=ver, traces=tuple(traces)))
 
 
 def _verification_note(rows, cases, mm_what, counts, target) -> str:
@@ -292,8 +301,10 @@ def _verification_note(rows, cases, mm_what, counts, target) -> str:
         elif "counts" in r["condition"]:
             why.append("encoder quantisation (error in whole counts)")
         if c.get("saturated_fraction", 0) > 0:
-            why.append(f"the motors saturate on {100 * c['saturated_fraction']:.2g} % of the ticks "
-                       f"(predicted {100 * c.get('predicted_saturated_fraction', float('nan')):.2g} %)")
+            pred_sat = c.get("predicted_saturated_fraction")
+            why.append(f"the motors saturate on {100 * c['saturated_fraction']:.2g} % of the ticks"
+                       + (f" (predicted {100 * pred_sat:.2g} %)" if pred_sat is not None and np.isfinite(pred_sat)
+                          else ""))
         if src == "per-joint loop":
             why.append("the per-joint loop has no coupling and no gravity stiffness")
         if not why:
@@ -329,5 +340,6 @@ def tune_and_verify(problem, target: DesignTarget | None = None, *, trajectory=N
         try:
             result = verify(result, problem, cycle=trajectory)
         except (ImportError, RuntimeError, ValueError) as exc:
-            result = replace(result, verification={"rows": [], "note": f"verification in simulation failed: {exc}"})
+            result = judged(replace(result, verification={"rows": [],
+                                                          "note": f"verification in simulation failed: {exc}"}))
     return result

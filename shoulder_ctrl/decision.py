@@ -1,0 +1,176 @@
+"""The main job's decision: what an engineer takes away from one run, per joint, with units.
+
+:func:`decide` reads the stages' results (the planned timing, the tuned gains, the realistic
+closed-loop tracking, the motor selection) and returns a :class:`Decision`: pure data, every key
+carrying its unit (``_s``, ``_Nm``, ``_deg``, ``_rad_s``, ``_kg``), rendered at the top of
+``index.md`` by :mod:`shoulder_ctrl.report.index` and written as the ``decision`` block of
+``summary.json`` (schema: ``docs/summary.schema.json``, described in ``docs/outputs.md``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .criteria import Verdict, criteria_for, judge, skipped
+
+
+def _f(x) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+@dataclass(frozen=True)
+class Decision:
+    """The decision block of a run.
+
+    Attributes
+    ----------
+    status : str
+        Worst status over the stages (``pass``, ``warn``, ``fail``).
+    cycle : dict or None
+        The planned motion: ``duration_s``, ``method``, per joint ``peak_torque_Nm``, ``max_torque_Nm``,
+        ``torque_headroom`` (fraction of max_torque left for feedback), ``peak_speed_rad_s``, and
+        ``binding``: what limits the cycle (joint, ``torque`` or ``speed``, ``at_t_s``, ``at_s``).
+    gains : dict or None
+        PD + feedforward ``kp_Nm_rad``, ``kd_Nms_rad`` per joint, computed torque ``kp_1_s2``, ``kd_1_s``,
+        and the worst margins ``gain_margin_db``, ``phase_margin_deg``.
+    tracking : dict or None
+        Closed-loop tracking of the plan under the stated ``sensing``: ``max_error_deg``, ``rms_error_deg``,
+        ``saturated_fraction`` per joint, ``peak_feedback_torque_Nm`` per joint, per controller.
+    drives : list of dict or None
+        Per joint: the recommended motor and gearhead (see ``SelectionResult.decision``).
+    verdicts : tuple of Verdict
+        The decision's own criteria (torque headroom, tracking error, saturation).
+    """
+
+    status: str
+    cycle: dict | None = None
+    gains: dict | None = None
+    tracking: dict | None = None
+    drives: list | None = None
+    verdicts: tuple[Verdict, ...] = field(default_factory=tuple)
+
+    def to_dict(self) -> dict:
+        """JSON-able form (the ``decision`` block of ``summary.json``)."""
+        return {"status": self.status, "cycle": self.cycle, "gains": self.gains, "tracking": self.tracking,
+                "drives": self.drives, "verdicts": [v.to_dict() for v in self.verdicts]}
+
+
+def cycle_figures(timing, model, rate: float = 1000.0) -> dict:
+    """Duration, peak torque and speed per joint, torque headroom and what binds the planned cycle.
+
+    Parameters
+    ----------
+    timing : TimingResult
+        A successful plan (with its trajectory and nominal limits).
+    model : ShoulderModel
+        The model the plan was timed with.
+    rate : float
+        Sampling rate of the evaluation, Hz.
+    """
+    traj = timing.trajectory
+    smp = traj.evaluate(model, rate=rate)
+    tau_max = np.asarray(timing.limits.max_torque, float)
+    w_max = np.asarray(timing.limits.max_speed, float)
+    peak_tau = np.abs(smp.tau_ff).max(axis=0)
+    peak_w = np.abs(smp.dtheta).max(axis=0)
+    use_tau, use_w = peak_tau / tau_max, peak_w / w_max
+    j_tau, j_w = int(np.argmax(use_tau)), int(np.argmax(use_w))
+    if use_tau[j_tau] >= use_w[j_w]:
+        joint, kind, k = j_tau, "torque", int(np.argmax(np.abs(smp.tau_ff[:, j_tau])))
+    else:
+        joint, kind, k = j_w, "speed", int(np.argmax(np.abs(smp.dtheta[:, j_w])))
+    at_t = float(smp.t[k])
+    at_s = _f(traj.path_state(np.array([at_t]))[0][0]) if hasattr(traj, "path_state") else None
+    return {
+        "duration_s": float(timing.duration_s),
+        "method": timing.method,
+        "peak_torque_Nm": [float(v) for v in peak_tau],
+        "max_torque_Nm": [float(v) for v in tau_max],
+        "torque_headroom": [float(v) for v in 1.0 - use_tau],
+        "peak_speed_rad_s": [float(v) for v in peak_w],
+        "max_speed_rad_s": [float(v) for v in w_max],
+        "binding": {"joint": joint + 1, "limit": kind, "use_of_limit": float(max(use_tau[j_tau], use_w[j_w])),
+                    "at_t_s": at_t, "at_s": at_s},
+    }
+
+
+def gain_figures(tuning) -> dict:
+    """The tuned gains and their worst margins over the inertia cases."""
+    rob = tuning.robustness
+    gm = min(min(r.gain_margin_db for r in rob[c]) for c in rob)
+    pm = min(min(r.phase_margin_deg for r in rob[c]) for c in rob)
+    ct = tuning.computed_torque
+    return {"pd_feedforward": {"kp_Nm_rad": [float(v) for v in tuning.kp], "kd_Nms_rad": [float(v) for v in tuning.kd]},
+            "computed_torque": {"kp_1_s2": float(ct.kp), "kd_1_s": float(ct.kd)},
+            "rate_hz": float(tuning.target.rate_hz), "delay_ticks": int(tuning.target.delay_ticks),
+            "gain_margin_db": _f(gm), "phase_margin_deg": _f(pm)}
+
+
+def tracking_figures(runs, model) -> dict:
+    """Tracking error, saturation and peak feedback torque of each closed-loop run of the simulate stage.
+
+    The feedback torque is the commanded torque less the reference's inverse-dynamics feedforward
+    (``model.np.inverse_dynamics`` on psi_ref, dpsi_ref, ddpsi_ref), N*m.
+    """
+    out = {"sensing": runs.sensing, "reference": runs.source, "controllers": {}}
+    for kind, r in zip(runs.kinds, runs.results):
+        s = r.summary()
+        tau_ff = model.np.inverse_dynamics(r.psi_ref, r.dpsi_ref, r.ddpsi_ref)
+        fb = np.abs(np.asarray(r.tau_cmd) - tau_ff).max(axis=0)
+        out["controllers"][kind] = {
+            "max_error_deg": _f(s["max_error_deg"]), "rms_error_deg": _f(s["rms_error_deg"]),
+            "saturated_fraction": [float(v) for v in s["saturated_fraction"]],
+            "peak_torque_Nm": [float(v) for v in s["peak_torque"]],
+            "peak_feedback_torque_Nm": [float(v) for v in fb],
+        }
+    return out
+
+
+def decide(problem, context: dict, stage_statuses: list[str]) -> Decision:
+    """Build the :class:`Decision` from what the stages left in ``context``.
+
+    Parameters
+    ----------
+    problem : Problem
+    context : dict
+        The main job's context: ``timing`` (TimingResult), ``tuning`` (TuningResult), ``simulation``
+        (StageSimulations), ``motors`` (SelectionResult), each present only when its stage ran.
+    stage_statuses : list of str
+        The stages' statuses, for the overall status.
+    """
+    crit = criteria_for(problem)
+    verdicts = []
+    cycle = gains = tracking = drives = None
+    timing = context.get("timing")
+    if timing is not None and timing.success and timing.trajectory is not None:
+        cycle = cycle_figures(timing, problem.model)
+        head = min(cycle["torque_headroom"])
+        verdicts.append(judge("feedback_torque_headroom", head, crit["feedback_torque_headroom"],
+                              rule=f">= {crit['feedback_torque_headroom']:g} of max_torque left by the feedforward",
+                              detail=f"joint {int(np.argmin(cycle['torque_headroom'])) + 1}"))
+    else:
+        verdicts.append(skipped("feedback_torque_headroom", "no planned cycle"))
+    if context.get("tuning") is not None:
+        gains = gain_figures(context["tuning"])
+    runs = context.get("simulation")
+    if runs is not None and not runs.skipped:
+        tracking = tracking_figures(runs, problem.model)
+        main = tracking["controllers"].get("pd_feedforward") or next(iter(tracking["controllers"].values()))
+        verdicts.append(judge("max_tracking_error_deg", main["max_error_deg"] if main["max_error_deg"] is not None
+                              else math.nan, crit["max_tracking_error_deg"],
+                              rule=f"<= {crit['max_tracking_error_deg']:g} deg, PD + feedforward, {runs.sensing}"))
+        sat = max(main["saturated_fraction"])
+        verdicts.append(judge("saturated_fraction", sat, crit["saturated_fraction"],
+                              rule=f"<= {crit['saturated_fraction']:g} of the ticks, PD + feedforward"))
+    else:
+        verdicts.append(skipped("max_tracking_error_deg", "no closed-loop run"))
+    motors = context.get("motors")
+    if motors is not None and hasattr(motors, "decision"):
+        drives = motors.decision()
+    statuses = [s for s in stage_statuses if s != "skipped"] + [v.status for v in verdicts if v.status != "skipped"]
+    status = "fail" if "fail" in statuses else ("warn" if "warn" in statuses else "pass")
+    return Decision(status, cycle, gains, tracking, drives, tuple(verdicts))

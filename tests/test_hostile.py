@@ -1,0 +1,286 @@
+"""Hostile input on the loading side (issue 9): every bad file is one clean line, never a traceback.
+
+The corpus comes from :mod:`hostile_corpus`. Each case is loaded through the library loader
+(``load_problem`` / ``load_scenario``) with warnings turned into errors; it must either load or
+raise a :class:`~shoulder_ctrl.errors.ShoulderCtrlError` whose message is one line of at most
+300 characters naming the file and the key path. A deterministic sample runs by default, the
+whole corpus with ``-m slow``, and ~30 rejected cases through the real command line.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import pytest
+
+import hostile_corpus as hc
+from shoulder_ctrl.config import MAX_SHOWN, _fmt, read_toml, safe_stem
+from shoulder_ctrl.errors import ProblemFileError, ShoulderCtrlError
+from shoulder_ctrl.motion import ExpressionError, parse_motion
+from shoulder_ctrl.problem import load_problem
+from shoulder_ctrl.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+CORPUS = hc.corpus()
+KEY_CASES = [c for c in CORPUS if "/" in c.label and c.label.split("/")[0] in
+             {p.stem for p in (ROOT / "problems").glob("*.toml")} | {p.stem for p in (ROOT / "sims").glob("*.toml")}]
+TARGETED = [c for c in CORPUS if c not in KEY_CASES]
+#: every targeted case and every 6th key mutation (deterministic)
+SAMPLE = TARGETED + KEY_CASES[::6]
+
+
+def check_case(case: hc.Case, folder: Path) -> str:
+    """Load one case; return "load" or "reject", or raise AssertionError describing the failure."""
+    entry = case.write(folder)
+    loader = load_problem if case.kind == "problem" else load_scenario
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            loader(entry)
+    except ShoulderCtrlError as exc:
+        msg = str(exc)
+        assert "\n" not in msg and "\r" not in msg, f"{case.label}: message is not one line: {msg!r}"
+        assert len(msg) <= 300, f"{case.label}: message has {len(msg)} characters: {msg[:120]!r}..."
+        assert Path(case.entry).name in msg, f"{case.label}: message does not name the file: {msg}"
+        assert not case.key or case.key in msg, f"{case.label}: message does not name {case.key}: {msg}"
+        assert case.expect != "load", f"{case.label}: must load, but: {msg}"
+        return "reject"
+    assert case.expect != "reject", f"{case.label}: loaded, but must be refused"
+    return "load"
+
+
+def _run(cases, tmp_path):
+    failures, counts = [], {"load": 0, "reject": 0}
+    for i, case in enumerate(cases):
+        folder = tmp_path / str(i)
+        folder.mkdir()
+        try:
+            counts[check_case(case, folder)] += 1
+        except AssertionError as exc:
+            failures.append(str(exc))
+        except BaseException as exc:     # anything else escaping the loader is a failure
+            failures.append(f"{case.label}: {type(exc).__name__}: {str(exc)[:200]}")
+    print(f"hostile corpus: {len(cases)} cases, {counts['load']} clean loads, {counts['reject']} clean "
+          f"rejections, {len(failures)} failures")
+    assert not failures, f"{len(failures)} of {len(cases)} cases failed:\n" + "\n".join(failures[:30])
+
+
+def test_corpus_sample(tmp_path):
+    _run(SAMPLE, tmp_path)
+
+
+@pytest.mark.slow
+def test_full_corpus(tmp_path):
+    _run(CORPUS, tmp_path)
+
+
+def test_corpus_covers_every_shipped_file():
+    stems = {c.label.split("/")[0] for c in KEY_CASES}
+    assert stems == {p.stem for p in (ROOT / "problems").glob("*.toml")} | {p.stem for p in (ROOT / "sims").glob("*.toml")}
+    assert len(CORPUS) > 3000
+
+
+# ----------------------------------------------------------------------------- names
+@pytest.mark.parametrize("name", hc.HOSTILE_NAMES + ["plan:topp", "é", "a" * 500])
+def test_safe_stem_is_a_plain_file_name(name):
+    stem = safe_stem(name)
+    assert stem and len(stem) <= 64 and not stem.startswith(".")
+    assert all(ch.isascii() and (ch.isalnum() or ch in "._-") for ch in stem)
+    assert Path(stem).name == stem and stem not in (".", "..")
+
+
+def test_safe_stem_keeps_plain_names():
+    assert safe_stem("paper_computed_torque") == "paper_computed_torque"
+    assert safe_stem("sim_pd_feedforward") == "sim_pd_feedforward"
+
+
+@pytest.mark.parametrize("name, rule", [("", "must not be empty"), ("a\nb", "control characters"),
+                                         ("a\u0000b", "control characters"), ("x" * 300, "at most 200"),
+                                         ("  ", "blank")])
+def test_bad_names_are_refused_at_load(tmp_path, name, rule):
+    p = tmp_path / "s.toml"
+    p.write_text(f"name = {hc._value(name)}\nproblem = \"{(ROOT / 'problems' / 'zhang2015_shoulder.toml').as_posix()}\"\n"
+                 "[controller]\nkind = \"computed_torque\"\n")
+    with pytest.raises(ProblemFileError, match=rule) as info:
+        load_scenario(p)
+    assert str(info.value).startswith(f"{p}: name = ") and "\n" not in str(info.value)
+
+
+def test_simulate_writes_a_hostile_name_inside_out(tmp_path):
+    """name = "../../escaped" names the run; its files are written under safe_stem(name) inside --out."""
+    sc = tmp_path / "case" / "s.toml"
+    sc.parent.mkdir()
+    sc.write_text(f'name = "../../escaped"\nproblem = "{(ROOT / "problems" / "zhang2015_shoulder.toml").as_posix()}"\n'
+                  'duration = 0.05\n[controller]\nkind = "computed_torque"\nkp = 900\nkd = 60\n')
+    out = tmp_path / "case" / "deep" / "out"
+    res = subprocess.run([sys.executable, "-m", "shoulder_ctrl.cli", "simulate", str(sc), "--out", str(out)],
+                         capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    written = {p.name for p in out.iterdir()}
+    stem = safe_stem("../../escaped")
+    assert "/" not in stem and f"{stem}.csv" in written and f"{stem}.json" in written
+    outside = [p for p in tmp_path.rglob("*escaped*") if out not in p.parents]
+    assert not outside
+
+
+# ----------------------------------------------------------------------------- CSV
+def test_csv_content_is_never_echoed(tmp_path):
+    (tmp_path / "p").mkdir()
+    (tmp_path / "p" / "m.csv").write_text("SECRET-LINE,with,private,data\n1,2,3,4\n")
+    text = (ROOT / "problems" / "zhang2015_shoulder.toml").read_text()
+    start = text.index("[motion]")
+    end = text.index("[path]")
+    (tmp_path / "p" / "p.toml").write_text(text[:start] + '[motion]\nkind = "table"\ncsv = "m.csv"\n\n' + text[end:])
+    with pytest.raises(ProblemFileError) as info:
+        load_problem(tmp_path / "p" / "p.toml")
+    msg = str(info.value)
+    assert "SECRET" not in msg and "line 1 is not a header" in msg and "motion.csv = 'm.csv'" in msg
+
+
+@pytest.mark.parametrize("value, rule", [("/etc/passwd", "not an absolute path"),
+                                          ("../outside.csv", "inside this file's folder")])
+def test_csv_outside_the_folder_is_refused(tmp_path, value, rule):
+    (tmp_path / "outside.csv").write_text(hc._GOOD_CSV)
+    (tmp_path / "p").mkdir()
+    p = tmp_path / "p" / "s.toml"
+    p.write_text(f'problem = "{(ROOT / "problems" / "zhang2015_shoulder.toml").as_posix()}"\n'
+                 f'[reference]\nkind = "csv"\nfile = "{value}"\n[controller]\nkind = "computed_torque"\n')
+    with pytest.raises(ProblemFileError, match=rule) as info:
+        load_scenario(p)
+    assert "reference.file" in str(info.value) and "root:" not in str(info.value)
+
+
+# ----------------------------------------------------------------------------- expressions
+@pytest.mark.parametrize("text, rule", [
+    ("1/0", "divides by zero"), ("0**-1", "divides by zero"), ("9**9**9", "overflows"),
+    ("(-1)**0.5", "not a finite real number"), ("sin()", "0 arguments: it takes 1"),
+    ("sin(t,t)", "2 arguments: it takes 1"), ("atan2(t)", "1 arguments: it takes 2"),
+    ("+".join(["t"] * 3000), "at most 2000"), ("-" * 100_000 + "t", "at most 2000"),
+    ("-" * 60 + "t", "nested more than 50"), ("t/0", "not finite at t = 0"),
+    ("log(0)", "out of its domain"), ("sqrt(-1)", "out of its domain"),
+    ("1e999*t", "not a finite real number"),
+    ("open('x')", "calls unknown function 'open', which is not an allowed function \\(allowed: sin, cos"),
+    ("t.real", "attribute access"),
+])
+def test_hostile_expressions_are_refused_with_the_rule(text, rule):
+    with pytest.raises(ExpressionError, match=rule) as info:
+        parse_motion({"alpha": "0", "beta": text, "gamma": "0"}, "t", [0.0, 0.5, 1.0])
+    assert info.value.key == "beta" and "Call(" not in str(info.value) and "\n" not in str(info.value)
+
+
+def test_expression_finite_check_names_the_first_bad_time():
+    with pytest.raises(ExpressionError, match=r"value is not finite at t = 2"):
+        parse_motion({"alpha": "1/(t-2)", "beta": "0", "gamma": "0"}, "t", [0.0, 1.0, 2.0, 3.0])
+
+
+# ----------------------------------------------------------------------------- messages
+def test_long_values_are_cut():
+    shown = _fmt("a" * 1_048_576)
+    assert shown.endswith("...' (1048576 characters)") and len(shown) <= MAX_SHOWN + 30
+    assert len(_fmt(list(range(10_000)))) <= MAX_SHOWN + 30
+
+
+def test_duplicate_key_is_named(tmp_path):
+    p = tmp_path / "a.toml"
+    p.write_text("[actuators]\nmax_speed = 1\nmax_speed = 2\n")
+    with pytest.raises(ProblemFileError, match="key 'max_speed' is defined twice"):
+        read_toml(p)
+
+
+def test_byte_order_mark_is_accepted(tmp_path):
+    p = tmp_path / "p.toml"
+    p.write_bytes(b"\xef\xbb\xbf" + (ROOT / "problems" / "zhang2015_shoulder.toml").read_bytes())
+    assert load_problem(p).name == "zhang2015_shoulder"
+
+
+def test_deep_nesting_is_one_line(tmp_path):
+    p = tmp_path / "p.toml"
+    p.write_text("x = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    with pytest.raises(ProblemFileError, match="nested too deeply"):
+        read_toml(p)
+
+
+def test_typos_get_a_did_you_mean(tmp_path):
+    text = (ROOT / "problems" / "zhang2015_shoulder.toml").read_text()
+    p = tmp_path / "p.toml"
+    p.write_text(text.replace("max_torque =", "max_torqe ="))
+    with pytest.raises(ProblemFileError, match=r"actuators.max_torque: required key is missing; "
+                                               r"did you mean 'max_torque'\? \(found 'max_torqe'\)"):
+        load_problem(p)
+    p.write_text(text.replace("max_speed = 6.0", "max_speed = 6.0\nmax_acceleraton = 3"))
+    with pytest.raises(ProblemFileError, match=r"actuators.max_acceleraton: unknown key \(did you mean "
+                                               r"'max_acceleration'\?\)"):
+        load_problem(p)
+
+
+def test_scenario_and_problem_are_told_apart():
+    with pytest.raises(ProblemFileError, match="this is a scenario file, not a problem"):
+        load_problem(ROOT / "sims" / "paper_computed_torque.toml")
+    with pytest.raises(ProblemFileError, match="this is a problem file, not a scenario"):
+        load_scenario(ROOT / "problems" / "zhang2015_shoulder.toml")
+
+
+# ----------------------------------------------------------------------------- whole-file validation
+@pytest.mark.parametrize("extra, match", [
+    ('\n[timing]\ngrid_points = 1000000000\n', r"timing.grid_points = 1000000000: must be <= 100000"),
+    ('\n[timing]\ncheck_rate = 1e12\n', r"timing.check_rate = 1e\+12: must be <= 100000"),
+    ('selection = 3\n', r"^[^ ]*p.toml: selection = 3: must be a table"),
+    ('\n[selection]\nobjective = "cheapest-ever"\n', r"selection.objective"),
+])
+def test_every_table_is_validated_at_load(tmp_path, extra, match):
+    p = tmp_path / "p.toml"
+    text = (ROOT / "problems" / "zhang2015_shoulder.toml").read_text()
+    p.write_text(extra + text if extra.startswith("selection") else text + extra)
+    with pytest.raises(ShoulderCtrlError, match=match):
+        load_problem(p)
+
+
+def test_a_broken_path_is_refused_at_load(tmp_path):
+    p = tmp_path / "p.toml"
+    p.write_text((ROOT / "problems" / "zhang2015_shoulder.toml").read_text().replace(
+        'alpha = "pi/6*sin(2*pi*s)"', 'alpha = "pi/6*sin(2*pi*t)"'))
+    with pytest.raises(ProblemFileError, match=r"path.alpha = .*unknown name 't'"):
+        load_problem(p)
+
+
+def test_simulation_work_is_bounded_at_load(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text(f'problem = "{(ROOT / "problems" / "zhang2015_shoulder.toml").as_posix()}"\n'
+                 '[controller]\nkind = "computed_torque"\n[control]\nrate = 1e5\nsubsteps = 1000\n')
+    with pytest.raises(ProblemFileError, match=r"integration steps: must be at most 2e\+07"):
+        load_scenario(p)
+
+
+# ----------------------------------------------------------------------------- the command line
+def _cli_sample() -> list[hc.Case]:
+    """~30 cases the library refuses, chosen deterministically across the kinds of input."""
+    pick = [c for c in TARGETED if c.expect == "reject"][::4]
+    pick += [c for c in KEY_CASES if c.label.endswith((":nan", ":huge"))][::25]
+    return pick[:30]
+
+
+@pytest.mark.parametrize("count", [6, pytest.param(30, marks=pytest.mark.slow)])
+def test_cli_refuses_hostile_files_in_one_line(tmp_path, count):
+    """``analyze FILE --out D``: exit 2, one stderr line, no traceback, nothing written outside D."""
+    env = dict(os.environ, PYTHONWARNINGS="error::RuntimeWarning")
+    cases = _cli_sample()[::30 // count][:count]
+    assert len(cases) == count
+    failures = []
+    for i, case in enumerate(cases):
+        folder = tmp_path / str(i)
+        folder.mkdir()
+        entry = case.write(folder)
+        before = {p for p in folder.rglob("*")}
+        out = folder / "out"
+        res = subprocess.run([sys.executable, "-m", "shoulder_ctrl.cli", "analyze", str(entry), "--out", str(out)],
+                             capture_output=True, text=True, timeout=300, cwd=folder, env=env)
+        lines = res.stderr.strip().splitlines()
+        new = {p for p in folder.rglob("*")} - before
+        stray = [p for p in new if p != out and out not in p.parents]
+        if res.returncode != 2 or len(lines) != 1 or "Traceback" in res.stderr + res.stdout or stray:
+            failures.append(f"{case.label}: exit {res.returncode}, stderr {res.stderr[-300:]!r}, stray {stray}")
+    assert not failures, "\n".join(failures)

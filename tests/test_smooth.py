@@ -1,0 +1,121 @@
+"""The torque-rate / jerk limited planner (method "smooth"), its [timing] keys and the export."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shoulder_ctrl import timing
+from shoulder_ctrl.errors import InfeasibleError, ProblemFileError
+from shoulder_ctrl.problem import load_problem
+
+REF = Path(__file__).resolve().parents[1] / "problems" / "zhang2015_shoulder.toml"
+GRID = 400
+RATE, HEADROOM = 15.0, 0.8
+
+
+@pytest.fixture(scope="module")
+def ref():
+    return load_problem(REF)
+
+
+@pytest.fixture(scope="module")
+def torque_only(ref):
+    return timing.plan(ref, "topp", grid_points=GRID)
+
+
+@pytest.fixture(scope="module")
+def smooth(ref):
+    return timing.plan(ref, "smooth", grid_points=GRID, torque_headroom=HEADROOM, max_torque_rate=RATE,
+                       zero_end_acceleration=True)
+
+
+def _resample(ref, res, rate=20000.0):
+    return res.trajectory.evaluate(timing.model_for(ref), rate=rate)
+
+
+def test_smooth_is_feasible_and_slower_than_torque_only(smooth, torque_only):
+    assert smooth.success, smooth.message
+    assert smooth.method == "smooth"
+    assert smooth.duration_s >= torque_only.duration_s
+    assert smooth.details["torque_only_duration_s"] >= torque_only.duration_s - 1e-9
+
+
+def test_torque_is_continuous_and_rate_bounded_on_a_fine_resample(ref, smooth):
+    smp = _resample(ref, smooth)
+    rate = np.abs(np.diff(smp.tau_ff, axis=0) / np.diff(smp.t)[:, None])
+    assert rate.max() <= RATE * (1 + 2e-3)
+    # continuity: no step bigger than the rate bound allows over one 50 us sample
+    assert np.abs(np.diff(smp.tau_ff, axis=0)).max() <= RATE * 5e-5 * 1.01
+    assert np.abs(smp.tau_ff).max() <= HEADROOM * 0.3 * (1 + 1e-3)
+
+
+def test_zero_end_acceleration(ref, smooth):
+    s, sd, sdd = smooth.trajectory.path_state(np.array([0.0, smooth.duration_s]))
+    assert np.allclose(sd, 0.0, atol=1e-9) and np.allclose(sdd, 0.0, atol=1e-9)
+    smp = smooth.trajectory.evaluate(timing.model_for(ref), np.array([0.0, smooth.duration_s]))
+    assert np.abs(smp.ddtheta).max() < 1e-6
+
+
+def test_jerk_bound(ref):
+    res = timing.plan(ref, "smooth", grid_points=GRID, max_jerk=3000.0)
+    assert res.success, res.message
+    smp = _resample(ref, res)
+    jerk = np.abs(np.diff(smp.ddtheta, axis=0) / np.diff(smp.t)[:, None])
+    assert jerk.max() <= 3000.0 * (1 + 2e-3)
+
+
+def test_huge_limits_give_the_torque_only_duration(ref, torque_only):
+    res = timing.plan(ref, "smooth", grid_points=GRID, max_torque_rate=1e6)
+    assert res.success, res.message
+    assert torque_only.duration_s <= res.duration_s <= 1.01 * torque_only.duration_s
+
+
+def test_infeasible_headroom_is_named(ref):
+    with pytest.raises(InfeasibleError) as exc:
+        timing.plan(ref, "smooth", grid_points=GRID, torque_headroom=0.02)
+    assert exc.value.joint in (1, 2, 3)
+    assert "torque_headroom" in str(exc.value)
+
+
+def test_timing_keys_are_validated_and_select_smooth(tmp_path):
+    f = tmp_path / "t.toml"
+    for bad in ("torque_headroom = 1.5", "torque_headroom = 0", "max_torque_rate = -1",
+                "max_torque_rate = [1.0, 2.0]", "max_jerk = 0", "zero_end_acceleration = 1"):
+        f.write_text(REF.read_text() + f"\n[timing]\n{bad}\n")
+        with pytest.raises(ProblemFileError):
+            timing.timing_options(load_problem(f))
+    f.write_text(REF.read_text() + "\n[timing]\ntorque_headroom = 0.8\nmax_torque_rate = [15.0, 15.0, 20.0]\n"
+                 "rest_to_rest_acceleration = true\n")
+    opts = timing.timing_options(load_problem(f))
+    assert opts == {"torque_headroom": 0.8, "max_torque_rate": [15.0, 15.0, 20.0], "zero_end_acceleration": True}
+
+
+def test_export_files_load_back(ref, smooth, tmp_path):
+    import json
+
+    from shoulder_ctrl.report.timing import write_export
+    files = write_export(smooth.trajectory, timing.model_for(ref), tmp_path, rate=500.0)
+    assert [f.name for f in files] == ["trajectory.csv", "trajectory_joint_trajectory.json"]
+    smp = smooth.trajectory.evaluate(timing.model_for(ref), rate=500.0)
+    data = np.genfromtxt(files[0], delimiter=",", names=True)
+    assert data.dtype.names[:4] == ("t", "theta1", "theta2", "theta3")
+    np.testing.assert_allclose(data["t"], smp.t, rtol=1e-9, atol=1e-12)
+    for name in ("theta", "dtheta", "ddtheta", "tau_ff"):
+        got = np.column_stack([data[f"{name}{j + 1}"] for j in range(3)])
+        np.testing.assert_allclose(got, getattr(smp, name), rtol=1e-9, atol=1e-12)   # printed with %.10g
+    jt = json.loads(files[1].read_text())
+    assert jt["joint_names"] == ["joint1", "joint2", "joint3"] and len(jt["points"]) == len(smp.t)
+    t = np.array([p["time_from_start"]["sec"] + 1e-9 * p["time_from_start"]["nanosec"] for p in jt["points"]])
+    np.testing.assert_allclose(t, smp.t, atol=1e-9)
+    for key, name in (("positions", "theta"), ("velocities", "dtheta"), ("accelerations", "ddtheta"),
+                      ("effort", "tau_ff")):
+        np.testing.assert_allclose(np.array([p[key] for p in jt["points"]]), getattr(smp, name), rtol=1e-12)
+
+
+def test_plan_defaults_to_smooth_when_a_drive_limit_is_set(ref):
+    import dataclasses
+    raw = dict(ref.raw, timing={"max_torque_rate": 30.0, "torque_headroom": 0.9})
+    res = timing.plan(dataclasses.replace(ref, raw=raw))
+    assert res.method == "smooth" and res.success, res.message
+    assert res.details["peak_torque_rate"].max() <= 30.0 * (1 + 1e-3)
