@@ -533,9 +533,9 @@ def _single_buffers(fun: ca.Function) -> tuple:
     """(input shapes, input buffer, input views, evaluate, finish, buffer) of one-sample calls of ``fun``.
 
     The inputs are consecutive views of one flat buffer (filled by one ``np.concatenate``);
-    outputs are dense. ``finish()`` returns the outputs as the adapters do: (r,) copies for column vectors,
-    floats for scalars, (r, c) copies for matrices; a tuple for several outputs. The buffer
-    object is returned to be kept alive with ``evaluate``.
+    outputs are dense. ``finish()`` returns the outputs as the adapters do: (r,) copies for
+    column vectors, floats for scalars, (r, c) copies for matrices; a tuple for several
+    outputs. The buffer object is returned to be kept alive with ``evaluate``.
     """
     buf, evaluate = fun.buffer()
     sizes = [fun.nnz_in(i) for i in range(fun.n_in())]
