@@ -119,3 +119,10 @@ def test_plan_defaults_to_smooth_when_a_drive_limit_is_set(ref):
     res = timing.plan(dataclasses.replace(ref, raw=raw))
     assert res.method == "smooth" and res.success, res.message
     assert res.details["peak_torque_rate"].max() <= 30.0 * (1 + 1e-3)
+
+
+def test_plan_report_shows_before_and_after(ref, smooth, tmp_path):
+    from shoulder_ctrl.report.timing import plan_report
+    rep = plan_report(smooth, timing.model_for(ref), tmp_path)
+    assert rep.success and "Drive limits: before and after" in rep.markdown
+    assert f"{smooth.details['torque_only_duration_s']:.4f} s" in rep.markdown

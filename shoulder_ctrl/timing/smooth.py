@@ -15,7 +15,8 @@ re-timing removed. Here instead the transcription is over *time*, which has no s
     N uniform intervals of h = T / N (T a variable, the objective), states s, sdot, sddot at the
     nodes, constant path jerk u per interval (s(t) piecewise cubic: C2 in time; theta C2; the
     feed-forward torque continuous, its rate bounded), exact triple-integrator steps;
-    at every node: |tau_j| <= headroom * max_torque_j, |k_j sdot| <= max_speed_j,
+    at every node: |tau_j| <= headroom * max_torque_j, |k_j sdot| <= max_speed_j (also at
+    the interval midpoints),
     |k_j sddot + j_j sdot^2| <= max_acceleration_j, and with the jerk on either side of the node
     |dtau_j/dt| = |a' sdot sddot + a u + b' sdot^3 + 2 b sdot sddot + c' sdot (+ friction)|
     <= max_torque_rate_j and |dddtheta_j| = |k' sdot sddot + k u + j' sdot^3 + 2 j sdot sddot|
@@ -24,9 +25,12 @@ re-timing removed. Here instead the transcription is over *time*, which has no s
 tau = a(s) sddot + b(s) sdot^2 + c(s) with the same compiled coefficients as TOPP (friction as
 in :func:`~.convex.convex_topp`), entering as NLP *parameters*: their second-order Taylor
 expansion about each node's position, re-expanded about the solution until the nodes move by
-less than 1e-5 (each re-solve warm-started). So the NLP is pure SX, built once per interval
-count and cached (1.5 s), and solved by IPOPT with exact derivatives, started from the TOPP
-optimum under the headroom (a feasible upper bound on speed) stretched by 10 %.
+less than 1e-3 in s (the expansion error is O(ds^3), ~1e-8 relative there; each re-solve
+warm-started). So the NLP is pure SX, built once per interval count and cached (1.5 s), and
+solved by IPOPT with exact derivatives, started from the TOPP optimum under the headroom (a
+feasible upper bound on speed) stretched by 10 %. On the reference cycle the step with no
+torque-rate or jerk limit is ill-posed (the path jerk is free) and the re-check may fail:
+give a limit.
 
 Feasible means feasible between samples: the fine re-check (:func:`~.check.check_trajectory`)
 also differences the torque and the joint accelerations on the fine grid; a violated limit is
@@ -106,7 +110,7 @@ class _Transcription:
     The path coefficients q(s) = (a, b, c, k, j) enter as parameters: their second-order Taylor
     expansion about expansion points S0 (one per node), q(S0) + q'(S0) (s - S0) + q''(S0)
     (s - S0)^2 / 2, from the compiled coefficients (derivatives by central differences).
-    :meth:`solve` re-expands about the solution until the nodes move by less than 1e-5.
+    :meth:`solve` re-expands about the solution until the nodes move by less than 1e-3.
     """
 
     def __init__(self, act, n, limits: Limits):
@@ -125,6 +129,7 @@ class _Transcription:
         UL = ca.vertcat(U[0], U)                        # jerk before node k (u_0 at the start)
         UR = ca.vertcat(U, U[-1])                       # jerk after node k
         eps = act.coulomb_smoothing
+        sd_mid = SD[:-1] + SDD[:-1] * h / 2 + U * h**2 / 8
         rows = {"dynamics": [S[1:] - (S[:-1] + SD[:-1] * h + SDD[:-1] * h**2 / 2 + U * h**3 / 6),
                              SD[1:] - (SD[:-1] + SDD[:-1] * h + U * h**2 / 2),
                              SDD[1:] - (SDD[:-1] + U * h)]}
@@ -139,7 +144,9 @@ class _Transcription:
                 tau = tau + fv * th_d + fc * ca.tanh(th_d / eps)
                 fric_rate = fv * th_dd + fc * (1 - ca.tanh(th_d / eps) ** 2) * th_dd / eps
             rows.setdefault("torque", []).append(tau)
-            rows.setdefault("speed", []).append(th_d)
+            # speed also mid-interval (sdot there from the cubic; k of either neighbour node), where
+            # an unbounded path jerk would otherwise let sdot bulge between the nodes
+            rows.setdefault("speed", []).append(ca.vertcat(th_d, K[:-1] * sd_mid, K[1:] * sd_mid))
             if np.isfinite(limits.max_acceleration).any():
                 rows.setdefault("acceleration", []).append(th_dd)
             for u in (UL, UR):
@@ -203,7 +210,7 @@ class _Transcription:
         lbg, ubg = [np.zeros(3 * n)], [np.zeros(3 * n)]
         for kind in list(self.rows)[1:]:
             reps = self.sizes[kind] // 3
-            hi = np.tile(np.minimum(per_node[kind], big), reps)
+            hi = np.repeat(np.minimum(per_node[kind], big), reps)     # rows are in blocks per joint
             lbg.append(-hi)
             ubg.append(hi)
         lbx = np.concatenate([np.zeros(n + 1), np.zeros(n + 1), np.full(n + 1, -big), np.full(n, -big), [1e-3]])
@@ -223,7 +230,7 @@ class _Transcription:
             x = np.asarray(sol["x"]).ravel()
             warm = {"lam_x0": sol["lam_x"], "lam_g0": sol["lam_g"]}
             self.last_stats = solver.stats()
-            if not self.last_stats.get("success", False) or np.abs(x[:n + 1] - s0).max() < 1e-5:
+            if not self.last_stats.get("success", False) or np.abs(x[:n + 1] - s0).max() < 1e-3:
                 break
         return x, self.last_stats
 
