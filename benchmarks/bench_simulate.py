@@ -18,7 +18,8 @@ compilation are reported apart):
 * ``baseline``: a plain Python loop calling the model's CasADi Functions the usual way
   (``fun(numpy...)``) once per RK4 stage and once for the control law (the loop the issue
   calls "about real time"), over 2 s of simulated time;
-* the OSQP controller (Python loop), with OSQP's per-tick solve time, and the encoder path
+* the OSQP controller in its C loop and in the Python loop (same run), with OSQP's per-tick
+  solve time and the torque agreement of the two, and the encoder path
   (quantisation, filtered differences, Newton FK every tick) compiled and in the Python loop;
 * the accuracy of the chosen step (1 RK4 step per 1 ms tick) against 8 substeps.
 """
@@ -53,7 +54,9 @@ def whole_calls(repeats: int) -> dict:
     """Median wall and CPU time (s) of whole ``simulate()`` calls, 10 s at 1 kHz, after one warm-up call each.
 
     Keys: ``pd_feedforward``, ``computed_torque`` (compiled loop), ``pd_feedforward_encoders``
-    (compiled, 17-bit encoders, 200 Hz rate filter), ``qp_computed_torque`` (Python loop, OSQP);
+    (compiled, 17-bit encoders, 200 Hz rate filter), ``qp_computed_torque`` (OSQP; ``method="auto"``:
+    the C loop of ``simulation.qp_compiled`` where the package has it, else the Python loop),
+    ``qp_computed_torque_python`` (the same in the Python loop);
     ``<key>_cpu`` the process CPU time (less inflated than wall time on a loaded machine; it
     counts both threads of a threaded map), ``<key>_rms_error_deg`` the run's tracking error.
     Only the API that the baseline revision has too.
@@ -70,7 +73,8 @@ def whole_calls(repeats: int) -> dict:
     cases = {"pd_feedforward": (pd, replace(base, method="compiled"), repeats),
              "computed_torque": (ct, replace(base, method="compiled"), repeats),
              "pd_feedforward_encoders": (pd, replace(enc, method="compiled"), repeats),
-             "qp_computed_torque": (qp, base, max(1, repeats // 2))}
+             "qp_computed_torque": (qp, base, repeats),
+             "qp_computed_torque_python": (qp, replace(base, method="python"), max(1, repeats // 2))}
     out = {"package": str(Path(pkg.__file__).parent)}
     for key, (ctrl, settings, reps) in cases.items():
         simulate(model, ctrl, motion, settings)           # warm-up: compiled code loaded, maps built
@@ -117,7 +121,7 @@ def measure_at_revision(ref: str, script: str, *args: str) -> dict | None:
 def print_whole_calls(now: dict, before: dict | None, ref: str) -> None:
     """The issue-13 table: whole-call time and times real time, now and at ``ref``."""
     targets = {"pd_feedforward": 200, "computed_torque": 200, "pd_feedforward_encoders": 100,
-               "qp_computed_torque": 100}
+               "qp_computed_torque": 100, "qp_computed_torque_python": "-"}
     print(f"\nwhole simulate() call, {SIM_TIME:g} s at {RATE:g} Hz (medians; baseline = revision {ref}, "
           "same run)")
     print(f"{'case':<26}{'now ms':>9}{'x real':>8}{'cpu ms':>9}{'x real':>8}{'target':>8}"
@@ -229,15 +233,25 @@ def main():
           f"max orientation difference {dang:.2e} deg (tracking error itself: rms "
           f"{coarse.metrics()['rms_error_deg']:.3g} deg)")
 
-    # the OSQP controller and the encoder path (Python loop)
+    # the OSQP controller: the C loop (OSQP's generated solver, simulation.qp_compiled) beside the
+    # Python loop, same run; then the encoder path
     qp = QPComputedTorque(model, 900.0, 60.0)
-    wq, rq = median_wall(lambda: simulate(model, qp, motion, base), max(1, args.repeats // 2))
-    s = rq.qp
-    print(f"\nqp_computed_torque (python loop): {wq:.3f} s for {SIM_TIME:g} s ({SIM_TIME / wq:.1f}x real time); "
-          f"OSQP solve per tick: median {s['solve_time_median_s'] * 1e6:.1f} us, p99 "
-          f"{s['solve_time_p99_s'] * 1e6:.1f} us, max {s['solve_time_max_s'] * 1e6:.0f} us; iterations median "
-          f"{s['iterations_median']:.0f}, max {s['iterations_max']}; {s['active_ticks']} ticks with limits active, "
-          f"{s['failures']} failures")
+    runs = {}
+    print()
+    for label, settings, reps in (("C loop", base, args.repeats),
+                                  ("python loop", replace(base, method="python"), max(1, args.repeats // 2))):
+        wq, rq = median_wall(lambda: simulate(model, qp, motion, settings), reps)
+        runs[label] = (wq, rq)
+        s = rq.qp
+        print(f"qp_computed_torque ({label}, {rq.method}): loop {wq:.3f} s "
+              f"for {SIM_TIME:g} s ({SIM_TIME / wq:.1f}x real time, {wq / (SIM_TIME * RATE) * 1e6:.1f} us per tick); "
+              f"OSQP solve per tick: median {s['solve_time_median_s'] * 1e6:.1f} us, p99 "
+              f"{s['solve_time_p99_s'] * 1e6:.1f} us, max {s['solve_time_max_s'] * 1e6:.0f} us; iterations median "
+              f"{s['iterations_median']:.0f}, max {s['iterations_max']}; {s['active_ticks']} ticks with limits active, "
+              f"{s['failures']} failures")
+    (wc, rc), (wp, rp) = runs["C loop"], runs["python loop"]
+    print(f"qp_computed_torque: C loop {wp / wc:.1f}x faster than the Python loop; max |tau_C - tau_python| "
+          f"{np.abs(rc.tau_cmd - rp.tau_cmd).max():.2e} N*m")
     enc = replace(base, sensors=SensorSettings("encoders", counts_per_rev=131072, velocity_cutoff=200.0))
     for method, reps in (("compiled", args.repeats), ("python", max(1, args.repeats // 2))):
         we, re_ = median_wall(lambda: simulate(model, pd, motion, replace(enc, method=method)), reps)

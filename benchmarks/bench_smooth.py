@@ -7,7 +7,8 @@ timed in the same run. Printed:
    acceleration: the duration relative to the torque-only optimum;
 2. the trade-off curve, duration against torque-rate limit (80 % headroom, zero end
    acceleration), also as a figure ``tradeoff.png`` under ``--out``;
-3. the solve time at 400 grid points (median of repeated solves, the NLP built once);
+3. the solve time at 400 grid points (median of repeated solves, the NLP built once, each
+   warm-started from the last solution on this path; the first, cold call is printed as 0.);
 4. an independent check of the torque rate: the plan resampled at 10 kHz, the numpy inverse
    dynamics on the resample, np.diff / dt, max |dtau/dt| / limit.
 
@@ -46,7 +47,9 @@ def main(argv=None) -> None:
         return timing.plan(p, "smooth", torque_headroom=HEADROOM, zero_end_acceleration=True,
                            max_torque_rate=None if not np.isfinite(rate) else rate)
 
-    ref = smooth(15.0)
+    ref = smooth(15.0)          # cold: the NLP built, started from the smoothed TOPP optimum
+    print(f"0. first (cold) call at 400 grid points: {ref.solve_time_s:.2f} s (NLP build, IPOPT from the "
+          f"smoothed TOPP optimum, {ref.retime_iterations} re-timing pass(es))")
     print(f"1. 15 N*m/s, {HEADROOM:.0%} headroom, zero end acceleration: {ref.duration_s:.4f} s = "
           f"{ref.duration_s / base.duration_s:.4f} x torque-only ({ref.message})")
     print("2. trade-off (80 % headroom, zero end acceleration):")
@@ -64,8 +67,8 @@ def main(argv=None) -> None:
         t0 = time.perf_counter()
         smooth(15.0)
         times.append(time.perf_counter() - t0)
-    print(f"3. solve time at 400 grid points (15 N*m/s, whole plan incl. TOPP warm start, re-expansions, "
-          f"re-timing, fine checks): median {statistics.median(times):.2f} s of {args.repeat} "
+    print(f"3. solve time at 400 grid points (15 N*m/s, whole plan incl. TOPP, re-expansions, re-timing, "
+          f"fine checks; warm from the stored solution): median {statistics.median(times):.2f} s of {args.repeat} "
           f"(first call incl. NLP build: see 1.)")
     smp = ref.trajectory.evaluate(p.model, rate=10000.0)
     rate = np.abs(np.diff(smp.tau_ff, axis=0) / np.diff(smp.t)[:, None]).max(axis=0)

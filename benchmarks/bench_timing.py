@@ -5,14 +5,24 @@
    against toppra driven the usual way: ``SecondOrderConstraint`` with a per-point Python
    ``inv_dyn`` (the model's compiled inverse dynamics called one grid point at a time), the
    joint-speed bound computed per point, the same grid and the same fine re-check.
-2. Free minimum-time point-to-point, N = 100 intervals: IPOPT solve time (NLP built once).
+2. Free minimum-time point-to-point, N = 100 intervals: first call (warm disk cache) and warm
+   call, each beside the same calls of HEAD's code (``git archive HEAD`` unpacked in a temporary
+   folder, run in a child process) in the same run; durations compared (same optimum to 0.1 %).
+3. ``plan()`` fixed cost with the path reused: plan() on a 100-point grid minus its toppra solve
+   and fine re-check, beside HEAD's code in a child process.
 
 Run: ``PYTHONPATH=. python3 benchmarks/bench_timing.py``.
 """
 
 from __future__ import annotations
 
+import json
+import os
 import statistics
+import subprocess
+import sys
+import tarfile
+import tempfile
 import time
 from pathlib import Path
 
@@ -107,5 +117,59 @@ def main():
           f"{len(col.details['history'])} solve(s))   target: <= 1 s")
 
 
+_CHILD = r"""
+import json, sys, time, statistics
+from shoulder_ctrl import timing
+from shoulder_ctrl.problem import load_problem
+p2p = load_problem(sys.argv[1]); ref = load_problem(sys.argv[2])
+timing.model_for(p2p)
+t0 = time.perf_counter(); r = timing.plan(p2p, "collocation"); first = time.perf_counter() - t0
+warm = []
+for _ in range(3):
+    t0 = time.perf_counter(); timing.plan(p2p, "collocation"); warm.append(time.perf_counter() - t0)
+for _ in range(3): timing.plan(ref, grid_points=100, max_retime=0)
+fixed = []
+for _ in range(15):
+    t0 = time.perf_counter(); res = timing.plan(ref, grid_points=100, max_retime=0); total = time.perf_counter() - t0
+    path = timing.problem_path(ref); s = timing.curvature_grid(path, 100); model = timing.model_for(ref)
+    co = timing.coefficients(model, path, s); lim = timing.Limits.from_actuators(ref.actuators)
+    t1 = time.perf_counter(); timing.reachability._toppra_solve(co, s, lim, ref.actuators)
+    timing.check_trajectory(model, res.trajectory, lim); work = time.perf_counter() - t1
+    fixed.append((total, total - work))
+fixed.sort()
+print(json.dumps({"first_s": first, "warm_s": statistics.median(warm), "duration_s": r.duration_s,
+                  "plan_ms": 1e3 * fixed[7][0], "fixed_ms": 1e3 * statistics.median(f for _, f in fixed)}))
+"""
+
+
+def _child(root) -> dict:
+    """Run the timing child with the package at ``root``; its JSON line."""
+    env = dict(os.environ, PYTHONPATH=str(root))
+    out = subprocess.run([sys.executable, "-c", _CHILD, str(ROOT / "problems" / "shoulder_point_to_point.toml"),
+                          str(ROOT / "problems" / "zhang2015_shoulder.toml")], env=env, cwd=root,
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def compare_with_head():
+    """Point-to-point first / warm call and plan() fixed cost: this tree against HEAD."""
+    with tempfile.TemporaryDirectory(prefix="bench_timing_head_") as tmp:
+        archive = Path(tmp) / "head.tar"
+        subprocess.run(["git", "archive", "-o", str(archive), "HEAD", "shoulder_ctrl"], cwd=ROOT, check=True)
+        with tarfile.open(archive) as tar:
+            tar.extractall(tmp, filter="data")
+        for root in (Path(tmp), ROOT):        # first runs warm the disk cache of each
+            _child(root)
+        base, ours = _child(Path(tmp)), _child(ROOT)
+    print("Free point-to-point N = 100 (new process, warm disk cache) and plan() fixed cost, vs HEAD")
+    print(f"  first call:  {ours['first_s']:7.2f} s   HEAD {base['first_s']:7.2f} s   target <= 1.5 s")
+    print(f"  warm call:   {ours['warm_s']:7.2f} s   HEAD {base['warm_s']:7.2f} s   target <= 0.5 s")
+    print(f"  duration:    {ours['duration_s']:.6f} s   HEAD {base['duration_s']:.6f} s   "
+          f"({100 * abs(ours['duration_s'] / base['duration_s'] - 1):.3g} % apart, target <= 0.1 %)")
+    print(f"  plan() fixed cost (100 points, path reused): {ours['fixed_ms']:6.1f} ms   HEAD {base['fixed_ms']:6.1f} ms"
+          f"   (whole plan {ours['plan_ms']:.1f} vs {base['plan_ms']:.1f} ms)   target <= 5 ms")
+
+
 if __name__ == "__main__":
     main()
+    compare_with_head()

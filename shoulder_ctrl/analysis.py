@@ -7,6 +7,7 @@ inertia M_theta = K^-T D K^-1 seen by the motors.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,7 +86,8 @@ def analyze(problem: Problem, dt: float = 1e-3, duration: float | None = None) -
     Raises
     ------
     InputError
-        If the problem has no motion, or dt/duration are not positive.
+        If the problem has no motion, dt/duration are not finite and positive, dt > duration,
+        or the grid has more than 5e6 samples.
     SingularPostureError
         If the motion passes near a singularity.
     """
@@ -96,6 +98,10 @@ def analyze(problem: Problem, dt: float = 1e-3, duration: float | None = None) -
         raise InputError(f"--dt = {dt:g} s: must be > 0")
     if not duration > 0:
         raise InputError(f"--duration = {duration:g} s: must be > 0")
+    if not (math.isfinite(dt) and math.isfinite(duration)):
+        raise InputError(f"--dt = {dt:g} s, --duration = {duration:g} s: must be finite")
+    if dt > duration:
+        raise InputError(f"--dt = {dt:g} s: must be at most --duration = {duration:g} s (a grid of two samples)")
     if duration / dt > 5e6:
         raise InputError(f"--dt = {dt:g} s with --duration = {duration:g} s: more than 5e6 samples")
     t = np.arange(0.0, duration + 1e-9 * dt, dt)

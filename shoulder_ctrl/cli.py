@@ -7,6 +7,7 @@ their traceback.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import sys
 from pathlib import Path
@@ -41,6 +42,41 @@ def _check_outputs(kwargs: dict) -> None:
         check_output_folder(Path(kwargs["out"]), "--out")
     if kwargs.get("json_path") is not None:
         check_output_file(Path(kwargs["json_path"]), "--json")
+
+
+def _number(option: str, value, unit: str = "", *, gt=None, ge=None, le=None, lt=None) -> None:
+    """Refuse a numeric option that is not finite or lies outside its bounds (one line naming it, exit 2).
+
+    ``None`` (the option not given) passes; ``unit`` is shown after the value.
+    """
+    import math
+    from .errors import InputError
+    if value is None:
+        return
+    shown = f"{option} = {value:g}" + (f" {unit}" if unit else "")
+    if not math.isfinite(value):
+        raise InputError(f"{shown}: must be a finite number")
+    for bound, ok, rule in ((gt, value > (gt or 0), ">"), (ge, value >= (ge or 0), ">="),
+                            (lt, value < (lt or 0), "<"), (le, value <= (le or 0), "<=")):
+        if bound is not None and not ok:
+            raise InputError(f"{shown}: must be {rule} {bound:g}" + (f" {unit}" if unit else ""))
+
+
+@contextlib.contextmanager
+def _options_named(options: dict):
+    """Within the block, a library error naming a parameter (``fault = 'x'``) names its option instead.
+
+    ``options`` maps parameter names (as the library's messages spell them) to option names
+    (``{"fault": "--fault"}``); only :class:`~shoulder_ctrl.errors.InputError` is renamed.
+    """
+    import re
+    from .errors import InputError
+    names = re.compile(r"(?<![\w.-])(" + "|".join(sorted(map(re.escape, options), key=len, reverse=True))
+                       + r")(?=( = |:| and ))")
+    try:
+        yield
+    except InputError as exc:
+        raise InputError(names.sub(lambda m: options[m.group(1)], str(exc))) from None
 
 
 def guarded(fn):
@@ -158,14 +194,18 @@ def plan(problem: Path = typer.Argument(..., help="problem file (TOML) with a [p
          out: Path = typer.Option(Path("out/plan"), help="folder for CSV, JSON and figures"),
          json_path: Optional[Path] = typer.Option(None, "--json", help="write the summary JSON here")):
     """Time the problem's path under the motors' torque and speed limits."""
+    from .config import MAX_CONTROL_RATE_HZ, MAX_SAMPLES, MIN_SAMPLING_RATE_HZ
     from .errors import InputError
     from .problem import load_problem
     from .report.timing import write_export, write_outputs
     from .timing import model_for, plan as run_plan
-    if not rate > 0:
-        raise InputError(f"--rate = {rate:g}: must be > 0 Hz")
+    _number("--rate", rate, "Hz", ge=MIN_SAMPLING_RATE_HZ, le=MAX_CONTROL_RATE_HZ)
     prob = load_problem(problem)
-    result = run_plan(prob, method)
+    with _options_named({"method": "--method"}):
+        result = run_plan(prob, method)
+    if result.trajectory is not None and not result.trajectory.duration * rate <= MAX_SAMPLES:
+        raise InputError(f"--rate = {rate:g} Hz over the plan's {result.trajectory.duration:g} s: more than "
+                         f"{MAX_SAMPLES:.3g} samples (lower the rate)")
     write_outputs(result, model_for(prob), out, rate=rate)
     if result.trajectory is not None:   # trajectory.csv + trajectory_joint_trajectory.json at --rate
         write_export(result.trajectory, model_for(prob), out, rate=rate)
@@ -228,9 +268,7 @@ def tune(problem: Path = typer.Argument(..., help="problem file (TOML)"),
          out: Path = typer.Option(Path("out/tune"), help="folder for the gains TOML, report and figures"),
          json_path: Optional[Path] = typer.Option(None, "--json", help="write the summary JSON here")):
     """Design PD + feedforward and computed-torque gains, checked over the workspace."""
-    import re
     import time
-    from .errors import InputError
     from .problem import load_problem
     from .report.tuning import write_outputs
     from .tuning import DesignTarget, tune as run_tune
@@ -238,7 +276,6 @@ def tune(problem: Path = typer.Argument(..., help="problem file (TOML)"),
                "damping": "--damping", "phase_margin_deg": "--phase-margin", "rate_hz": "--rate",
                "delay_ticks": "--delay", "actuator_lag": "--lag", "velocity_filter_hz": "--velocity-filter",
                "velocity": "--velocity"}
-    names = re.compile(r"(?<![\w.-])(" + "|".join(sorted(options, key=len, reverse=True)) + r")(?=( = |:| and ))")
     start = time.monotonic()
     held: list[str] = []      # until the design has accepted the target, so a bad value stays one line
 
@@ -252,7 +289,7 @@ def tune(problem: Path = typer.Argument(..., help="problem file (TOML)"),
         held.clear()
         typer.echo(line, err=True)
 
-    try:
+    with _options_named(options):      # name the options, not the DesignTarget fields
         target = DesignTarget(rate_hz=rate, bandwidth_hz=bandwidth, settling_time=settling, damping=damping,
                               phase_margin_deg=phase_margin, delay_ticks=delay, actuator_lag=lag, velocity=velocity,
                               velocity_filter_hz=velocity_filter)
@@ -260,8 +297,6 @@ def tune(problem: Path = typer.Argument(..., help="problem file (TOML)"),
         prob = load_problem(problem)
         prob.model.compile()
         result = run_tune(prob, target, lqr=lqr, progress=step)
-    except InputError as exc:      # name the options, not the DesignTarget fields
-        raise InputError(names.sub(lambda m: options[m.group(1)], str(exc))) from None
     if verify:
         from .tuning import verify as run_verify
         result = run_verify(result, prob,
@@ -312,10 +347,14 @@ def select_motors(problem: Path = typer.Argument(..., help="problem file (TOML)"
     """Rank motors and gearheads for each joint on the coupled load of the duty cycle(s)."""
     from .errors import InputError
     from .motors import run_study, study_settings
+    from .motors.options import MAX_AMBIENT_C
     from .problem import load_problem
     from .report.motors import write_selection
     if top < 0:
         raise InputError(f"--top = {top}: must be >= 0")
+    _number("--ambient", ambient, "degC", gt=-273.15, le=MAX_AMBIENT_C)
+    if catalog is not None and not catalog.is_file():
+        raise InputError(f"--catalog {catalog}: must name a catalogue file (TOML)")
     prob = load_problem(problem)
     settings = study_settings(prob, catalog=catalog, cycles=cycle, objective=objective, dt=dt, dwell=dwell,
                               ambient=ambient, codesign=codesign)
@@ -355,7 +394,8 @@ def export(scenario: Path = typer.Argument(..., help="scenario file (TOML), e.g.
            with_plant: bool = typer.Option(False, "--with-plant", help="also export the plant's tick (HIL tests)")):
     """Write the scenario's controller as a dependency-free C99 library (see docs/export.md)."""
     from .export import export_controller
-    result = export_controller(scenario, out, prefix=prefix, fault=fault, with_plant=with_plant)
+    with _options_named({"prefix": "--prefix", "fault": "--fault"}):
+        result = export_controller(scenario, out, prefix=prefix, fault=fault, with_plant=with_plant)
     typer.echo(result.message)
 
 

@@ -105,21 +105,82 @@ def compiled(fun: ca.Function) -> ca.Function:
         ``SHOULDER_CTRL_JIT=0`` (silently) or when the cache cannot be used (one
         :class:`CacheWarning` per process).
     """
+    return compiled_many([fun])[0]
+
+
+def compiled_many(funs) -> list:
+    """:func:`compiled` of several Functions, the missing libraries compiled concurrently.
+
+    Parameters
+    ----------
+    funs : sequence of casadi.Function
+        Distinct names are not required; equal code is compiled and loaded once.
+
+    Returns
+    -------
+    list of casadi.Function
+        One per input, in order, each as :func:`compiled` returns it (the Function itself where
+        the cache cannot be used).
+
+    Notes
+    -----
+    The C compiler runs in up to ``os.cpu_count()`` processes at once (one library per
+    Function, so each entry is keyed and verified alone). A library already loaded in this
+    process (same name and key) is returned without hashing or loading it again.
+    """
+    funs = list(funs)
     if _jit_disabled():
-        return fun
+        return funs
+    out: list = [None] * len(funs)
     cc = compiler()
-    try:
-        if cc is None:
-            raise _CacheUnusable(f"no C compiler found (CC={os.environ.get('CC', 'gcc')!r}, nor 'cc')")
-        lib = _cached_library(fun, cc)
+    entries = {}
+    for i, fun in enumerate(funs):
         try:
-            return ca.external(fun.name(), str(lib))
+            if cc is None:
+                raise _CacheUnusable(f"no C compiler found (CC={os.environ.get('CC', 'gcc')!r}, nor 'cc')")
+            entries[i] = _entry(fun)
+        except _CacheUnusable as exc:
+            out[i] = _fall_back(fun, str(exc))
+        except (OSError, RuntimeError, ValueError) as exc:  # file system, home folder, code generation
+            out[i] = _fall_back(fun, f"{type(exc).__name__}: {_first_line(str(exc))}")
+    todo = {}
+    for i, (name, lib, record) in entries.items():
+        hit = _loaded.get(str(lib))
+        if hit is not None:
+            out[i] = hit
+        else:
+            todo.setdefault(str(lib), []).append(i)
+    jobs = [(idx, funs[idx[0]], Path(lib)) for lib, idx in todo.items()]
+    if len(jobs) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+        with ThreadPoolExecutor(max_workers=min(len(jobs), os.cpu_count() or 1)) as pool:
+            loaded = list(pool.map(lambda job: _load(job[1], job[2], cc), jobs))
+    else:
+        loaded = [_load(fun, lib, cc) for _, fun, lib in jobs]
+    for (idx, _, _), f in zip(jobs, loaded):
+        for i in idx:
+            out[i] = f
+    return out
+
+
+#: libraries loaded in this process: {absolute library path: casadi.external Function}
+_loaded: dict[str, ca.Function] = {}
+
+
+def _load(fun: ca.Function, lib: Path, cc: str) -> ca.Function:
+    """The external Function of ``fun``'s verified library ``lib`` (built first when needed)."""
+    try:
+        _cached_library(fun, cc, lib)
+        try:
+            ext = ca.external(fun.name(), str(lib))
         except RuntimeError as exc:
             raise _CacheUnusable(f"cannot load {lib}: {_first_line(str(exc), 'Cannot load')}") from None
     except _CacheUnusable as exc:
         return _fall_back(fun, str(exc))
     except (OSError, RuntimeError, ValueError) as exc:  # file system, home folder, code generation
         return _fall_back(fun, f"{type(exc).__name__}: {_first_line(str(exc))}")
+    _loaded[str(lib)] = ext
+    return ext
 
 
 def _fall_back(fun: ca.Function, reason: str) -> ca.Function:
@@ -134,8 +195,8 @@ def _fall_back(fun: ca.Function, reason: str) -> ca.Function:
     return fun
 
 
-def _cached_library(fun: ca.Function, cc: str) -> Path:
-    """Absolute path of a verified library for ``fun``, compiled and published if needed."""
+def _entry(fun: ca.Function) -> tuple[str, Path, Path]:
+    """(name, library path, record path) of ``fun``'s cache entry, keyed by its generated code."""
     name = fun.name()
     configured = cache_dir()
     try:
@@ -143,17 +204,28 @@ def _cached_library(fun: ca.Function, cc: str) -> Path:
     except OSError:
         raise _CacheUnusable(f"cache path {str(configured)!r} is relative and the working directory "
                              f"no longer exists") from None
+    cgen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    cgen.add(fun)
+    code = cgen.dump().encode()          # the code in memory: no file until it must be compiled
+    key = hashlib.sha256(code + " ".join(CFLAGS).encode() + ca.__version__.encode()).hexdigest()[:20]
+    return name, target_dir / f"{name}_{key}.so", target_dir / f"{name}_{key}.json"
+
+
+def _cached_library(fun: ca.Function, cc: str, lib: Path | None = None) -> Path:
+    """Absolute path of a verified library for ``fun``, compiled and published if needed
+    (``lib``: its path from :func:`_entry`, when already known)."""
+    if lib is None:
+        name, lib, record = _entry(fun)
+    else:
+        name, record = fun.name(), lib.with_suffix(".json")
+    target_dir = lib.parent
+    if _verified(lib, record):
+        return lib
     with tempfile.TemporaryDirectory(prefix="shoulder_ctrl_cc_") as tmp_name:
         tmp = Path(tmp_name).absolute()
         cgen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         cgen.add(fun)
         src = Path(cgen.generate(f"{tmp}{os.sep}"))
-        code = src.read_bytes()
-        key = hashlib.sha256(code + " ".join(CFLAGS).encode() + ca.__version__.encode()).hexdigest()[:20]
-        lib = target_dir / f"{name}_{key}.so"
-        record = target_dir / f"{name}_{key}.json"
-        if _verified(lib, record):
-            return lib
         try:
             target_dir.mkdir(parents=True, exist_ok=True)
         except (FileExistsError, NotADirectoryError):

@@ -42,6 +42,10 @@ MAX_GRID_POINTS = 100_000
 MAX_INTEGRATION_STEPS = 20_000_000
 #: the most samples of one time series (a duty cycle, a trajectory written out)
 MAX_SAMPLES = 10_000_000
+#: the fastest control or sampling rate, Hz
+MAX_CONTROL_RATE_HZ = 1e5
+#: the slowest sampling rate of a written trajectory, Hz
+MIN_SAMPLING_RATE_HZ = 1.0
 
 
 def _fmt_inner(value: Any, depth: int) -> str:
@@ -103,7 +107,11 @@ def _toml_error(path: Path, text: str, exc: tomllib.TOMLDecodeError) -> ProblemF
     m = re.search(r"at line (\d+)", msg)
     if "overwrite" in msg and m:
         line = text.splitlines()[int(m.group(1)) - 1] if int(m.group(1)) <= len(text.splitlines()) else ""
-        key = line.split("=", 1)[0].strip() if "=" in line else ""
+        head = line.split("#", 1)[0].strip()
+        if head.startswith("["):        # a table header over a key of the same name (e.g. timing = 3)
+            key = head.strip("[]").strip()
+        else:
+            key = line.split("=", 1)[0].strip() if "=" in line else ""
         if key:
             return ProblemFileError(f"{path}: not valid TOML: key {_fmt(key)} is defined twice ({msg})")
     return ProblemFileError(f"{path}: not valid TOML: {msg}")

@@ -256,7 +256,9 @@ class QPComputedTorque(Controller):
     returns tau = A a* + b, clipped to the limits (the clip only removes OSQP's tolerance, its
     size is recorded in :attr:`stats`). When the unconstrained command is feasible the QP's
     answer is the computed torque itself. The solver is set up once and warm-started from the
-    previous tick; every solve's wall time is recorded.
+    previous tick; every solve's wall time is recorded. With exact state, ``simulate`` runs this
+    law in C with OSQP's generated solver (:mod:`shoulder_ctrl.simulation.qp_compiled`: the same
+    updates and solves, the same torques to rounding; ``method="python"`` keeps this class's loop).
 
     Parameters
     ----------

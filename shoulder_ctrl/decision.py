@@ -44,6 +44,9 @@ class Decision:
         Per joint: the recommended motor and gearhead (see ``SelectionResult.decision``).
     verdicts : tuple of Verdict
         The decision's own criteria (torque headroom, tracking error, saturation).
+    before : dict or None
+        When the plan used drive limits (torque headroom, torque rate, jerk): the torque-only plan's
+        ``cycle`` and ``tracking`` (PD + feedforward, same sensing) for comparison.
     """
 
     status: str
@@ -52,14 +55,15 @@ class Decision:
     tracking: dict | None = None
     drives: list | None = None
     verdicts: tuple[Verdict, ...] = field(default_factory=tuple)
+    before: dict | None = None
 
     def to_dict(self) -> dict:
         """JSON-able form (the ``decision`` block of ``summary.json``)."""
         return {"status": self.status, "cycle": self.cycle, "gains": self.gains, "tracking": self.tracking,
-                "drives": self.drives, "verdicts": [v.to_dict() for v in self.verdicts]}
+                "drives": self.drives, "verdicts": [v.to_dict() for v in self.verdicts], "before": self.before}
 
 
-def cycle_figures(timing, model, rate: float = 1000.0) -> dict:
+def cycle_figures(timing, model, rate: float = 1000.0, actuators=None) -> dict:
     """Duration, peak torque and speed per joint, torque headroom and what binds the planned cycle.
 
     Parameters
@@ -70,11 +74,15 @@ def cycle_figures(timing, model, rate: float = 1000.0) -> dict:
         The model the plan was timed with.
     rate : float
         Sampling rate of the evaluation, Hz.
+    actuators : Actuators, optional
+        The motors' ratings (``max_torque``, ``max_speed``): the headroom is measured against these,
+        not against the planner's tightened limits (e.g. 80 % of max_torque). Default: the plan's limits.
     """
     traj = timing.trajectory
     smp = traj.evaluate(model, rate=rate)
-    tau_max = np.asarray(timing.limits.max_torque, float)
-    w_max = np.asarray(timing.limits.max_speed, float)
+    lim = actuators if actuators is not None else timing.limits
+    tau_max = np.asarray(lim.max_torque, float)
+    w_max = np.asarray(lim.max_speed, float)
     peak_tau = np.abs(smp.tau_ff).max(axis=0)
     peak_w = np.abs(smp.dtheta).max(axis=0)
     use_tau, use_w = peak_tau / tau_max, peak_w / w_max
@@ -147,7 +155,7 @@ def decide(problem, context: dict, stage_statuses: list[str]) -> Decision:
     cycle = gains = tracking = drives = None
     timing = context.get("timing")
     if timing is not None and timing.success and timing.trajectory is not None:
-        cycle = cycle_figures(timing, problem.model)
+        cycle = cycle_figures(timing, problem.model, actuators=problem.actuators)
         head = min(cycle["torque_headroom"])
         verdicts.append(judge("feedback_torque_headroom", head, crit["feedback_torque_headroom"],
                               rule=f">= {crit['feedback_torque_headroom']:g} of max_torque left by the feedforward",
@@ -168,9 +176,13 @@ def decide(problem, context: dict, stage_statuses: list[str]) -> Decision:
                               rule=f"<= {crit['saturated_fraction']:g} of the ticks, PD + feedforward"))
     else:
         verdicts.append(skipped("max_tracking_error_deg", "no closed-loop run"))
+    before = None
+    if context.get("timing_before") is not None and context.get("simulation_before") is not None:
+        before = {"cycle": cycle_figures(context["timing_before"], problem.model, actuators=problem.actuators),
+                  "tracking": tracking_figures(context["simulation_before"], problem.model)}
     motors = context.get("motors")
     if motors is not None and hasattr(motors, "decision"):
         drives = motors.decision()
     statuses = [s for s in stage_statuses if s != "skipped"] + [v.status for v in verdicts if v.status != "skipped"]
     status = "fail" if "fail" in statuses else ("warn" if "warn" in statuses else "pass")
-    return Decision(status, cycle, gains, tracking, drives, tuple(verdicts))
+    return Decision(status, cycle, gains, tracking, drives, tuple(verdicts), before)

@@ -42,7 +42,7 @@ import numpy as np
 
 from . import kinematics as kin
 from .batch import BlockMap
-from .codegen import compiled
+from .codegen import compiled, compiled_many
 from .errors import ConvergenceError, SingularPostureError
 from .mechanism import Mechanism
 
@@ -75,6 +75,10 @@ def inv3(A):
     c0, c1, c2 = ca.cross(r1, r2), ca.cross(r2, r0), ca.cross(r0, r1)
     det = ca.dot(r0, c0)
     return ca.horzcat(c0, c1, c2) / det
+
+
+#: warm-start angles below this magnitude (rad) are snapped to zero in the forward kinematics
+FK_GUESS_SNAP = 1e-12
 
 
 def _wrap(x):
@@ -203,20 +207,34 @@ class ShoulderModel:
         residual = _wrap(theta - theta_in)
         solver = ca.rootfinder("fk_newton", "fast_newton", {"x": psi, "p": theta_in, "g": residual},
                                {"max_iter": 30, "abstol": 1e-13, "abstolStep": 1e-14, "error_on_fail": False})
-        self.fk = ca.Function("fk", [theta_in, psi_guess], [solver(psi_guess, theta_in)],
+        # A warm start whose angles are tiny but not zero (e.g. 1e-156 rad, left by holding a posture
+        # with alpha = gamma = 0) underflows in the Jacobian (x^2 -> 0, 0 * inf) and Newton returns NaN;
+        # each tick shrinks such values further, so they are snapped to zero first (exactly 0 is fine).
+        guess = ca.if_else(ca.fabs(psi_guess) < FK_GUESS_SNAP, 0, psi_guess)
+        self.fk = ca.Function("fk", [theta_in, psi_guess], [solver(guess, theta_in)],
                               ["theta", "psi_guess"], ["psi"])
         self.functions["fk"] = self.fk
         self.np = NumpyAdapters(self)
 
     # ----------------------------------------------------------------- helpers
-    def compile(self, names=None) -> "ShoulderModel":
+    def compile(self, names=None, *, lazy: bool | None = None) -> "ShoulderModel":
         """Compile the named Functions (default: all but ``fk``) to C, cached on disk.
 
-        The numpy adapters then evaluate through the compiled code. Returns ``self``.
+        The numpy adapters then evaluate through the compiled code. Named Functions are
+        compiled now, the libraries missing from the cache concurrently
+        (:func:`~shoulder_ctrl.codegen.compiled_many`); without names (``lazy`` defaults to
+        True then) each Function is compiled at its first numpy call instead, so a run pays
+        only for the Functions it evaluates. Returns ``self``.
         """
-        names = names or [n for n in self.functions if n != "fk"]
-        for n in names:
-            self.np._compiled[n] = compiled(self.functions[n])
+        if lazy is None:
+            lazy = names is None
+        names = list(names or [n for n in self.functions if n != "fk"])
+        if lazy:
+            self.np._lazy.update(n for n in names if n not in self.np._compiled)
+        else:
+            for n, f in zip(names, compiled_many([self.functions[n] for n in names])):
+                self.np._compiled[n] = f
+                self.np._lazy.discard(n)
         self.np._clear()
         return self
 
@@ -285,12 +303,17 @@ class NumpyAdapters:
     def __init__(self, model: ShoulderModel):
         self._model = model
         self._compiled: dict[str, ca.Function] = {}
+        self._lazy: set[str] = set()       # to compile at their first call (ShoulderModel.compile)
         self._maps: dict[tuple[str, int], ca.Function] = {}
         self._buffers: dict[str, tuple] = {}
         self._blocks: dict[str, BlockMap] = {}
 
     def _fun(self, name: str) -> ca.Function:
-        return self._compiled.get(name) or self._model.functions[name]
+        fun = self._compiled.get(name)
+        if fun is None and name in self._lazy:
+            fun = self._compiled[name] = compiled(self._model.functions[name])
+            self._lazy.discard(name)
+        return fun or self._model.functions[name]
 
     def _clear(self) -> None:
         """Forget the maps, blocks and buffers (after the Functions changed)."""

@@ -25,6 +25,7 @@ Three kinds:
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -311,4 +312,16 @@ def problem_path(problem) -> Path:
         raise ProblemFileError(f"{problem.path}: path: required table is missing (needed for timing)")
     if not isinstance(raw, dict):
         raise ProblemFileError(f"{problem.path}: path = {raw!r}: must be a table")
-    return path_from_table(Node(raw, str(problem.path), "path"))
+    # one Path per table content: its compiled evaluation and batched maps are reused by every
+    # plan of problems sharing the table (co-design times the same path for many candidates)
+    key = json.dumps(raw, sort_keys=True, default=repr)
+    path = _PROBLEM_PATHS.get(key)
+    if path is None:
+        path = path_from_table(Node(raw, str(problem.path), "path"))
+        if len(_PROBLEM_PATHS) >= 32:
+            _PROBLEM_PATHS.clear()
+        _PROBLEM_PATHS[key] = path
+    return path
+
+
+_PROBLEM_PATHS: dict[str, Path] = {}

@@ -51,6 +51,13 @@ def _plan(problem: Problem, out_dir: Path, context: dict) -> StageReport:
     if result.success:
         context["trajectory"] = result.trajectory
         context["timing"] = result
+        if result.method == "smooth":        # the torque-only optimum, for the before/after comparison
+            try:
+                before = plan(problem, "topp")
+            except InfeasibleError:
+                before = None
+            if before is not None and before.success:
+                context["timing_before"] = before
     return plan_report(result, model_for(problem), out_dir)
 
 
@@ -66,6 +73,10 @@ def _simulate(problem: Problem, out_dir: Path, context: dict, *, extra_time: flo
     if runs.skipped:
         return skipped_stage("simulate", "Closed-loop simulation", runs.skipped)
     context["simulation"] = runs
+    if context.get("timing_before") is not None:   # before: the torque-only plan, PD + feedforward only
+        context["simulation_before"] = simulate_controllers(
+            problem, context["timing_before"].trajectory, context.get("gains"), extra_time=extra_time,
+            sensors=sensors, kinds=("pd_feedforward",))
     return stage_report(runs, out_dir)
 
 

@@ -338,7 +338,7 @@ def load_scenario(path: str | Path) -> Scenario:
                                "actuators.lag = 0")
     if method == "compiled" and kind == "qp_computed_torque":
         raise ProblemFileError(f"{path}: control.method = 'compiled': needs a controller with a symbolic law "
-                               f"(not {kind!r}, which solves a QP in Python every tick)")
+                               f"(not {kind!r}, whose QP has no CasADi expression; use 'auto')")
     settings = SimulationSettings(duration=duration, control_rate=rate, substeps=substeps, sensors=sensors,
                                   actuator_lag=lag, saturate=saturate, initial_offset=tuple(offset),
                                   initial_rate_offset=tuple(rate_offset), disturbance=disturbance,

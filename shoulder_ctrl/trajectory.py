@@ -81,9 +81,20 @@ class Trajectory:
         raise NotImplementedError
 
     def time_grid(self, rate: float = 1000.0) -> np.ndarray:
-        """Times 0, 1/rate, ..., duration (the end always included), shape (N,), s."""
-        if not rate > 0:
-            raise InputError(f"rate = {rate}: must be > 0 Hz")
+        """Times 0, 1/rate, ..., duration (the end always included), shape (N,), s.
+
+        Raises
+        ------
+        InputError
+            ``rate`` not a finite number > 0, or more than :data:`~shoulder_ctrl.config.MAX_SAMPLES`
+            samples (refused before anything is allocated).
+        """
+        from .config import MAX_SAMPLES
+        if not (rate > 0 and np.isfinite(rate)):
+            raise InputError(f"rate = {rate}: must be a finite number > 0 Hz")
+        if not self.duration * rate <= MAX_SAMPLES:
+            raise InputError(f"rate = {rate:g} Hz over {self.duration:g} s is {self.duration * rate:.3g} samples: "
+                             f"must be at most {MAX_SAMPLES:.3g} (lower the rate)")
         n = max(int(np.ceil(self.duration * rate)), 1)
         return np.linspace(0.0, self.duration, n + 1)
 

@@ -87,6 +87,15 @@ class Case:
 
 
 # ----------------------------------------------------------------------------- TOML writing
+
+def with_timing(text: str, line: str) -> str:
+    """``text`` with ``line`` in its ``[timing]`` table (added at the end when the file has none)."""
+    lines = text.splitlines(keepends=True)
+    for i, ln in enumerate(lines):
+        if ln.split("#")[0].strip() == "[timing]":
+            return "".join(lines[:i + 1] + [line + "\n"] + lines[i + 1:])
+    return text + "\n[timing]\n" + line + "\n"
+
 def _quote(text: str) -> str:
     """A TOML basic string of ``text`` (control characters escaped)."""
     body = "".join(ch if ch.isprintable() and ch not in '"\\' else
@@ -334,13 +343,13 @@ def file_cases() -> list[Case]:
         Case("file/typo-required", "problem", "p/p.toml", {"p/p.toml": text.replace("max_torque =", "max_torqe =")},
              "max_torque"),
         Case("file/selection-3", "problem", "p/p.toml", {"p/p.toml": "selection = 3\n" + text}, "selection = 3"),
-        Case("file/timing-3", "problem", "p/p.toml", {"p/p.toml": "timing = 3\n" + text}, "timing = 3"),
+        Case("file/timing-3", "problem", "p/p.toml", {"p/p.toml": "timing = 3\n" + text}, "'timing'"),
         Case("file/path-3", "problem", "p/p.toml", {"p/p.toml": text.replace("[path]", "[pathx]")}, "pathx"),
         Case("file/huge-value", "problem", "p/p.toml", {"p/p.toml": text.replace(
             'kind = "rods"', 'kind = "' + "a" * 1_048_576 + '"')}, "mass_model.kind"),
-        Case("file/grid-points", "problem", "p/p.toml", {"p/p.toml": text + "\n[timing]\ngrid_points = 1000000000\n"},
+        Case("file/grid-points", "problem", "p/p.toml", {"p/p.toml": with_timing(text, "grid_points = 1000000000")},
              "timing.grid_points"),
-        Case("file/check-rate", "problem", "p/p.toml", {"p/p.toml": text + "\n[timing]\ncheck_rate = 1e12\n"},
+        Case("file/check-rate", "problem", "p/p.toml", {"p/p.toml": with_timing(text, "check_rate = 1e12")},
              "timing.check_rate"),
         Case("file/max-speed", "problem", "p/p.toml", {"p/p.toml": text.replace("max_speed = 6.0", "max_speed = 1e-6")},
              "actuators.max_speed"),
@@ -352,6 +361,121 @@ def file_cases() -> list[Case]:
     ]
 
 
+def selection_cases() -> list[Case]:
+    """``[selection]``: catalogue references outside the folder, sample spacings out of bounds."""
+    text = _PROBLEM.read_text(encoding="utf-8")
+    catalog = (ROOT / "shoulder_ctrl" / "data" / "catalog.toml").read_text(encoding="utf-8")
+
+    def sel(body: str) -> dict:
+        return {"p/p.toml": text + "\n[selection]\n" + body + "\n"}
+    cases = [
+        Case("selection/catalog-absolute", "problem", "p/p.toml", sel('catalog = "/etc/passwd"'),
+             "selection.catalog", "reject"),
+        Case("selection/catalog-outside", "problem", "p/p.toml", {**sel('catalog = "../c.toml"'), "c.toml": catalog},
+             "selection.catalog", "reject"),
+        Case("selection/catalog-link-out", "problem", "p/p.toml",
+             {**sel('catalog = "l.toml"'), "c.toml": catalog, "p/l.toml": "@link:../c.toml"}, "selection.catalog",
+             "reject"),
+        Case("selection/catalog-missing", "problem", "p/p.toml", sel('catalog = "none.toml"'), "selection.catalog",
+             "reject"),
+        Case("selection/catalog-folder", "problem", "p/p.toml", {**sel('catalog = "d"'), "p/d/x": "x"},
+             "selection.catalog", "reject"),
+        Case("selection/catalog-inside", "problem", "p/p.toml", {**sel('catalog = "c.toml"'), "p/c.toml": catalog},
+             "", "load"),
+        Case("selection/catalog-shipped", "problem", "p/p.toml", sel('catalog = "shipped"'), "", "load"),
+    ]
+    for v in ("nan", "inf", "-1.0", "0", "1e300", "1e-300", '"x"'):
+        cases.append(Case(f"selection/dt={v}", "problem", "p/p.toml", sel(f"dt = {v}"), "selection.dt", "reject"))
+    for v in ("nan", "inf", "-1.0", "1e300"):
+        cases.append(Case(f"selection/dwell={v}", "problem", "p/p.toml", sel(f"dwell = {v}"), "selection.dwell",
+                          "reject"))
+    return cases
+
+
 def corpus() -> list[Case]:
     """Every case, in a fixed order."""
-    return [*key_cases(), *expression_cases(), *csv_cases(), *name_cases(), *file_cases()]
+    return [*key_cases(), *expression_cases(), *csv_cases(), *name_cases(), *file_cases(), *selection_cases()]
+
+
+# ----------------------------------------------------------------------------- the command line
+@dataclass(frozen=True)
+class CliCase:
+    """One hostile command line.
+
+    Attributes
+    ----------
+    label : str
+        ``command option=value`` (for test ids and counts).
+    argv : tuple of str
+        The arguments after ``shoulder-ctrl``; ``{out}`` and ``{tmp}`` stand for a fresh output
+        folder and the case's scratch folder, ``{ro}`` for a folder this user cannot write to.
+    option : str
+        The option the one stderr line must name.
+    """
+
+    label: str
+    argv: tuple
+    option: str
+
+    def args(self, tmp: Path, ro: Path) -> list[str]:
+        """``argv`` with the placeholders filled in for the scratch folder ``tmp`` and read-only ``ro``."""
+        return [a.replace("{out}", str(tmp / "out")).replace("{tmp}", str(tmp)).replace("{ro}", str(ro))
+                for a in self.argv]
+
+
+#: the values every numeric option is set to
+CLI_NUMBERS = ("nan", "inf", "-1", "0", "1e300", "1e-300", "", "x")
+
+_SCENARIO = ROOT / "sims" / "paper_pd_feedforward.toml"
+
+#: command -> (its file argument, {option: values that are valid and so not part of the corpus})
+CLI_OPTIONS = {
+    "analyze": (_PROBLEM, {"--dt": (), "--duration": ()}),
+    "plan": (_PROBLEM, {"--rate": ()}),
+    "tune": (_PROBLEM, {"--bandwidth": (), "--settling": (), "--damping": (), "--phase-margin": (),
+                        "--rate": (), "--delay": ("0",), "--lag": ("0", "1e-300"), "--velocity-filter": ()}),
+    "select-motors": (_PROBLEM, {"--dt": (), "--dwell": ("0", "1e-300"), "--ambient": ("-1", "0", "1e-300"),
+                                 "--top": ("0",)}),
+    "simulate": (_SCENARIO, {}),
+    "run": (_PROBLEM, {}),
+    "export": (_SCENARIO, {}),
+}
+
+#: command -> text options and their bad values
+CLI_TEXT = {
+    "plan": {"--method": ("", "x", "plan:")},
+    "tune": {"--velocity": ("", "x")},
+    "simulate": {"--method": ("", "x")},
+    "select-motors": {"--objective": ("", "x"), "--cycle": ("", "plan:", "plan:x", "x"),
+                      "--catalog": ("", "/proc/self", "{tmp}")},
+    "export": {"--prefix": ("", "1x", "a b", "x" * 300), "--fault": ("", "x")},
+}
+
+#: options whose message names the setting rather than the option (test_motors pins that text)
+CLI_NAMED_AS = {"--objective": "objective = "}
+
+#: commands with --json
+JSON_COMMANDS = ("analyze", "plan", "tune", "simulate", "select-motors")
+
+
+def cli_cases() -> list[CliCase]:
+    """Every hostile command line, in a fixed order: numbers, texts, then --out and --json."""
+    cases = []
+    for cmd, (entry, options) in CLI_OPTIONS.items():
+        for opt, valid in options.items():
+            for v in CLI_NUMBERS:
+                if v not in valid:
+                    cases.append(CliCase(f"{cmd} {opt}={v!r}", (cmd, str(entry), f"{opt}={v}", "--out", "{out}"), opt))
+    for cmd, options in CLI_TEXT.items():
+        entry = CLI_OPTIONS[cmd][0]
+        for opt, values in options.items():
+            for v in values:
+                cases.append(CliCase(f"{cmd} {opt}={v[:20]!r}", (cmd, str(entry), f"{opt}={v}", "--out", "{out}"),
+                                     CLI_NAMED_AS.get(opt, opt)))
+    for cmd, (entry, _) in CLI_OPTIONS.items():
+        for what, out in (("a file", "{tmp}/f"), ("a read-only place", "{ro}/x"), ("/proc/x", "/proc/x")):
+            cases.append(CliCase(f"{cmd} --out=<{what}>", (cmd, str(entry), "--out", out), "--out"))
+        if cmd in JSON_COMMANDS:
+            cases.append(CliCase(f"{cmd} --json=<a folder>", (cmd, str(entry), "--out", "{out}", "--json", "{tmp}"),
+                                 "--json"))
+    return cases

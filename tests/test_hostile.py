@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -234,7 +235,11 @@ def test_scenario_and_problem_are_told_apart():
 def test_every_table_is_validated_at_load(tmp_path, extra, match):
     p = tmp_path / "p.toml"
     text = (ROOT / "problems" / "zhang2015_shoulder.toml").read_text()
-    p.write_text(extra + text if extra.startswith("selection") else text + extra)
+    if extra.startswith("\n[timing]\n"):        # the shipped file has a [timing] table: add the key to it
+        from hostile_corpus import with_timing
+        p.write_text(with_timing(text, extra[len("\n[timing]\n"):].strip()))
+    else:
+        p.write_text(extra + text if extra.startswith("selection") else text + extra)
     with pytest.raises(ShoulderCtrlError, match=match):
         load_problem(p)
 
@@ -284,3 +289,132 @@ def test_cli_refuses_hostile_files_in_one_line(tmp_path, count):
         if res.returncode != 2 or len(lines) != 1 or "Traceback" in res.stderr + res.stdout or stray:
             failures.append(f"{case.label}: exit {res.returncode}, stderr {res.stderr[-300:]!r}, stray {stray}")
     assert not failures, "\n".join(failures)
+
+
+# ----------------------------------------------------------------------------- simulation work
+def test_integration_steps_count_substeps():
+    from shoulder_ctrl.config import MAX_INTEGRATION_STEPS
+    from shoulder_ctrl.errors import InputError
+    from shoulder_ctrl.simulation.settings import SimulationSettings
+    assert SimulationSettings(control_rate=1000.0, substeps=4).integration_steps(2.0) == 8000
+    s = SimulationSettings(control_rate=1e6, substeps=1000)       # 1e5 ticks only: the substeps make it 1e8
+    with pytest.raises(InputError, match=r"^control.rate = 1e\+06 Hz x substeps = 1000 over duration = 0.1 s is "
+                                         r"1e\+08 integration steps: must be at most 2e\+07"):
+        s.integration_steps(0.1)
+    assert s.integration_steps(MAX_INTEGRATION_STEPS / 1e9) == MAX_INTEGRATION_STEPS
+    with pytest.raises(InputError, match="duration = inf s: must be finite"):
+        s.integration_steps(float("inf"))
+
+
+def test_a_planned_reference_is_bounded_after_planning(tmp_path):
+    """``kind = "plan"``: the duration is known only after planning; refused then, before any allocation."""
+    from shoulder_ctrl.errors import InputError
+    from shoulder_ctrl.scenario import run_scenario
+    p = tmp_path / "s.toml"
+    p.write_text(f'problem = "{(ROOT / "problems" / "zhang2015_shoulder.toml").as_posix()}"\n'
+                 '[reference]\nkind = "plan"\nmethod = "topp"\n'
+                 '[controller]\nkind = "computed_torque"\nkp = 900\nkd = 60\n[control]\nrate = 1e5\nsubsteps = 1000\n')
+    sc = load_scenario(p)                   # the span is unknown at load
+    with pytest.raises(InputError, match=r"^control.rate = 100000 Hz x substeps = 1000 over duration = [0-9.]+ s is "
+                                         r"[0-9.e+]+ integration steps: must be at most 2e\+07"):
+        run_scenario(sc, compile=False)
+
+
+# ----------------------------------------------------------------------------- command-line options
+CLI_CASES = hc.cli_cases()
+
+
+def _cli_option_sample() -> list[hc.CliCase]:
+    """Two cases per command, deterministic: an option value (rotating through the values) and an
+    output path (--out or --json)."""
+    pick = []
+    for k, cmd in enumerate(hc.CLI_OPTIONS):
+        mine = [c for c in CLI_CASES if c.argv[0] == cmd]
+        values = [c for c in mine if c.option not in ("--out", "--json")]
+        outputs = [c for c in mine if c.option in ("--out", "--json")]
+        pick += [values[k % len(values)]] if values else []
+        pick += [outputs[k % len(outputs)]]
+    return pick
+
+
+def _read_only_folder(tmp_path: Path) -> Path:
+    """A folder this user cannot create anything in (/sys for root, whom permissions do not stop)."""
+    if os.geteuid() == 0:
+        return Path("/sys")
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    return ro
+
+
+def _shipped_files() -> set:
+    return {(p, p.stat().st_mtime_ns) for d in ("problems", "sims") for p in (ROOT / d).rglob("*")}
+
+
+def check_cli_case(case: hc.CliCase, tmp: Path) -> str:
+    """Run one hostile command line; return '' or what went wrong."""
+    (tmp / "f").write_text("a file, not a folder\n")
+    ro = _read_only_folder(tmp)
+    before = set(tmp.rglob("*"))
+    out = tmp / "out"
+    shipped = _shipped_files()
+    t0 = time.monotonic()
+    try:
+        res = subprocess.run([sys.executable, "-m", "shoulder_ctrl.cli", *case.args(tmp, ro)], capture_output=True,
+                             text=True, timeout=CLI_TIMEOUT_S, cwd=tmp)
+    except subprocess.TimeoutExpired:
+        return f"{case.label}: still running after {CLI_TIMEOUT_S} s"
+    lines = res.stderr.strip().splitlines()
+    stray = [p for p in set(tmp.rglob("*")) - before if p != out and out not in p.parents]
+    problems = []
+    if res.returncode != 2:
+        problems.append(f"exit {res.returncode}")
+    if len(lines) != 1 or not lines[0].startswith("error: ") or case.option not in lines[0]:
+        problems.append(f"stderr is not one line naming {case.option}")
+    if len(res.stderr) > 400:
+        problems.append(f"{len(res.stderr)} characters on stderr")
+    if "Traceback" in res.stderr + res.stdout or "Warning" in res.stderr:
+        problems.append("a traceback or warning")
+    if stray or _shipped_files() != shipped:
+        problems.append(f"wrote outside --out: {sorted(map(str, stray))[:3]}")
+    if problems:
+        return f"{case.label}: {', '.join(problems)} ({time.monotonic() - t0:.1f} s): {res.stderr[-300:]!r}"
+    return ""
+
+
+#: a refused command line must end well within this, s (a clean refusal takes a few seconds)
+CLI_TIMEOUT_S = 120
+
+
+def _run_cli(cases, tmp_path):
+    failures = []
+    for i, case in enumerate(cases):
+        tmp = tmp_path / str(i)
+        tmp.mkdir()
+        failures.append(check_cli_case(case, tmp))
+    failures = [f for f in failures if f]
+    print(f"hostile command lines: {len(cases)} cases, {len(cases) - len(failures)} clean refusals, "
+          f"{len(failures)} failures")
+    assert not failures, f"{len(failures)} of {len(cases)} command lines failed:\n" + "\n".join(failures[:30])
+
+
+def test_cli_corpus_covers_every_command_and_option():
+    commands = {c.argv[0] for c in CLI_CASES}
+    assert commands == {"analyze", "plan", "tune", "simulate", "select-motors", "run", "export"}
+    for cmd in commands:
+        labels = [c.label for c in CLI_CASES if c.argv[0] == cmd]
+        assert any("--out=<a file>" in x for x in labels) and any("/proc/x" in x for x in labels)
+        assert any("read-only" in x for x in labels)
+    assert {c.argv[0] for c in CLI_CASES if c.option == "--json"} == set(hc.JSON_COMMANDS)
+    assert len(_cli_option_sample()) >= 12
+
+
+def test_cli_option_sample(tmp_path):
+    """Two hostile command lines per command (about 1 min): exit 2, one line naming the option."""
+    _run_cli(_cli_option_sample(), tmp_path)
+
+
+@pytest.mark.slow
+def test_cli_option_corpus(tmp_path):
+    """Every hostile command line of :func:`hostile_corpus.cli_cases` (~160, several minutes)."""
+    _run_cli(CLI_CASES, tmp_path)

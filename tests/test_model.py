@@ -112,7 +112,8 @@ def test_parallel_check_message(paper_model):
 @given(posture)
 def test_mass_matrix_symmetric_positive_definite(loaded_model, psi):
     M = loaded_model.np.mass_matrix(psi)
-    assert np.allclose(M, M.T, rtol=0, atol=1e-15)
+    # |M| ~ 2e-2 kg*m^2: rounding of the J^T I J sums is a few tens of eps of |M| (measured: exact)
+    assert np.allclose(M, M.T, rtol=0, atol=1e-14 * np.abs(M).max())
     assert np.linalg.eigvalsh(M).min() > 0
 
 

@@ -482,7 +482,8 @@ def test_codesign_cycle_time_with_the_candidates_own_limits(paper_problem, test_
     tau_s, omega_s, _ = mo._planner_limits({k: v[ample] for k, v in cand.params.items()}, 0.005, p.torque_scale)
     act = dataclasses.replace(paper_problem.actuators, max_torque=np.full(3, tau_s), max_speed=np.full(3, omega_s),
                               rotor_inertia=np.full(3, 1.1e-5), gear_ratio=np.full(3, 20.0))
-    plan = timing.plan(dataclasses.replace(paper_problem, mechanism=paper_problem.mechanism.with_actuators(act)))
+    plan = timing.plan(dataclasses.replace(paper_problem, mechanism=paper_problem.mechanism.with_actuators(act)),
+                       "topp")
     assert plan.duration_s == pytest.approx(p.cycle_time_s, rel=1e-9)
     cyc = mo.cycle_from_motion(plan.trajectory, "own")
     again = mo.select(paper_problem, cat, [cyc], opt, cand=cand.take([ample]))

@@ -130,7 +130,9 @@ def test_qp_through_the_compiled_solver_equals_the_wrapper(model, paper_problem)
             super()._setup(*args)
             self._core = None                       # OSQP's Python update() and solve(), as before
 
-    settings = SimulationSettings(duration=0.3, control_rate=1000.0, initial_offset=(0.05, 0.0, 0.0))
+    # the Python loop: with exact state, method "auto" would run the QP law's C loop instead
+    settings = SimulationSettings(duration=0.3, control_rate=1000.0, initial_offset=(0.05, 0.0, 0.0),
+                                  method="python")
     tau_max = np.full(3, 0.4 * float(np.min(model.mechanism.actuators.max_torque)))   # limits active
     fast = QPComputedTorque(model, 900.0, 60.0, tau_max=tau_max)
     slow = WrapperQP(model, 900.0, 60.0, tau_max=tau_max)

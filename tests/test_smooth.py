@@ -58,7 +58,8 @@ def test_zero_end_acceleration(ref, smooth):
 
 
 def test_jerk_bound(ref):
-    res = timing.plan(ref, "smooth", grid_points=GRID, max_jerk=3000.0)
+    res = timing.plan(ref, "smooth", grid_points=GRID, max_jerk=3000.0, torque_headroom=1.0, max_torque_rate=None,
+                      zero_end_acceleration=False)     # the jerk limit alone, not the shipped [timing]
     assert res.success, res.message
     smp = _resample(ref, res)
     jerk = np.abs(np.diff(smp.ddtheta, axis=0) / np.diff(smp.t)[:, None])
@@ -66,7 +67,8 @@ def test_jerk_bound(ref):
 
 
 def test_huge_limits_give_the_torque_only_duration(ref, torque_only):
-    res = timing.plan(ref, "smooth", grid_points=GRID, max_torque_rate=1e6)
+    res = timing.plan(ref, "smooth", grid_points=GRID, max_torque_rate=1e6, torque_headroom=1.0,
+                      zero_end_acceleration=False)     # not the shipped [timing]
     assert res.success, res.message
     assert torque_only.duration_s <= res.duration_s <= 1.01 * torque_only.duration_s
 
@@ -82,10 +84,10 @@ def test_timing_keys_are_validated_and_select_smooth(tmp_path):
     f = tmp_path / "t.toml"
     for bad in ("torque_headroom = 1.5", "torque_headroom = 0", "max_torque_rate = -1",
                 "max_torque_rate = [1.0, 2.0]", "max_jerk = 0", "zero_end_acceleration = 1"):
-        f.write_text(REF.read_text() + f"\n[timing]\n{bad}\n")
+        f.write_text(REF.read_text().split("\n[timing]")[0] + f"\n[timing]\n{bad}\n")
         with pytest.raises(ProblemFileError):
             timing.timing_options(load_problem(f))
-    f.write_text(REF.read_text() + "\n[timing]\ntorque_headroom = 0.8\nmax_torque_rate = [15.0, 15.0, 20.0]\n"
+    f.write_text(REF.read_text().split("\n[timing]")[0] + "\n[timing]\ntorque_headroom = 0.8\nmax_torque_rate = [15.0, 15.0, 20.0]\n"
                  "rest_to_rest_acceleration = true\n")
     opts = timing.timing_options(load_problem(f))
     assert opts == {"torque_headroom": 0.8, "max_torque_rate": [15.0, 15.0, 20.0], "zero_end_acceleration": True}

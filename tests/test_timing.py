@@ -27,7 +27,7 @@ def ref():
 
 @pytest.fixture(scope="module")
 def ref_plan(ref):
-    return timing.plan(ref)
+    return timing.plan(ref, "topp")
 
 
 def with_limits(problem, **kw):
@@ -107,17 +107,17 @@ def ref_plan_model(result):
 
 def test_with_viscous_and_coulomb_friction_agrees_with_casadi(ref):
     prob = with_limits(ref, viscous_friction=[0.004, 0.004, 0.004], coulomb_friction=[0.01, 0.01, 0.01])
-    top = timing.plan(prob)
+    top = timing.plan(prob, "topp")
     cas = timing.plan(prob, "casadi")
     assert top.success and cas.details["ipopt_status"] == "Solve_Succeeded", (top.message, cas.message)
-    assert top.duration_s > timing.plan(ref).duration_s               # friction costs time
+    assert top.duration_s > timing.plan(ref, "topp").duration_s               # friction costs time
     assert abs(cas.duration_s - top.duration_s) / cas.duration_s < 5e-3
     assert independent_violation(prob.model, top.trajectory, top.limits) <= 1e-3
 
 
 def test_acceleration_limit_is_respected(ref, ref_plan):
     prob = with_limits(ref, max_acceleration=[150.0, 150.0, 150.0])
-    top = timing.plan(prob)
+    top = timing.plan(prob, "topp")
     cas = timing.plan(prob, "casadi")
     assert top.success and top.duration_s > ref_plan.duration_s
     assert abs(cas.duration_s - top.duration_s) / cas.duration_s < 5e-3
@@ -127,9 +127,9 @@ def test_acceleration_limit_is_respected(ref, ref_plan):
 
 # ----------------------------------------------------------------- the fine re-check
 def test_fine_recheck_retimes_a_coarse_grid(ref, ref_plan):
-    first = timing.plan(ref, grid_points=20, max_retime=0)
+    first = timing.plan(ref, "topp", grid_points=20, max_retime=0)
     assert not first.success and first.max_limit_violation > 1e-3     # toppra alone violates between grid points
-    fixed = timing.plan(ref, grid_points=20)
+    fixed = timing.plan(ref, "topp", grid_points=20)
     assert fixed.success and fixed.retime_iterations >= 1
     assert fixed.max_limit_violation <= 1e-3
     assert fixed.retime_cost_s > 0 and fixed.duration_s > fixed.nominal_duration_s
@@ -148,16 +148,16 @@ def test_check_detects_a_too_fast_trajectory(ref, ref_plan):
 
 def test_no_speed_limit_still_gives_a_trajectory(ref):
     prob = with_limits(ref, max_speed=[np.inf, np.inf, np.inf])
-    res = timing.plan(prob)
+    res = timing.plan(prob, "topp")
     assert res.success
-    assert res.duration_s < timing.plan(ref).duration_s
+    assert res.duration_s < timing.plan(ref, "topp").duration_s
     cas = timing.plan(prob, "casadi")
     assert abs(cas.duration_s - res.duration_s) / cas.duration_s < 5e-3
 
 
 def test_modified_limits_share_the_model(ref, ref_plan):
     weak = with_limits(ref, max_torque=[0.25, 0.25, 0.25])
-    res = timing.plan(weak)
+    res = timing.plan(weak, "topp")
     assert res.success and res.duration_s > ref_plan.duration_s
     assert len({id(m) for m in timing.path_dynamics._MODELS.values()}) == len(timing.path_dynamics._MODELS)
     assert timing.model_for(weak) is timing.model_for(ref)
@@ -210,10 +210,10 @@ def test_problem_without_path(tmp_path):
 
 def test_timing_table_is_validated(tmp_path):
     f = tmp_path / "t.toml"
-    f.write_text(REF.read_text() + "\n[timing]\ngrid_points = 300\nrate = 5\n")
+    f.write_text(REF.read_text().split("\n[timing]")[0] + "\n[timing]\ngrid_points = 300\nrate = 5\n")
     with pytest.raises(ProblemFileError, match=r"timing.rate: unknown key"):
         timing.plan(load_problem(f))
-    f.write_text(REF.read_text() + "\n[timing]\ngrid_points = 2\n")
+    f.write_text(REF.read_text().split("\n[timing]")[0] + "\n[timing]\ngrid_points = 2\n")
     with pytest.raises(ProblemFileError, match=r"timing.grid_points = 2: must be >= 3"):
         timing.plan(load_problem(f))
 
@@ -223,8 +223,8 @@ def test_cli_plan_agrees_with_the_library(tmp_path, ref_plan):
     from typer.testing import CliRunner
     from shoulder_ctrl.cli import app
     out = tmp_path / "plan"
-    res = CliRunner().invoke(app, ["plan", str(REF), "--out", str(out), "--json", str(tmp_path / "s.json"),
-                                   "--rate", "500"])
+    res = CliRunner().invoke(app, ["plan", str(REF), "--method", "topp", "--out", str(out), "--json",
+                                   str(tmp_path / "s.json"), "--rate", "500"])
     assert res.exit_code == 0, res.output
     s = json.loads((tmp_path / "s.json").read_text())
     assert s["success"] and s["method"] == "topp"
@@ -352,7 +352,7 @@ def env_problem(ref):
 
 @pytest.fixture(scope="module")
 def env_plans(env_problem):
-    return timing.plan(env_problem), timing.plan(env_problem, "casadi")
+    return timing.plan(env_problem, "topp"), timing.plan(env_problem, "casadi")
 
 
 def test_envelope_linearisation_over_estimates_the_speed_term(ref):
@@ -416,16 +416,16 @@ def test_fine_check_reports_an_envelope_violation(ref, ref_plan, env_problem):
 
 
 def test_envelope_coarse_grid_is_retimed(env_problem, env_plans):
-    first = timing.plan(env_problem, grid_points=20, max_retime=0)
+    first = timing.plan(env_problem, "topp", grid_points=20, max_retime=0)
     assert not first.success and first.max_limit_violation > 1e-3
-    fixed = timing.plan(env_problem, grid_points=20)
+    fixed = timing.plan(env_problem, "topp", grid_points=20)
     assert fixed.success and fixed.retime_iterations >= 1
     assert envelope_excess(env_problem.model, fixed.trajectory, fixed.limits) <= 1e-3
     assert fixed.duration_s >= env_plans[0].duration_s * (1 - 1e-3)
 
 
 def test_envelope_in_problem_file_and_figures(tmp_path):
-    base = REF.read_text()
+    base = REF.read_text().split("\n[timing]")[0]       # the torque-only planner (no drive limits)
     f = tmp_path / "env.toml"
     f.write_text(base.replace("max_speed = 6.0 ", f"max_speed = 6.0\nno_load_speed = {W0} "))
     prob = load_problem(f)

@@ -309,8 +309,10 @@ def test_gravity_stiffness_against_finite_differences(paper):
                 cols.append(model.np.inverse_dynamics(psi, np.zeros(3), np.zeros(3)))
             G_fd[:, j] = (cols[0] - cols[1]) / (2 * h)
         G = np.asarray(Gf(psi0).full())
-        assert G == pytest.approx(G_fd, abs=1e-7)
-        assert G == pytest.approx(G.T, abs=1e-12)      # a Hessian of the potential in theta
+        # the FK is solved to 1e-12 rad, so the central difference (h = 1e-6) carries ~1e-12 / h = 1e-6 of |G|
+        assert G == pytest.approx(G_fd, abs=1e-6 * np.abs(G).max())
+        # a Hessian of the potential in theta: symmetric to rounding, a few hundred eps of |G| (measured 7e-16)
+        assert G == pytest.approx(G.T, abs=1e-13 * np.abs(G).max())
 
 
 def test_workspace_survey(paper):
@@ -318,7 +320,7 @@ def test_workspace_survey(paper):
     assert np.all(s.psi[0] == 0) and s.source[0] == "home"
     assert (s.source == "trajectory").sum() == 50
     M = s.M_theta
-    assert np.abs(M - M.transpose(0, 2, 1)).max() < 1e-12
+    assert np.abs(M - M.transpose(0, 2, 1)).max() < 1e-13 * np.abs(M).max()   # rounding of J^T M J: eps-level
     assert np.linalg.eigvalsh(M).min() > 0
     assert M[0] == pytest.approx(paper.model.np.joint_inertia(np.zeros(3)))
     assert np.all(s.effective("min") <= s.effective("nominal")) and np.all(s.effective("nominal") <= s.effective("max"))

@@ -12,6 +12,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from ..config import _fmt
 from ..errors import InputError
 from .functions import (WorkSizes, estimator_function, law_functions, posture_function, qp_pre_function,
                         work_sizes)
@@ -129,7 +130,7 @@ class ExportResult:
 
 def _check_prefix(prefix: str) -> str:
     if not re.fullmatch(r"[a-z][a-z0-9_]{0,30}", prefix or ""):
-        raise InputError(f"prefix = {prefix!r}: must be a C identifier of lowercase letters, digits and _ "
+        raise InputError(f"prefix = {_fmt(prefix)}: must be a C identifier of lowercase letters, digits and _ "
                          "(starting with a letter, at most 31 characters)")
     return prefix
 
@@ -208,7 +209,7 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
 
     prefix = _check_prefix(prefix)
     if fault not in ("zero", "hold"):
-        raise InputError(f"fault = {fault!r}: must be 'zero' or 'hold'")
+        raise InputError(f"fault = {_fmt(fault)}: must be 'zero' or 'hold'")
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     out_dir = Path(out_dir)
     model = sc.problem.model

@@ -201,8 +201,10 @@ def duty_cycle(problem, spec: str, *, dt: float = 1e-3, dwell: float = 0.0) -> D
             raise InputError(f"--cycle motion: the problem {problem.path} has no [motion] table")
         return cycle_from_motion(problem.motion, "motion", dt=dt, dwell=dwell)
     if spec.startswith("plan:") or spec == "plan":
-        method = spec.partition(":")[2] or "topp"
+        method = spec.partition(":")[2] if ":" in spec else "topp"
         timing = _timing_module()
+        if method not in timing.METHODS:        # before any planning; "plan:" is not a silent topp
+            raise InputError(f"--cycle {spec!r}: the method must be one of {', '.join(timing.METHODS)}")
         result = timing.plan(problem, method=method)
         if not getattr(result, "success", False):
             raise InfeasibleError(f"--cycle {spec}: the planner failed: {getattr(result, 'message', '')}")

@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,6 +16,8 @@ from ..errors import InputError
 COPPER_COEFFICIENT = 0.0039
 #: datasheet reference temperature, degC
 REFERENCE_TEMPERATURE_C = 25.0
+#: the hottest ambient the thermal model is used at, degC (insulation classes end near here)
+MAX_AMBIENT_C = 200.0
 
 
 @dataclass(frozen=True)
@@ -56,8 +57,9 @@ class SizingOptions:
     chunk_size: int = 256
 
     def __post_init__(self):
-        if not math.isfinite(self.ambient_temperature_C) or self.ambient_temperature_C <= -273.15:
-            raise InputError(f"ambient_temperature_C = {self.ambient_temperature_C:g}: must be a temperature above -273.15 degC")
+        if not -273.15 < self.ambient_temperature_C <= MAX_AMBIENT_C:
+            raise InputError(f"ambient_temperature_C = {self.ambient_temperature_C:g}: must be a temperature in "
+                             f"(-273.15, {MAX_AMBIENT_C:g}] degC")
         if not 0 <= self.copper_coefficient < 0.1:
             raise InputError(f"copper_coefficient = {self.copper_coefficient:g} 1/K: must be in [0, 0.1)")
         if not -0.01 <= self.magnet_coefficient <= 0:

@@ -14,17 +14,24 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
-from ..config import Node
+from ..config import Node, resolve_inside
 from ..errors import InfeasibleError, InputError, ProblemFileError, SolverError
 from .catalog import load_catalog
 from .loads import DutyCycle, cycle_from_motion
-from .options import OBJECTIVES, SizingOptions
+from .options import MAX_AMBIENT_C, OBJECTIVES, SizingOptions
 from .pareto import CodesignOptions, codesign
 from .selection import SelectionResult, select
 
 
 #: smallest sample spacing of a duty cycle, s
 MIN_DT_S = 1e-6
+#: largest sample spacing of a duty cycle, s (a coarser grid steps over the torque peaks)
+MAX_DT_S = 1.0
+#: the longest rest at the final posture per cycle, s (one day)
+MAX_DWELL_S = 86_400.0
+#: ``[selection] catalog`` value naming the shipped catalogue (any other value is a file
+#: relative to the problem's folder)
+SHIPPED_CATALOG = "shipped"
 
 
 @dataclass(frozen=True)
@@ -65,8 +72,8 @@ def study_settings(problem, *, catalog=None, cycles=None, objective=None, dt=Non
                    ambient=None, codesign=None, max_inertia_ratio=None) -> StudySettings:
     """Merge the problem's ``[selection]`` table (validated) with command-line overrides.
 
-    ``[selection]`` keys: catalog (path, relative to the problem file), cycles (list of
-    specifications), dt, dwell (s), objective, ambient_temperature_C, copper_coefficient,
+    ``[selection]`` keys: catalog (a file inside the problem file's folder, relative to it, or
+    ``"shipped"``), cycles (list of specifications), dt, dwell (s), objective, ambient_temperature_C, copper_coefficient,
     magnet_coefficient, max_inertia_ratio, supply_voltage_V, direct_drive, thermal_bins,
     codesign (bool), codesign_method, codesign_candidates, codesign_refine.
     """
@@ -74,12 +81,13 @@ def study_settings(problem, *, catalog=None, cycles=None, objective=None, dt=Non
     if not isinstance(raw, dict):
         raise ProblemFileError(f"{problem.path}: selection = {raw!r}: must be a table")
     node = Node(raw, str(problem.path), "selection")
-    cat = node.str("catalog", None)
-    cat_path = (Path(problem.path).parent / cat) if cat else None
+    cat_path = None
+    if node.has("catalog") and node.str("catalog") != SHIPPED_CATALOG:   # confined like a CSV reference
+        cat_path = resolve_inside(node, "catalog", Path(problem.path).parent)
     cyc = tuple(node.strings("cycles", default=None) or ()) or None
     base = SizingOptions()
     kw = {}
-    for key, lo in (("ambient_temperature_C", {"gt": -273.15}), ("copper_coefficient", {"ge": 0}),
+    for key, lo in (("ambient_temperature_C", {"gt": -273.15, "le": MAX_AMBIENT_C}), ("copper_coefficient", {"ge": 0}),
                     ("magnet_coefficient", {"le": 0}), ("max_inertia_ratio", {"gt": 0}),
                     ("supply_voltage_V", {"gt": 0})):
         if node.has(key):
@@ -94,8 +102,8 @@ def study_settings(problem, *, catalog=None, cycles=None, objective=None, dt=Non
         kw["direct_drive"] = node.bool("direct_drive")
     if node.has("thermal_bins"):
         kw["thermal_bins"] = node.int("thermal_bins", ge=4)
-    f_dt = node.float("dt", 1e-3, gt=0)
-    f_dwell = node.float("dwell", 0.0, ge=0)
+    f_dt = node.float("dt", 1e-3, ge=MIN_DT_S, le=MAX_DT_S)
+    f_dwell = node.float("dwell", 0.0, ge=0, le=MAX_DWELL_S)
     do_codesign = node.bool("codesign", False)
     ckw = {}
     if node.has("codesign_method"):
@@ -120,8 +128,10 @@ def study_settings(problem, *, catalog=None, cycles=None, objective=None, dt=Non
         raise InputError(f"--dt = {f_dt:g} s: must be a finite number > 0")
     if f_dt < MIN_DT_S:         # refused before any planning; longer grids meet MAX_CYCLE_SAMPLES later
         raise InputError(f"--dt = {f_dt:g} s: must be >= {MIN_DT_S:g} s (finer sampling adds nothing to the checks)")
-    if not f_dwell >= 0:
-        raise InputError(f"--dwell = {f_dwell:g} s: must be >= 0")
+    if f_dt > MAX_DT_S:
+        raise InputError(f"--dt = {f_dt:g} s: must be <= {MAX_DT_S:g} s (a coarser grid steps over the torque peaks)")
+    if not 0 <= f_dwell <= MAX_DWELL_S:
+        raise InputError(f"--dwell = {f_dwell:g} s: must be a number in [0, {MAX_DWELL_S:g}] s")
     if codesign is not None:
         do_codesign = codesign
     cycles_ = tuple(cycles) if cycles else (cyc or default_cycles(problem))

@@ -219,15 +219,22 @@ def thermal_transient(loss25, period, R_th1, R_th2, tau_w, tau_m, options: Sizin
     Ad, Bd = thermal_matrices(R_th1, R_th2, tau_w, tau_m, h)
     Ta = options.ambient_temperature_C
     n = n_cycles * M * substeps
-    xs = np.zeros((n + 1, 2))
-    x = np.zeros(2)
+    # the recursion in Python floats (the loss depends on the state, so it cannot be vectorised):
+    # loss_factor(T) = (1 + a dT) / (1 + k dT)^2 written out, dT = T - 25 degC
+    (a11, a12), (a21, a22) = Ad.tolist()
+    b1, b2 = Bd.tolist()
+    ca_, km = float(options.copper_coefficient), float(options.magnet_coefficient)
+    dT0 = float(Ta) - REFERENCE_TEMPERATURE_C
+    bins = [float(v) for v in loss25 for _ in range(substeps)]
+    w, hs = [0.0] * (n + 1), [0.0] * (n + 1)
+    x1 = x2 = 0.0
     k = 0
     for _ in range(n_cycles):
-        for b in range(M):
-            for _ in range(substeps):
-                P = loss25[b] * float(options.loss_factor(Ta + x[0]))
-                x = Ad @ x + Bd * P
-                k += 1
-                xs[k] = x
+        for L in bins:
+            dT = dT0 + x1
+            P = L * ((1.0 + ca_ * dT) / (1.0 + km * dT) ** 2)
+            x1, x2 = a11 * x1 + a12 * x2 + b1 * P, a21 * x1 + a22 * x2 + b2 * P
+            k += 1
+            w[k], hs[k] = x1, x2
     t = np.arange(n + 1) * h
-    return t, Ta + xs[:, 0], Ta + xs[:, 1]
+    return t, Ta + np.array(w), Ta + np.array(hs)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..analysis import _PAIRS, PAPER, PAPER_GRID, AnalysisResult, columns, paper_comparison
-from .figures import new_figure, save_figure
+from .figures import decimate, decimate_columns, figures_on, new_figure, render_figure, wait_figures
 from .index import StageReport
 from .markdown import markdown_table
 from .writers import write_csv
@@ -16,38 +16,51 @@ def write_csv_series(result: AnalysisResult, path: Path) -> Path:
     return write_csv(path, columns(result))
 
 
+def draw_lines(d: dict):
+    """Figure: one line per joint of ``d["series"]`` (list of (t, y)) against time (s)."""
+    fig, ax = new_figure(1, 1)
+    for j, (t, y) in enumerate(d["series"]):
+        ax[0, 0].plot(t, y, label=f"joint {j + 1}")
+    ax[0, 0].set(xlabel="time t (s)", ylabel=d["ylabel"])
+    ax[0, 0].set_title(d["title"], fontsize=10)
+    ax[0, 0].legend(fontsize=8, loc="upper right"); ax[0, 0].grid(alpha=0.3)
+    return fig
+
+
+def draw_inertia(d: dict):
+    """Figure: diagonal and off-diagonal entries (kg*m^2) of D and M_theta against time (s)."""
+    fig, ax = new_figure(2, 2, figsize=(11, 6.8), top=0.75, left=0.95, wspace=1.15)
+    for col, (name, rows) in enumerate(d["matrices"]):
+        for r, part in enumerate(("diagonal", "off-diagonal")):
+            for label, (t, y) in rows[r]:
+                ax[r, col].plot(t, y, label=label)
+            paper = {("D", 0): " (cf. paper Fig. 6a)", ("D", 1): " (cf. paper Fig. 6b)"}.get((name, r), "")
+            ax[r, col].set_title(f"{name} {part} entries{paper}", fontsize=10)
+            ax[r, col].set(ylabel="inertia (kg*m^2)")
+            ax[r, col].legend(fontsize=8, loc="upper right"); ax[r, col].grid(alpha=0.3)
+        ax[1, col].set(xlabel="time t (s)")
+    fig.suptitle("Inertia matrices along the motion: D (Euler angles), M_theta (actuated joints)", fontsize=10)
+    return fig
+
+
 def figures(result: AnalysisResult, out_dir: Path) -> list[Path]:
-    """PNG figures like the paper's Figs 4-6 (joint rates, joint torques, inertia terms)."""
-    out = []
+    """PNG figures like the paper's Figs 4-6 (joint rates, joint torques, inertia terms); returns the
+    paths (on disk once :func:`~shoulder_ctrl.report.figures.wait_figures` returns)."""
+    out_dir = Path(out_dir)
+    names = ("fig4_joint_rates.png", "fig5_torques.png", "fig6_inertia.png")
+    if not figures_on():
+        return [out_dir / n for n in names]
     t = result.t
-    fig, ax = new_figure(1, 1)
-    for j in range(3):
-        ax[0, 0].plot(t, result.dtheta[:, j], label=f"joint {j + 1}")
-    ax[0, 0].set(xlabel="time t (s)", ylabel="joint rate dtheta (rad/s)",
-                 title="Actuated joint rates (cf. paper Fig. 4)")
-    ax[0, 0].legend(); ax[0, 0].grid(alpha=0.3)
-    out.append(save_figure(fig, out_dir / "fig4_joint_rates.png"))
-    fig, ax = new_figure(1, 1)
-    for j in range(3):
-        ax[0, 0].plot(t, result.tau[:, j], label=f"joint {j + 1}")
-    ax[0, 0].set(xlabel="time t (s)", ylabel="joint torque tau (N*m)",
-                 title="Actuated joint torques (cf. paper Fig. 5)")
-    ax[0, 0].legend(); ax[0, 0].grid(alpha=0.3)
-    out.append(save_figure(fig, out_dir / "fig5_torques.png"))
-    fig, ax = new_figure(2, 2, figsize=(11, 6))
-    for col, (A, name) in enumerate(((result.D, "D"), (result.M_theta, "M_theta"))):
-        for i, j in _PAIRS[:3]:
-            ax[0, col].plot(t, A[:, i, j], label=f"{name}{i + 1}{j + 1}")
-        for i, j in _PAIRS[3:]:
-            ax[1, col].plot(t, A[:, i, j], label=f"{name}{i + 1}{j + 1}")
-        ax[0, col].set(ylabel="inertia (kg*m^2)",
-                       title=f"{name}: diagonal" + (" (cf. paper Fig. 6a)" if name == "D" else ""))
-        ax[1, col].set(xlabel="time t (s)", ylabel="inertia (kg*m^2)",
-                       title=f"{name}: off-diagonal" + (" (cf. Fig. 6b)" if name == "D" else ""))
-        for r in range(2):
-            ax[r, col].legend(fontsize=8); ax[r, col].grid(alpha=0.3)
-    out.append(save_figure(fig, out_dir / "fig6_inertia.png"))
-    return out
+    rates = {"series": decimate_columns(t, result.dtheta), "ylabel": "joint rate dtheta (rad/s)",
+             "title": "Actuated joint rates along the motion (cf. paper Fig. 4)"}
+    torques = {"series": decimate_columns(t, result.tau), "ylabel": "joint torque tau (N*m)",
+               "title": "Actuated joint torques along the motion (cf. paper Fig. 5)"}
+    inertia = {"matrices": [(name, [[(f"{name}{i + 1}{j + 1}", decimate(t, A[:, i, j])) for i, j in pairs]
+                                    for pairs in (_PAIRS[:3], _PAIRS[3:])])
+                            for A, name in ((result.D, "D"), (result.M_theta, "M_theta"))]}
+    return [render_figure(draw_lines, rates, out_dir / names[0]),
+            render_figure(draw_lines, torques, out_dir / names[1]),
+            render_figure(draw_inertia, inertia, out_dir / names[2])]
 
 
 def analysis_section(result: AnalysisResult, out_dir: Path, grid: AnalysisResult | None = None) -> StageReport:
@@ -82,5 +95,6 @@ def analysis_section(result: AnalysisResult, out_dir: Path, grid: AnalysisResult
         summary["paper"] = PAPER
     md += ["", "![joint rates](fig4_joint_rates.png)", "", "![torques](fig5_torques.png)", "",
            "![inertia](fig6_inertia.png)"]
+    wait_figures()
     return StageReport("analysis", "Dynamic analysis of the motion (paper Figs 4-6)", summary,
                        "\n".join(md), True, tuple(files))

@@ -130,6 +130,19 @@ def decision_markdown(decision: dict) -> str:
                  f"saturated {_num(100 * max(v['saturated_fraction']), '.2g')} %, peak feedback "
                  f"{_num(max(v['peak_feedback_torque_Nm']), '.3g')} N*m" for k, v in trk["controllers"].items()]
         out.append(f"- **Tracking** of {trk['reference']} with {trk['sensing']}: " + "; ".join(parts) + ".")
+    b = d.get("before")
+    if b:
+        pd = b["tracking"]["controllers"]["pd_feedforward"]
+        now = (trk or {}).get("controllers", {}).get("pd_feedforward")
+        rows = [["torque-only plan (before)", b["cycle"]["duration_s"], 100 * min(b["cycle"]["torque_headroom"]),
+                 pd["max_error_deg"], 100 * max(pd["saturated_fraction"]), max(pd["peak_feedback_torque_Nm"])]]
+        if cyc and now:
+            rows.append([f"{cyc['method']} plan (after)", cyc["duration_s"], 100 * min(cyc["torque_headroom"]),
+                         now["max_error_deg"], 100 * max(now["saturated_fraction"]),
+                         max(now["peak_feedback_torque_Nm"])])
+        out += ["", "Before and after the drive limits (PD + feedforward, same sensing):", "",
+                markdown_table(["plan", "cycle (s)", "least torque headroom (%)", "max error (deg)",
+                                "saturated ticks (%)", "peak feedback torque (N*m)"], rows), ""]
     for v in d.get("verdicts", []):
         if v["status"] != "skipped":
             val = "-" if v["value"] is None else f"{v['value']:.4g}"

@@ -18,7 +18,7 @@ from ..motors.checks import CHECKS, FAIL, FEASIBLE, STATUS_NAMES, UNVERIFIED, VE
 from ..motors.pareto import CodesignResult
 from ..motors.selection import SelectionResult
 from ..motors.thermal import thermal_transient
-from .figures import new_figure, save_figure
+from .figures import decimate, figures_on, new_figure, render_figure, wait_figures
 from .index import StageReport
 from .markdown import markdown_table
 from .writers import write_json, write_text
@@ -80,103 +80,167 @@ def _shown_candidate(result: SelectionResult, j: int) -> tuple[int, str]:
     return c, VERDICTS[int(r.verdict[c])]
 
 
-def plot_operating_points(result: SelectionResult):
-    """Each joint's motor operating points over its chosen motor's speed-torque envelope."""
-    fig, axes = new_figure(1, 3, figsize=(15, 4.6))
+def operating_points_data(result: SelectionResult) -> list[dict]:
+    """The pure data of :func:`draw_operating_points`, one dict per joint: motor torque (N*m) and
+    speed (rad/s) per cycle, the chosen motor's voltage limit, rated torque and speed limits."""
     cs, opt = result.candidates, result.options
+    panels = []
     for j in range(3):
-        ax = axes[0, j]
         c, verdict = _shown_candidate(result, j)
         p = {k: float(v[c]) for k, v in cs.params.items()}
-        peak = 0.0
+        pts, peak = [], 0.0
         for e in result.evaluations:
             omega, tau = operating_points(e.load, cs, c)
-            ax.plot(tau[:, j], omega[:, j], ".", ms=2, label=f"{e.cycle.name}")
+            pts.append((e.cycle.name, np.asarray(tau[:, j], float), np.asarray(omega[:, j], float)))
             peak = max(peak, float(np.abs(tau[:, j]).max()))
         T = float(result.checks["rating_temperature_C"][c, j])
         kf, rf = float(opt.torque_constant_factor(T)), float(opt.resistance_factor(T))
         U = 1.0 if opt.supply_voltage_V is None else opt.supply_voltage_V / p["U_N"]
-        xmax = 1.3 * max(peak, p["tau_N"] * kf if np.isfinite(p["tau_N"]) else 0.0, 1e-6)
-        tt = np.linspace(-xmax, xmax, 50)
+        voltage = None
         if np.isfinite(p["omega_0"]) and np.isfinite(p["tau_stall"]):
-            w0, ts = U * p["omega_0"] / kf, U * p["tau_stall"] * kf / rf
-            ax.plot(tt, w0 * (1 - tt / ts), "k-", lw=1.2, label=f"voltage limit at {T:.0f} degC")
+            voltage = (U * p["omega_0"] / kf, U * p["tau_stall"] * kf / rf)
+        panels.append({"joint": j + 1, "verdict": verdict, "motor": cs.motor_ids[c], "gear": cs.gear_ids[c],
+                       "ratio": float(cs.ratio[c]), "points": pts, "T": T, "voltage": voltage,
+                       "xmax": 1.3 * max(peak, p["tau_N"] * kf if np.isfinite(p["tau_N"]) else 0.0, 1e-6),
+                       "tau_N": p["tau_N"] * kf, "speed_limit": float(result.checks["motor_speed.limit"][c, j]),
+                       "gear_limit": float(result.checks["gear_input_speed.limit"][c, j])})
+    return panels
+
+
+def draw_operating_points(panels: list[dict]):
+    """Figure: per joint, motor speed (rad/s) against motor torque (N*m) of every cycle's operating
+    points, with the chosen motor's voltage limit, rated torque and speed limits."""
+    fig, axes = new_figure(1, 3, figsize=(15, 4.8), top=0.75, bottom=0.6, wspace=0.85)
+    for q in panels:
+        ax = axes[0, q["joint"] - 1]
+        for name, tau, omega in q["points"]:
+            ax.plot(tau, omega, ".", ms=2, label=f"cycle {name}", rasterized=len(tau) > 5000)
+        xmax = q["xmax"]
+        if q["voltage"] is not None:
+            w0, ts = q["voltage"]
+            tt = np.linspace(-xmax, xmax, 50)
+            ax.plot(tt, w0 * (1 - tt / ts), "k-", lw=1.2, label=f"voltage limit at {q['T']:.0f} degC")
             ax.plot(tt, -w0 * (1 + tt / ts), "k-", lw=1.2)
             ax.set_ylim(-1.1 * w0, 1.1 * w0)
-        if np.isfinite(p["tau_N"]):
+        if np.isfinite(q["tau_N"]):
             for sgn in (-1, 1):
-                ax.axvline(sgn * p["tau_N"] * kf, color="tab:red", ls="--", lw=1,
-                           label="nominal (RMS) torque" if sgn > 0 else None)
-        lim = float(result.checks["motor_speed.limit"][c, j])
-        if np.isfinite(lim):
-            for sgn in (-1, 1):
-                ax.axhline(sgn * lim, color="tab:purple", ls=":", lw=1, label="max motor speed" if sgn > 0 else None)
-        gl = float(result.checks["gear_input_speed.limit"][c, j])
-        if np.isfinite(gl):
-            for sgn in (-1, 1):
-                ax.axhline(sgn * gl, color="tab:green", ls="-.", lw=1, label="max gear input speed" if sgn > 0 else None)
+                ax.axvline(sgn * q["tau_N"], color="tab:red", ls="--", lw=1,
+                           label=f"nominal (RMS) torque {q['tau_N']:.3g} N*m" if sgn > 0 else None)
+        for key, color, ls, text in (("speed_limit", "tab:purple", ":", "max motor speed"),
+                                     ("gear_limit", "tab:green", "-.", "max gear input speed")):
+            if np.isfinite(q[key]):
+                for sgn in (-1, 1):
+                    ax.axhline(sgn * q[key], color=color, ls=ls, lw=1,
+                               label=f"{text} {q[key]:.4g} rad/s" if sgn > 0 else None)
         ax.set_xlim(-xmax, xmax)
-        ax.set_xlabel("motor torque, N*m")
-        ax.set_ylabel("motor speed, rad/s")
-        ax.set_title(f"joint {j + 1} ({verdict}): {cs.motor_ids[c]}\n+ {cs.gear_ids[c]} (N = {cs.ratio[c]:g})", fontsize=8)
+        ax.set_xlabel("motor torque (N*m)")
+        ax.set_ylabel("motor speed (rad/s)")
+        ax.set_title(f"joint {q['joint']} ({q['verdict']}): {q['motor']}\n+ {q['gear']} (N = {q['ratio']:g})",
+                     fontsize=8)
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7, loc="lower left")
+        ax.legend(fontsize=6, loc="lower left")
+    fig.suptitle("Motor operating points over each joint's chosen motor's speed-torque limits", fontsize=10)
     return fig
 
 
-def plot_thermal(result: SelectionResult, *, max_steps: int = 200_000):
-    """Winding temperature of each joint's chosen motor from a cold start over repeated cycles."""
-    fig, axes = new_figure(1, 3, figsize=(15, 4.2))
+def plot_operating_points(result: SelectionResult):
+    """Each joint's motor operating points over its chosen motor's speed-torque envelope (a Figure)."""
+    return draw_operating_points(operating_points_data(result))
+
+
+_THERMAL_PARAMS = ("R", "k_t", "R_th1", "R_th2", "tau_w", "tau_th_m", "J_m", "J_g", "eta")
+
+
+def thermal_data(result: SelectionResult, *, max_steps: int = 200_000) -> list[dict]:
+    """The pure data of :func:`draw_thermal`, one dict per joint: the binned loss (W) of the cycle that
+    heats the chosen motor most, its thermal network and the number of cycles to simulate."""
     cs, opt = result.candidates, result.options
+    panels = []
     for j in range(3):
-        ax = axes[0, j]
         c, verdict = _shown_candidate(result, j)
         p = {k: float(v[c]) for k, v in cs.params.items()}
         k = int(result.checks["winding_temperature.cycle"][c, j])
         e = result.evaluations[k]
-        title = f"joint {j + 1} ({verdict}): {cs.motor_ids[c]} + {cs.gear_ids[c]}"
-        if not all(np.isfinite(p[n]) for n in ("R", "k_t", "R_th1", "R_th2", "tau_w", "tau_th_m", "J_m", "J_g", "eta")):
-            ax.text(0.5, 0.5, "no thermal model:\ncatalogue values missing", ha="center", va="center", transform=ax.transAxes)
-            ax.set_title(title, fontsize=8)
+        q = {"title": f"joint {j + 1} ({verdict}): {cs.motor_ids[c]} + {cs.gear_ids[c]}", "loss": None}
+        if all(np.isfinite(p[n]) for n in _THERMAL_PARAMS):
+            loss = np.asarray(candidate_losses(e.load, cs, c, opt)[j], float)
+            period = e.cycle.period
+            n_cycles = int(min(max(math.ceil(5 * p["tau_th_m"] / period), 3), max(max_steps // len(loss), 1)))
+            q.update(loss=loss, period=period, net=(p["R_th1"], p["R_th2"], p["tau_w"], p["tau_th_m"]),
+                     options=opt, n_cycles=n_cycles, cycle=e.cycle.name, T_max=p["T_max"],
+                     steady=float(result.evaluations[k].checks["winding_max_C"][c, j]))
+        panels.append(q)
+    return panels
+
+
+def draw_thermal(panels: list[dict]):
+    """Figure: per joint, winding and housing temperature (degC) of the chosen motor from a cold start
+    against time (s) over repeated cycles (:func:`~shoulder_ctrl.motors.thermal.thermal_transient`)."""
+    fig, axes = new_figure(1, 3, figsize=(15, 4.4), top=0.7, bottom=0.6, wspace=0.85)
+    for j, q in enumerate(panels):
+        ax = axes[0, j]
+        ax.set_title(q["title"], fontsize=8)
+        if q["loss"] is None:
+            ax.text(0.5, 0.5, "no thermal model:\ncatalogue values missing", ha="center", va="center",
+                    transform=ax.transAxes)
             continue
-        loss = candidate_losses(e.load, cs, c, opt)[j]
-        period = e.cycle.period
-        n_cycles = int(min(max(math.ceil(5 * p["tau_th_m"] / period), 3), max(max_steps // len(loss), 1)))
-        t, Tw, Th = thermal_transient(loss, period, p["R_th1"], p["R_th2"], p["tau_w"], p["tau_th_m"], opt, n_cycles)
+        t, Tw, Th = thermal_transient(q["loss"], q["period"], *q["net"], q["options"], q["n_cycles"])
+        t, Tw, Th = decimate(t, Tw, Th)
         ax.plot(t, Tw, lw=1, label="winding")
         ax.plot(t, Th, lw=1, label="housing")
-        if np.isfinite(p["T_max"]):
-            ax.axhline(p["T_max"], color="tab:red", ls="--", lw=1, label="max winding temperature")
-        ss = float(result.evaluations[k].checks["winding_max_C"][c, j])
-        if np.isfinite(ss):
-            ax.axhline(ss, color="k", ls=":", lw=1, label=f"periodic steady state max {ss:.1f} degC")
-        ax.set_xlabel(f"time, s ({n_cycles} cycles of {e.cycle.name}, {period:.3g} s)")
-        ax.set_ylabel("temperature, degC")
-        ax.set_title(title, fontsize=8)
+        if np.isfinite(q["T_max"]):
+            ax.axhline(q["T_max"], color="tab:red", ls="--", lw=1,
+                       label=f"max winding temperature {q['T_max']:.0f} degC")
+        if np.isfinite(q["steady"]):
+            ax.axhline(q["steady"], color="k", ls=":", lw=1, label=f"periodic steady state max {q['steady']:.1f} degC")
+        ax.set_xlabel(f"time t (s): {q['n_cycles']} cycles of {q['cycle']}, {q['period']:.3g} s each")
+        ax.set_ylabel("temperature (degC)")
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=6, loc="center right")
+    fig.suptitle("Chosen motors' winding and housing temperatures from a cold start over repeated cycles",
+                 fontsize=10)
+    return fig
+
+
+def plot_thermal(result: SelectionResult, *, max_steps: int = 200_000):
+    """Winding temperature of each joint's chosen motor from a cold start over repeated cycles (a Figure)."""
+    return draw_thermal(thermal_data(result, max_steps=max_steps))
+
+
+def pareto_data(cd: CodesignResult) -> dict:
+    """The pure data of :func:`draw_pareto`: (mass kg, cycle time s) per verdict and of the front."""
+    groups = []
+    for verdict in (FEASIBLE, UNVERIFIED):
+        pts = [p for p in cd.points if p.verdict == verdict and np.isfinite(p.mass_kg) and np.isfinite(p.cycle_time_s)]
+        if pts:
+            groups.append((VERDICTS[verdict], "o" if verdict == FEASIBLE else "s",
+                           [p.mass_kg for p in pts], [p.cycle_time_s for p in pts]))
+    front = [(p.mass_kg, p.cycle_time_s, f"{p.motor}\n+ {p.gearhead}") for p in (cd.points[k] for k in cd.pareto)]
+    return {"groups": groups, "front": front}
+
+
+def draw_pareto(d: dict):
+    """Figure: cycle time (s) against drive mass (kg) of the co-design points, the Pareto front in red."""
+    fig, axes = new_figure(1, 1, figsize=(8, 5))
+    ax = axes[0, 0]
+    for label, marker, m, tc in d["groups"]:
+        ax.plot(m, tc, marker, ls="none", alpha=0.5, label=label)
+    if d["front"]:
+        m, tc, names = zip(*d["front"])
+        ax.plot(m, tc, "r-o", label="Pareto front")
+        for x, y, name in d["front"]:
+            ax.annotate(name, (x, y), fontsize=6)
+    ax.set_xlabel("mass of 3 motors + 3 gearheads (kg)")
+    ax.set_ylabel("fastest repeated cycle passing the checks (s)")
+    ax.set_title("Co-design: cycle time against drive mass", fontsize=10)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
     return fig
 
 
 def plot_pareto(cd: CodesignResult):
-    """Cycle time vs mass of the co-design points, the Pareto front highlighted."""
-    fig, axes = new_figure(1, 1, figsize=(8, 5))
-    ax = axes[0, 0]
-    for verdict, marker in ((FEASIBLE, "o"), (UNVERIFIED, "s")):
-        pts = [p for p in cd.points if p.verdict == verdict and np.isfinite(p.mass_kg) and np.isfinite(p.cycle_time_s)]
-        if pts:
-            ax.plot([p.mass_kg for p in pts], [p.cycle_time_s for p in pts], marker, ls="none", alpha=0.5,
-                    label=VERDICTS[verdict])
-    front = [cd.points[k] for k in cd.pareto]
-    if front:
-        ax.plot([p.mass_kg for p in front], [p.cycle_time_s for p in front], "r-o", label="Pareto front")
-        for p in front:
-            ax.annotate(f"{p.motor}\n+ {p.gearhead}", (p.mass_kg, p.cycle_time_s), fontsize=6)
-    ax.set_xlabel("mass of 3 motors + 3 gearheads, kg")
-    ax.set_ylabel("fastest repeated cycle passing the checks, s")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    return fig
+    """Cycle time vs mass of the co-design points, the Pareto front highlighted (a Figure)."""
+    return draw_pareto(pareto_data(cd))
 
 
 def write_selection(result: SelectionResult, out_dir: str | Path) -> list[Path]:
@@ -191,11 +255,14 @@ def write_selection(result: SelectionResult, out_dir: str | Path) -> list[Path]:
         for k, e in enumerate(result.evaluations):
             safe = safe_stem(e.cycle.name)
             files.append(write_text(out / f"candidates_{safe}.csv", candidates_csv(result.for_cycle(k))))
-    files.append(save_figure(plot_operating_points(result), out / "operating_points.png"))
-    files.append(save_figure(plot_thermal(result), out / "thermal.png"))
+    on = figures_on()
+    files.append(render_figure(draw_thermal, thermal_data(result) if on else None, out / "thermal.png"))
+    files.append(render_figure(draw_operating_points, operating_points_data(result) if on else None,
+                               out / "operating_points.png"))
     if result.codesign is not None:
         files.append(write_text(out / "codesign.csv", codesign_csv(result.codesign)))
-        files.append(save_figure(plot_pareto(result.codesign), out / "pareto.png"))
+        files.append(render_figure(draw_pareto, pareto_data(result.codesign) if on else None, out / "pareto.png"))
+    wait_figures()
     return files
 
 

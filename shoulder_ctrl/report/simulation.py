@@ -18,56 +18,102 @@ from ..simulation.angles import AXES
 from ..simulation.metrics import time_series
 from ..simulation.result import SimulationResult
 from ..simulation.stage import StageSimulations
-from .figures import new_figure, save_figure
+from .figures import decimate, decimate_columns, figures_on, new_figure, render_figure, wait_figures
 from .index import StageReport
 from .markdown import markdown_table
 from .writers import write_csv, write_json
 
 
-def figures(result: SimulationResult, out_dir: Path, stem: str = "simulation") -> list[Path]:
-    """PNG figures: reference vs actual, tracking errors, torques against the limits."""
-    r, out_dir = result, Path(out_dir)
-    files = []
+def figure_data(result: SimulationResult) -> dict:
+    """The pure data of :func:`figures` (series decimated to what a figure shows, see
+    :func:`~shoulder_ctrl.report.figures.decimate`): times (s), angles (rad), errors (deg), torques (N*m)."""
+    r = result
+    t = np.asarray(r.t, float)
+    d = {"name": r.name, "kind": r.controller["kind"], "tau_max": np.asarray(r.tau_max, float),
+         "track": [decimate(t, r.psi_ref[:, j], r.psi[:, j]) for j in range(3)],
+         "error": decimate(t, np.maximum(r.error_deg, 1e-12)),
+         "joint_error": decimate_columns(t, np.degrees(r.joint_error)),
+         "torque": [decimate(t, r.tau_cmd[:, j], r.tau[:, j]) for j in range(3)],
+         "clip": np.abs(np.asarray(r.tau_cmd) - np.asarray(r.tau)).max(axis=0) if len(t) else np.zeros(3)}
+    return d
+
+
+def draw_tracking(d: dict):
+    """Figure: reference and simulated Euler angles (rad) against time (s), one row per angle."""
     fig, ax = new_figure(3, 1, sharex=True)
     for j, a in enumerate(AXES):
-        ax[j, 0].plot(r.t, r.psi_ref[:, j], "k--", lw=1, label="reference")
-        ax[j, 0].plot(r.t, r.psi[:, j], lw=1, label="actual")
-        ax[j, 0].set(ylabel=f"{a} (rad)")
+        t, ref, act = d["track"][j]
+        ax[j, 0].plot(t, ref, "k--", lw=1, label="reference")
+        ax[j, 0].plot(t, act, lw=1, label="simulated")
+        ax[j, 0].set(ylabel=f"angle {a} (rad)")
         ax[j, 0].grid(alpha=0.3)
-    ax[0, 0].legend(fontsize=8)
-    ax[0, 0].set(title=f"{r.name}: reference vs actual ({r.controller['kind']})")
-    ax[2, 0].set(xlabel="t (s)")
-    files.append(save_figure(fig, out_dir / f"{stem}_tracking.png"))
+    ax[0, 0].legend(fontsize=8, loc="upper right")
+    ax[0, 0].set_title(f"{d['name']} ({d['kind']}): platform Euler angles, reference and simulated", fontsize=10)
+    ax[2, 0].set(xlabel="time t (s)")
+    return fig
+
+
+def draw_error(d: dict):
+    """Figure: geodesic orientation error (deg, log scale) and joint-angle errors (deg) against time (s)."""
     fig, ax = new_figure(2, 1, sharex=True)
-    ax[0, 0].semilogy(r.t, np.maximum(r.error_deg, 1e-12))
-    ax[0, 0].set(ylabel="orientation error (deg)", title=f"{r.name}: geodesic tracking error")
-    for j in range(3):
-        ax[1, 0].plot(r.t, np.degrees(r.joint_error[:, j]), lw=1, label=f"joint {j + 1}")
-    ax[1, 0].set(xlabel="t (s)", ylabel="theta_ref - theta (deg)")
-    ax[1, 0].legend(fontsize=8)
+    t, e = d["error"]
+    ax[0, 0].semilogy(t, e, lw=1)
+    ax[0, 0].set(ylabel="orientation error (deg)")
+    ax[0, 0].set_title(f"{d['name']} ({d['kind']}): tracking error, orientation (geodesic) and per joint",
+                       fontsize=10)
+    for j, (tj, ej) in enumerate(d["joint_error"]):
+        ax[1, 0].plot(tj, ej, lw=1, label=f"joint {j + 1}")
+    ax[1, 0].set(xlabel="time t (s)", ylabel="theta_ref - theta (deg)")
+    ax[1, 0].legend(fontsize=8, loc="upper right")
     for a in ax[:, 0]:
         a.grid(alpha=0.3)
-    files.append(save_figure(fig, out_dir / f"{stem}_error.png"))
+    return fig
+
+
+def draw_torque(d: dict):
+    """Figure: commanded (dashed) and delivered (solid, after saturation) joint torques (N*m) against
+    time (s), the limits dotted; one row per joint."""
     fig, ax = new_figure(3, 1, sharex=True)
     for j in range(3):
-        ax[j, 0].plot(r.t, r.tau_cmd[:, j], lw=0.8, alpha=0.6, label="command")
-        ax[j, 0].plot(r.t, r.tau[:, j], lw=1, label="delivered")
+        t, cmd, tau = d["torque"][j]
+        a = ax[j, 0]
+        a.plot(t, tau, color="tab:blue", lw=2.2, alpha=0.45, label="delivered tau")
+        a.plot(t, cmd, color="k", ls="--", lw=0.8, label="commanded tau_cmd")
         for s in (-1, 1):
-            ax[j, 0].axhline(s * r.tau_max[j], color="r", ls=":", lw=1)
-        ax[j, 0].set(ylabel=f"tau{j + 1} (N*m)")
-        ax[j, 0].grid(alpha=0.3)
-    ax[0, 0].legend(fontsize=8)
-    ax[0, 0].set(title=f"{r.name}: joint torques against the limits (dotted)")
-    ax[2, 0].set(xlabel="t (s)")
-    files.append(save_figure(fig, out_dir / f"{stem}_torque.png"))
-    return files
+            a.axhline(s * d["tau_max"][j], color="r", ls=":", lw=1,
+                      label=f"limit +-{d['tau_max'][j]:.3g} N*m" if s > 0 else None)
+        a.set(ylabel=f"joint {j + 1} torque (N*m)")
+        a.text(0.01, 0.04, f"max |tau_cmd - tau| = {d['clip'][j]:.3g} N*m", transform=a.transAxes, fontsize=7)
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7, loc="upper right", ncol=3)
+    ax[0, 0].set_title(f"{d['name']} ({d['kind']}): commanded and delivered joint torques against the limits",
+                       fontsize=10)
+    ax[2, 0].set(xlabel="time t (s)")
+    return fig
+
+
+#: (file suffix, drawing function) of :func:`figures`
+FIGURES = (("tracking", draw_tracking), ("error", draw_error), ("torque", draw_torque))
+
+
+def figures(result: SimulationResult, out_dir: Path, stem: str = "simulation") -> list[Path]:
+    """PNG figures ``{stem}_tracking``, ``{stem}_error``, ``{stem}_torque``: reference against simulated
+    angles, tracking errors, commanded and delivered torques against the limits. Returns the paths
+    (on disk once :func:`~shoulder_ctrl.report.figures.wait_figures` returns)."""
+    out_dir = Path(out_dir)
+    if not figures_on():
+        return [out_dir / f"{stem}_{suffix}.png" for suffix, _ in FIGURES]
+    d = figure_data(result)
+    return [render_figure(draw, d, out_dir / f"{stem}_{suffix}.png") for suffix, draw in FIGURES]
 
 
 def write_outputs(result: SimulationResult, out_dir: str | Path, stem: str | None = None, *,
-                  json_path: str | Path | None = None, with_figures: bool = True) -> list[Path]:
+                  json_path: str | Path | None = None, with_figures: bool = True,
+                  wait: bool = True) -> list[Path]:
     """Write ``{stem}.csv``, ``{stem}.json`` (the summary) and the figures into ``out_dir``.
 
-    Returns the written paths. ``json_path`` writes the summary there as well.
+    Returns the written paths. ``json_path`` writes the summary there as well. ``wait=False``
+    returns before the figures are drawn (join with :func:`~shoulder_ctrl.report.figures.wait_figures`).
     """
     out_dir = Path(out_dir)
     stem = safe_stem(stem or result.name)     # a name from a file never becomes a path
@@ -78,6 +124,8 @@ def write_outputs(result: SimulationResult, out_dir: str | Path, stem: str | Non
         files.append(write_json(Path(json_path), summary))
     if with_figures and len(result.t):
         files += figures(result, out_dir, stem)
+        if wait:
+            wait_figures()
     return files
 
 
@@ -97,7 +145,7 @@ def stage_report(runs: StageSimulations, out_dir: str | Path) -> StageReport:
     summary = runs.summary()
     files, rows = [], []
     for kind, result in zip(runs.kinds, runs.results):
-        files += write_outputs(result, out_dir, f"sim_{kind}")
+        files += write_outputs(result, out_dir, f"sim_{kind}", wait=False)
         s = summary["runs"][kind]
         rows.append([kind, s["gains"], s["rms_error_deg"], s["max_error_deg"],
                      ", ".join(f"{v:.3g}" for v in s["peak_torque"]),
@@ -105,10 +153,12 @@ def stage_report(runs: StageSimulations, out_dir: str | Path) -> StageReport:
                      "ok" if result.success else f"FAILED: {result.message}"])
     extra_time, rate = runs.extra_time, runs.rate_hz
     md = [f"Tracking {runs.source} ({runs.reference_duration:.4g} s"
-          + (f", then {extra_time:g} s at rest" if extra_time else "") + f") at {rate:g} Hz with exact state, "
+          + (f", then {extra_time:g} s at rest" if extra_time else "") + f") at {rate:g} Hz with {runs.sensing}, "
           "the model as plant, torques saturated at the motor limits, RK4 plant integration.", "",
           markdown_table(["controller", "gains", "rms error (deg)", "max error (deg)", "peak torque (N*m)",
                           "saturated fraction", "status"], rows), ""]
     for kind in runs.kinds:
-        md += [f"![{kind} error](sim_{kind}_error.png)", "", f"![{kind} torque](sim_{kind}_torque.png)", ""]
+        md += [f"![{kind} tracking](sim_{kind}_tracking.png)", "", f"![{kind} error](sim_{kind}_error.png)", "",
+               f"![{kind} torque](sim_{kind}_torque.png)", ""]
+    wait_figures()
     return StageReport("simulate", "Closed-loop simulation", summary, "\n".join(md), runs.success, tuple(files))

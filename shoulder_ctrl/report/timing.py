@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .figures import new_figure, save_figure
+from .figures import decimate, figures_on, new_figure, render_figure, save_figure, wait_figures
 from .index import StageReport
 from .markdown import markdown_table
 from .writers import write_csv, write_json
@@ -96,12 +96,13 @@ def tradeoff_figure(rates, durations, baseline_s, file, *, headroom: float = 1.0
     finite = np.isfinite(rates)
     fig, ax = new_figure()
     a = ax[0, 0]
-    a.semilogx(rates[finite], durations[finite], "o-", label=f"smooth, headroom {headroom:g}")
+    a.semilogx(rates[finite], durations[finite], "o-", label=f"smooth, torque headroom {headroom:g} x max_torque")
     if (~finite).any():
         a.axhline(durations[~finite][0], color="C1", ls=":", label="no torque-rate limit")
     a.axhline(baseline_s, color="k", ls="--", lw=0.8, label="torque-only optimum")
-    a.set_xlabel("max torque rate (N*m/s)")
-    a.set_ylabel("duration (s)")
+    a.set_xlabel("torque-rate limit max_torque_rate (N*m/s)")
+    a.set_ylabel("trajectory duration T (s)")
+    a.set_title("Duration of the time-optimal trajectory against the torque-rate limit", fontsize=10)
     a.grid(alpha=0.3, which="both")
     a.legend(fontsize=8)
     return save_figure(fig, Path(file))
@@ -123,52 +124,83 @@ def write_outputs(result: TimingResult, model, out_dir, *, rate: float = 1000.0,
     files.append(write_csv(out_dir / f"{prefix}.csv", smp.columns()))
     files.append(write_json(out_dir / f"{prefix}.json", {"summary": result.summary(), "trajectory": traj.to_dict()}))
     lim = result.limits
-    for name, data, limit, unit in (("torque", smp.tau_ff, lim.max_torque, "N*m"),
-                                    ("speed", smp.dtheta, lim.max_speed, "rad/s")):
-        fig, ax = new_figure(3, 1, sharex=True)
-        for j in range(3):
-            a = ax[j, 0]
-            a.plot(smp.t, data[:, j], lw=1.2, label=f"joint {j + 1}")
-            if np.isfinite(limit[j]):
-                a.axhline(limit[j], color="k", ls="--", lw=0.8, label="limit")
-                a.axhline(-limit[j], color="k", ls="--", lw=0.8)
-            if name == "torque" and np.isfinite(lim.no_load_speed[j]):
-                avail = lim.available_torque(smp.dtheta)[:, j]
-                a.plot(smp.t, avail, color="r", ls=":", lw=1.0, label="envelope at |dtheta|")
-                a.plot(smp.t, -avail, color="r", ls=":", lw=1.0)
-            a.set_ylabel(unit)
-            a.grid(alpha=0.3)
-            a.legend(fontsize=8, loc="upper right")
-        ax[0, 0].set_title(f"{result.method}: joint {name} against its limit (T = {result.duration_s:.4f} s)")
-        ax[-1, 0].set_xlabel("t (s)")
-        files.append(save_figure(fig, out_dir / f"{prefix}_{name}.png"))
+    if not figures_on():
+        return files + [out_dir / f"{prefix}_{n}.png" for n in ("torque", "speed")] + (
+            [out_dir / f"{prefix}_torque_speed.png"] if lim.has_envelope else [])
+    avail = lim.available_torque(smp.dtheta) if np.isfinite(lim.no_load_speed).any() else None
+    for name, data, limit, unit, quantity in (("torque", smp.tau_ff, lim.max_torque, "N*m", "torque tau"),
+                                              ("speed", smp.dtheta, lim.max_speed, "rad/s", "rate dtheta")):
+        d = {"name": name, "unit": unit, "quantity": quantity, "limit": np.asarray(limit, float),
+             "title": f"{result.method}: feed-forward joint {name} against its limit (T = {result.duration_s:.4f} s)",
+             "series": [decimate(smp.t, data[:, j]) if name == "speed" or avail is None
+                        or not np.isfinite(lim.no_load_speed[j]) else decimate(smp.t, data[:, j], avail[:, j])
+                        for j in range(3)]}
+        files.append(render_figure(draw_limit_figure, d, out_dir / f"{prefix}_{name}.png"))
     if lim.has_envelope:
         files.append(_envelope_figure(result, smp, out_dir / f"{prefix}_torque_speed.png"))
+    wait_figures()
     return files
 
 
+def draw_limit_figure(d: dict):
+    """Figure: one joint per row, a joint quantity (torque N*m or rate rad/s) against time (s) with
+    its limit dashed (and the speed-torque envelope dotted, when given as a third series)."""
+    fig, ax = new_figure(3, 1, sharex=True)
+    unit, lim = d["unit"], d["limit"]
+    for j, ser in enumerate(d["series"]):
+        a = ax[j, 0]
+        a.plot(ser[0], ser[1], lw=1.2, label=f"joint {j + 1}")
+        if np.isfinite(lim[j]):
+            a.axhline(lim[j], color="k", ls="--", lw=0.8, label=f"limit +-{lim[j]:.4g} {unit}")
+            a.axhline(-lim[j], color="k", ls="--", lw=0.8)
+        if len(ser) > 2:
+            a.plot(ser[0], ser[2], color="r", ls=":", lw=1.0, label="envelope at |dtheta|")
+            a.plot(ser[0], -ser[2], color="r", ls=":", lw=1.0)
+        a.set_ylabel(f"joint {j + 1} {d['quantity'].split()[0]} ({unit})")
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8, loc="upper right")
+    ax[0, 0].set_title(d["title"], fontsize=10)
+    ax[-1, 0].set_xlabel("time t (s)")
+    return fig
+
+
 def _envelope_figure(result, smp, file):
-    """Torque against joint rate of each joint, inside its speed-torque envelope."""
+    """Torque against joint rate of each joint, inside its speed-torque envelope (rendered by
+    :func:`draw_envelope_figure`)."""
     lim = result.limits
-    fig, ax = new_figure(1, 3)
+    panels = []
     for j in range(3):
-        a = ax[0, j]
-        a.plot(smp.dtheta[:, j], smp.tau_ff[:, j], lw=1.0, label=f"joint {j + 1}")
         wmax = lim.max_speed[j] if np.isfinite(lim.max_speed[j]) else np.abs(smp.dtheta[:, j]).max()
         w = np.linspace(-wmax, wmax, 201)
         top = lim.available_torque(np.column_stack([w, w, w]))[:, j]
-        a.plot(np.r_[w, w[::-1], w[:1]], np.r_[top, -top[::-1], top[:1]], "k--", lw=0.8, label="limit")
+        p = {"path": decimate(np.arange(len(smp.t)), smp.dtheta[:, j], smp.tau_ff[:, j])[1:],
+             "limit": (np.r_[w, w[::-1], w[:1]], np.r_[top, -top[::-1], top[:1]]), "motor": None}
         if np.isfinite(lim.no_load_speed[j]):
             w0, T = lim.no_load_speed[j], lim.envelope_torque[j]
             ws = np.linspace(-w0, w0, 201)
-            a.plot(ws, T * (1 - np.abs(ws) / w0), "r:", lw=0.8, label="motor envelope")
-            a.plot(ws, -T * (1 - np.abs(ws) / w0), "r:", lw=0.8)
-        a.set_xlabel("dtheta (rad/s)")
+            p["motor"] = (ws, T * (1 - np.abs(ws) / w0))
+        panels.append(p)
+    return render_figure(draw_envelope_figure, {"panels": panels, "method": result.method}, file)
+
+
+def draw_envelope_figure(d: dict):
+    """Figure: per joint, feed-forward torque (N*m) against joint rate (rad/s) inside the limits."""
+    fig, ax = new_figure(1, 3, figsize=(12, 3.8))
+    for j, p in enumerate(d["panels"]):
+        a = ax[0, j]
+        a.plot(*p["path"], lw=1.0, label=f"joint {j + 1}")
+        a.plot(*p["limit"], "k--", lw=0.8, label="limit")
+        if p["motor"] is not None:
+            ws, top = p["motor"]
+            a.plot(ws, top, "r:", lw=0.8, label="motor envelope")
+            a.plot(ws, -top, "r:", lw=0.8)
+        a.set_xlabel(f"joint {j + 1} rate dtheta (rad/s)")
+        a.set_ylabel(f"joint {j + 1} torque tau (N*m)")
         a.grid(alpha=0.3)
         a.legend(fontsize=7, loc="upper right")
-    ax[0, 0].set_ylabel("tau (N*m)")
-    ax[0, 1].set_title(f"{result.method}: torque against speed in the speed-torque envelope")
-    return save_figure(fig, file)
+    ax[0, 1].set_title(f"{d['method']}: feed-forward torque against joint rate in the speed-torque envelope",
+                       fontsize=10)
+    return fig
 
 
 def plan_report(result: TimingResult, model, out_dir, *, rate: float = 1000.0) -> StageReport:

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..tuning import DesignTarget, LQRComparison, TuningResult, dominant_pole_stats
 from ..tuning.target import _CASES
-from .figures import new_figure, save_figure
+from .figures import decimate, figures_on, new_figure, render_figure, wait_figures
 from .index import StageReport
 from .markdown import markdown_table
 from .writers import write_json, write_text
@@ -23,95 +23,170 @@ from .writers import write_json, write_text
 _STYLE = {"min": ("tab:blue", "--"), "nominal": ("k", "-"), "max": ("tab:red", "-.")}
 
 
-def figures(result: TuningResult, out_dir: Path, prefix: str = "tune_") -> list[Path]:
-    """Bode (L) and step figures at min / nominal / max inertia, the pole map and the inertia survey."""
+def figure_data(result: TuningResult) -> dict:
+    """The pure data of :func:`figures`: frequency responses (Hz, dB, deg), step responses (s, 1),
+    closed-loop poles (complex, 1), surveyed inertias (kg*m^2); the responses from python-control."""
     import control
-    out_dir = Path(out_dir)
     t = result.target
     nyq = math.pi / t.sample_time
     omega = np.geomspace(2 * math.pi * 0.1, nyq * 0.999, 600)
-    files = []
     loops = {c: result.loops(c) for c in _CASES}
-
-    fig, ax = new_figure(2, 4, figsize=(15, 6))
+    ct = result.computed_torque_loop()
+    bode, step = [], []
+    T = np.arange(0, 0.4, t.sample_time)
     for j in range(4):
+        curves_b, curves_s = [], []
         for c in _CASES:
-            loop = result.computed_torque_loop() if j == 3 else loops[c][j]
             if j == 3 and c != "nominal":
                 continue
+            loop = ct if j == 3 else loops[c][j]
             resp = control.frequency_response(loop.loop_system(), omega)
-            mag = np.abs(resp.complex).reshape(-1)
-            ph = np.degrees(np.unwrap(np.angle(resp.complex).reshape(-1)))
+            z = np.asarray(resp.complex).reshape(-1)
+            label = "computed torque, unit inertia" if j == 3 else f"{c}: J = {loop.plant.inertia:.4g} kg*m^2"
+            curves_b.append((c, label, 20 * np.log10(np.abs(z)), np.degrees(np.unwrap(np.angle(z)))))
+            sr = control.step_response(loop.step_system(), T=T)
+            curves_s.append((c, "computed torque" if j == 3 else f"{c}: J = {loop.plant.inertia:.4g} kg*m^2",
+                             np.asarray(sr.time), np.asarray(sr.outputs).reshape(-1)))
+        bode.append(curves_b)
+        step.append(curves_s)
+    poles = result.coupled_poles
+    return {"pole_map": _pixel_points(poles), "f_hz": omega / (2 * math.pi), "bode": bode, "step": step,
+            "poles": poles,
+            "requested": np.concatenate([jd.requested_poles(t.sample_time) for jd in result.joints]),
+            "diagonal": result.survey.diagonal, "extent_deg": math.degrees(result.survey.extent)}
+
+
+def _pixel_points(poles, *, zoom: bool = False, pixels: int = 500):
+    """The poles a figure can show: one per cell of a ``pixels`` x ``pixels`` grid over their extent
+    (of those with |z| > 0.8 when ``zoom``), the one whose posture has the largest pole modulus.
+
+    Parameters
+    ----------
+    poles : ndarray, shape (P, K), complex
+        K closed-loop poles at each of P postures.
+
+    Returns
+    -------
+    z : ndarray, shape (M,), complex
+        Kept poles, drawn in increasing order of ``rho`` (the largest on top).
+    rho : ndarray, shape (M,)
+        Largest pole modulus at the posture of each kept pole (the colour).
+    """
+    rho = np.repeat(np.abs(poles).max(axis=1), poles.shape[1])
+    z = poles.reshape(-1)
+    if zoom:
+        keep = np.abs(z) > 0.8
+        z, rho = (z[keep], rho[keep]) if keep.any() else (z, rho)
+    if z.size <= 2 * pixels:
+        order = np.argsort(rho)
+        return z[order], rho[order]
+    span = max(np.ptp(z.real), np.ptp(z.imag), 1e-12)
+    cell = np.floor((z.real - z.real.min()) / span * pixels) * (pixels + 1) + np.floor(
+        (z.imag - z.imag.min()) / span * pixels)
+    order = np.lexsort((-rho, cell))               # by cell, the largest rho first
+    first = np.r_[True, cell[order][1:] != cell[order][:-1]]
+    kept = order[first]
+    kept = kept[np.argsort(rho[kept])]
+    return z[kept], rho[kept]
+
+
+def draw_bode(d: dict):
+    """Figure: open-loop L(z) magnitude (dB) and phase (deg) against frequency (Hz), per joint at
+    min / nominal / max inertia, and the computed-torque loop."""
+    fig, ax = new_figure(2, 4, figsize=(15, 6.2), top=0.7, wspace=0.8)
+    f = d["f_hz"]
+    for j, curves in enumerate(d["bode"]):
+        for c, label, mag, ph in curves:
             color, ls = _STYLE[c]
-            label = "computed torque" if j == 3 else f"{c} J = {loop.plant.inertia:.4g}"
-            ax[0, j].semilogx(omega / (2 * math.pi), 20 * np.log10(mag), color=color, ls=ls, label=label)
-            ax[1, j].semilogx(omega / (2 * math.pi), ph, color=color, ls=ls)
+            ax[0, j].semilogx(f, mag, color=color, ls=ls, label=label)
+            ax[1, j].semilogx(f, ph, color=color, ls=ls)
         ax[0, j].axhline(0, color="grey", lw=0.6)
         ax[1, j].axhline(-180, color="grey", lw=0.6)
-        ax[0, j].set(title=("computed torque (unit inertia)" if j == 3 else f"joint {j + 1}: L(z)"),
-                     ylabel="|L| (dB)")
-        ax[1, j].set(xlabel="f (Hz)", ylabel="phase (deg)")
-        ax[0, j].legend(fontsize=7)
+        ax[0, j].set_title("computed torque (unit inertia)" if j == 3 else f"joint {j + 1}: loop gain L(z)",
+                           fontsize=9)
+        ax[0, j].set(ylabel="magnitude |L| (dB)")
+        ax[1, j].set(xlabel="frequency f (Hz)", ylabel="phase of L (deg)")
+        ax[0, j].legend(fontsize=6, loc="lower left")
         for r in range(2):
             ax[r, j].grid(alpha=0.3, which="both")
-    files.append(save_figure(fig, out_dir / f"{prefix}bode.png"))
+    fig.suptitle("Open-loop frequency response L(z), broken at the plant input, at min / nominal / max "
+                 "effective inertia", fontsize=10)
+    return fig
 
-    fig, ax = new_figure(1, 4, figsize=(15, 3.4))
-    for j in range(4):
-        for c in _CASES:
-            if j == 3 and c != "nominal":
-                continue
-            loop = result.computed_torque_loop() if j == 3 else loops[c][j]
-            T = np.arange(0, 0.4, t.sample_time)
-            resp = control.step_response(loop.step_system(), T=T)
+
+def draw_step(d: dict):
+    """Figure: closed-loop set-point step responses (joint angle over set point, 1) against time (s)."""
+    fig, ax = new_figure(1, 4, figsize=(15, 3.8), top=0.7, wspace=0.8)
+    for j, curves in enumerate(d["step"]):
+        for c, label, tt, y in curves:
             color, ls = _STYLE[c]
-            ax[0, j].step(resp.time, resp.outputs.reshape(-1), where="post", color=color, ls=ls,
-                          label=("computed torque" if j == 3 else c))
-        ax[0, j].axhline(1.02, color="grey", lw=0.5, ls=":")
+            ax[0, j].step(tt, y, where="post", color=color, ls=ls, label=label)
+        ax[0, j].axhline(1.02, color="grey", lw=0.5, ls=":", label="2 % band")
         ax[0, j].axhline(0.98, color="grey", lw=0.5, ls=":")
-        ax[0, j].set(xlabel="t (s)", ylabel="theta / theta_ref",
-                     title=("computed torque" if j == 3 else f"joint {j + 1}: step (D on measurement)"))
-        ax[0, j].legend(fontsize=7)
+        ax[0, j].set(xlabel="time t (s)", ylabel="theta / theta_ref (1)")
+        ax[0, j].set_title("computed torque" if j == 3 else f"joint {j + 1}", fontsize=9)
+        ax[0, j].legend(fontsize=6, loc="lower right")
         ax[0, j].grid(alpha=0.3)
-    files.append(save_figure(fig, out_dir / f"{prefix}step.png"))
+    fig.suptitle("Closed-loop step response of the sampled loop (D on the measurement) at min / nominal / max "
+                 "inertia", fontsize=10)
+    return fig
 
-    fig, ax = new_figure(1, 2, figsize=(12, 5.2))
-    poles = result.coupled_poles
+
+def draw_poles(d: dict):
+    """Figure: coupled closed-loop poles in the z-plane over all surveyed postures, and a zoom near z = 1."""
+    fig, ax = new_figure(1, 2, figsize=(12, 5.4), right=1.1, wspace=0.9)
+    poles, req = d["poles"], d["requested"]
     rho = np.abs(poles).max(axis=1)
     ring = np.exp(1j * np.linspace(0, 2 * math.pi, 400))
-    req = np.concatenate([jd.requested_poles(t.sample_time) for jd in result.joints])
     for k, a in enumerate(ax[0]):
-        a.plot(ring.real, ring.imag, color="grey", lw=0.8)
-        sc = a.scatter(poles.real.reshape(-1), poles.imag.reshape(-1), c=np.repeat(rho, poles.shape[1]), s=4,
-                       cmap="viridis", label="coupled loop, all postures")
+        a.plot(ring.real, ring.imag, color="grey", lw=0.8, label="unit circle")
+        zmap, cmap = d["pole_map"] if k == 0 else _pixel_points(poles, zoom=True)
+        sc = a.scatter(zmap.real, zmap.imag, c=cmap, s=4, cmap="viridis", vmin=rho.min(), vmax=rho.max(),
+                       label="coupled loop, all postures")
         a.plot(req.real, req.imag, "rx", ms=9, label="placed pair (design inertia)")
         a.set_aspect("equal")
         a.grid(alpha=0.3)
-        a.set(xlabel="Re z", ylabel="Im z")
-    ax[0, 0].set(title=f"closed-loop poles over {len(rho)} postures")
-    big = np.abs(poles.reshape(-1)) > 0.8
-    zz = poles.reshape(-1)[big]
+        a.set(xlabel="real part of z (1)", ylabel="imaginary part of z (1)")
+    ax[0, 0].set_title(f"Closed-loop poles of the coupled loop over {len(rho)} postures", fontsize=10)
+    zz = poles.reshape(-1)[np.abs(poles.reshape(-1)) > 0.8]
     if zz.size:
         pad = 0.02
-        ax[0, 1].set(xlim=(zz.real.min() - pad, 1.005), ylim=(zz.imag.min() - pad, zz.imag.max() + pad),
-                     title=f"near z = 1 (max |z| = {rho.max():.4f})")
+        ax[0, 1].set(xlim=(zz.real.min() - pad, 1.005), ylim=(zz.imag.min() - pad, zz.imag.max() + pad))
+    ax[0, 1].set_title(f"near z = 1 (largest |z| = {rho.max():.4f})", fontsize=10)
     ax[0, 0].legend(fontsize=7, loc="lower left")
-    fig.colorbar(sc, ax=ax[0, 1], label="largest |z| at that posture")
-    files.append(save_figure(fig, out_dir / f"{prefix}poles.png"))
+    fig.colorbar(sc, ax=ax[0, 1], label="largest |z| at that posture (1)")
+    return fig
 
-    fig, ax = new_figure(1, 2, figsize=(12, 3.6))
-    d = result.survey.diagonal
+
+def draw_inertia(d: dict):
+    """Figure: histograms of the effective joint inertias (kg*m^2) and of the coupled loop's spectral
+    radius (1) over the surveyed postures."""
+    fig, ax = new_figure(1, 2, figsize=(12, 3.8), wspace=0.9)
     for j in range(3):
-        ax[0, 0].hist(d[:, j], bins=40, alpha=0.5, label=f"M_theta{j + 1}{j + 1}")
-    ax[0, 0].set(xlabel="effective inertia (kg*m^2)", ylabel="postures",
-                 title=f"workspace +-{math.degrees(result.survey.extent):.0f} deg per Euler angle")
+        ax[0, 0].hist(d["diagonal"][:, j], bins=40, alpha=0.5, label=f"joint {j + 1}: M_theta{j + 1}{j + 1}")
+    ax[0, 0].set(xlabel="effective joint inertia (kg*m^2)", ylabel="number of postures")
+    ax[0, 0].set_title(f"Effective inertia over the workspace (+-{d['extent_deg']:.0f} deg per Euler angle)",
+                       fontsize=10)
     ax[0, 0].legend(fontsize=7)
-    ax[0, 1].hist(rho, bins=40, color="tab:green")
-    ax[0, 1].set(xlabel="largest closed-loop |z|", ylabel="postures", title="coupled loop spectral radius")
+    ax[0, 1].hist(np.abs(d["poles"]).max(axis=1), bins=40, color="tab:green")
+    ax[0, 1].axvline(1.0, color="r", ls="--", lw=0.8, label="stability limit |z| = 1")
+    ax[0, 1].set(xlabel="largest closed-loop pole modulus |z| (1)", ylabel="number of postures")
+    ax[0, 1].set_title("Spectral radius of the coupled loop over the workspace", fontsize=10)
+    ax[0, 1].legend(fontsize=7)
     for a in ax[0]:
         a.grid(alpha=0.3)
-    files.append(save_figure(fig, out_dir / f"{prefix}inertia.png"))
-    return files
+    return fig
+
+
+def figures(result: TuningResult, out_dir: Path, prefix: str = "tune_") -> list[Path]:
+    """Bode (L) and step figures at min / nominal / max inertia, the pole map and the inertia survey;
+    returns the paths (on disk once :func:`~shoulder_ctrl.report.figures.wait_figures` returns)."""
+    out_dir = Path(out_dir)
+    names = (("bode", draw_bode), ("step", draw_step), ("poles", draw_poles), ("inertia", draw_inertia))
+    if not figures_on():
+        return [out_dir / f"{prefix}{n}.png" for n, _ in names]
+    d = figure_data(result)
+    return [render_figure(draw, d, out_dir / f"{prefix}{n}.png") for n, draw in names]
 
 
 def report_markdown(result: TuningResult, prefix: str = "tune_") -> str:
@@ -261,6 +336,7 @@ def write_outputs(result: TuningResult, out_dir: Path, *, prefix: str = "tune_")
     files += verification_figure(result, out_dir, prefix)
     files.append(write_text(out_dir / f"{prefix}report.md",
                             f"# Gain tuning: {result.problem_name}\n\n{report_markdown(result, prefix)}\n"))
+    wait_figures()
     return files
 
 
@@ -287,26 +363,41 @@ def tuning_report(result: TuningResult, out_dir: Path, *, prefix: str = "tune_")
 
 
 def verification_figure(result: TuningResult, out_dir: Path, prefix: str = "tune_") -> list[Path]:
-    """Predicted (dashed) against simulated (solid) joint errors of every verification case."""
+    """Predicted (dashed) against simulated (solid) joint errors (mrad) of every verification case."""
     traces = result.traces
     if not traces:
         return []
-    n = len(traces)
-    cols = 3
+    path = Path(out_dir) / f"{prefix}verify.png"
+    if not figures_on():
+        return [path]
+    cases = []
+    for name, t, e_sim, e_pred, joints in traces:
+        t = np.asarray(t, float)
+        sim = [decimate(t, 1e3 * e_sim[:, j]) for j in joints]
+        pred = None if e_pred is None else [decimate(t[:len(e_pred)], 1e3 * e_pred[:len(t), j]) for j in joints]
+        cases.append((name, list(joints), sim, pred))
+    return [render_figure(draw_verification, cases, path)]
+
+
+def draw_verification(cases: list):
+    """Figure: one panel per verification case, simulated (solid) and predicted (dashed) joint errors."""
+    n, cols = len(cases), 3
     rows = (n + cols - 1) // cols
-    fig, ax = new_figure(rows, cols, figsize=(15, 2.8 * rows + 0.6))
+    fig, ax = new_figure(rows, cols, figsize=(15, 3.0 * rows + 0.9), top=0.75, wspace=0.8)
     colors = ("tab:blue", "tab:orange", "tab:green")
-    for k, (name, t, e_sim, e_pred, joints) in enumerate(traces):
+    for k, (name, joints, sim, pred) in enumerate(cases):
         a = ax[k // cols, k % cols]
-        for j in joints:
-            a.plot(t, 1e3 * e_sim[:, j], color=colors[j], lw=1.2, label=f"joint {j + 1} simulated")
-            if e_pred is not None:
-                a.plot(t[:len(e_pred)], 1e3 * e_pred[:len(t), j], color=colors[j], lw=1.0, ls="--")
+        for i, j in enumerate(joints):
+            a.plot(*sim[i], color=colors[j], lw=1.2, label=f"joint {j + 1} simulated")
+            if pred is not None:
+                a.plot(*pred[i], color=colors[j], lw=1.0, ls="--", label=f"joint {j + 1} predicted")
         a.set_title(name, fontsize=8)
-        a.set(xlabel="t (s)", ylabel="error (mrad)")
+        a.set(xlabel="time t (s)", ylabel="joint error (mrad)")
         a.grid(alpha=0.3)
         if k == 0:
-            a.legend(fontsize=7, title="dashed: predicted", title_fontsize=7)
+            a.legend(fontsize=6, loc="upper right")
     for k in range(n, rows * cols):
         ax[k // cols, k % cols].axis("off")
-    return [save_figure(fig, Path(out_dir) / f"{prefix}verify.png")]
+    fig.suptitle("Verification: joint tracking errors, simulated (solid) against predicted by the linear "
+                 "model (dashed)", fontsize=10)
+    return fig

@@ -5,7 +5,9 @@
 * ``_run_compiled``: chunks of ``CHUNK`` ticks through one compiled ``mapaccum`` Function
   (:func:`~shoulder_ctrl.simulation.plant.tick_function` or, with encoders,
   :func:`~shoulder_ctrl.simulation.sensors.encoder_tick_function`);
-* ``_run_python``: a Python loop over ticks (sensor, controller, compiled RK4 substeps),
+* ``_run_python``: a Python loop over ticks (sensor, controller, compiled RK4 substeps);
+* for the QP law with exact state and ``method = "auto"``: the whole loop in C with OSQP's
+  generated solver (:func:`~shoulder_ctrl.simulation.qp_compiled.run_qp_compiled`),
 
 then post-processes every tick in one pass of one compiled Function (:func:`post_function`:
 joint angles, reference joint angles, energy, singularity measures for the posture check) and
@@ -27,6 +29,7 @@ from ..controllers import Controller, Estimate, ReferencePoint
 from ..errors import ConvergenceError, InputError, SingularPostureError
 from ..model import check_measures
 from .plant import _cached, _compiled_chunk, _zoh_tick, substep_function
+from .qp_compiled import qp_loop_applies, run_qp_compiled
 from .result import SimulationResult
 from .sensors import _EncoderSensor, _encoder_chunk, _ExactSensor, _state_functions
 from .settings import SimulationSettings
@@ -95,11 +98,10 @@ def simulate(model, controller: Controller, reference, settings: SimulationSetti
     t_setup = time.perf_counter()
     dt = settings.dt
     duration = float(reference.duration if settings.duration is None else settings.duration)
+    settings.integration_steps(duration)     # refused before anything is allocated
     n = int(round(duration / dt))
     if n < 1:
         raise InputError(f"duration = {duration:g} s: shorter than one control tick ({dt:g} s)")
-    if n > 20_000_000:
-        raise InputError(f"duration = {duration:g} s at {settings.control_rate:g} Hz: more than 2e7 ticks")
     tau_max = np.asarray(plant.mechanism.actuators.max_torque, float)
     can_compile = controller.law is not None
     method = settings.method
@@ -107,7 +109,8 @@ def simulate(model, controller: Controller, reference, settings: SimulationSetti
         method = "compiled" if can_compile else "python"
     if method == "compiled" and not can_compile:
         raise InputError(f"method = 'compiled' needs a controller with a symbolic law, not {controller.name!r} "
-                         "(it solves a QP in Python every tick)")
+                         "(its QP has no CasADi expression; method = 'auto' runs it in C with OSQP's generated solver for "
+                         "exact state, or in the Python loop)")
     if settings.sampling == "continuous" and controller.law is None:
         raise InputError(f"sampling = 'continuous' needs a controller with a symbolic law, not {controller.name!r}")
 
@@ -132,6 +135,9 @@ def simulate(model, controller: Controller, reference, settings: SimulationSetti
     R = _reference_inputs(reference, n, dt, settings, psi_ref, dpsi_ref, ddpsi_ref)
     if method == "compiled":
         out = _run_compiled(plant, model, controller, settings, n, dt, x0, R, dist, tau_max, progress, t_setup)
+    elif method == "python" and qp_loop_applies(plant, controller, settings, tau_max):
+        method = "compiled_qp"      # the QP law's exact-state loop in C (qp_compiled)
+        out = run_qp_compiled(plant, controller, settings, n, dt, x0, R, dist, tau_max, progress, t_setup)
     else:
         out = _run_python(plant, model, controller, settings, n, dt, x0, R, dist, tau_max, progress, t_setup)
     X, est_psi, est_dpsi, tau_cmd, tau_sat, failure, wall, setup = out

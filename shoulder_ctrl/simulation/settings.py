@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..config import MAX_INTEGRATION_STEPS
 from ..errors import InputError
 
 
@@ -138,3 +139,31 @@ class SimulationSettings:
     @property
     def dt(self) -> float:
         return 1.0 / self.control_rate
+
+    def integration_steps(self, duration: float) -> int:
+        """The RK4 steps a run of ``duration`` s implies (control ticks x substeps), checked.
+
+        Parameters
+        ----------
+        duration : float
+            Simulated time, s (known only after planning for a planned reference).
+
+        Returns
+        -------
+        int
+            ``round(duration * control_rate) * substeps``.
+
+        Raises
+        ------
+        InputError
+            ``duration`` not finite, or more than :data:`~shoulder_ctrl.config.MAX_INTEGRATION_STEPS`
+            steps (one line naming control.rate, substeps and duration), before anything is allocated.
+        """
+        if not math.isfinite(duration):
+            raise InputError(f"duration = {duration:g} s: must be finite")
+        steps = round(duration * self.control_rate) * int(self.substeps)
+        if steps > MAX_INTEGRATION_STEPS:
+            raise InputError(f"control.rate = {self.control_rate:g} Hz x substeps = {self.substeps} over duration = "
+                             f"{duration:g} s is {steps:.3g} integration steps: must be at most "
+                             f"{MAX_INTEGRATION_STEPS:.3g} (lower the rate, the substeps or the duration)")
+        return steps

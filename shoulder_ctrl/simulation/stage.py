@@ -104,7 +104,8 @@ def realistic_sensors(tuning=None, counts_per_rev: float = 4096.0) -> SensorSett
 
 
 def simulate_controllers(problem, trajectory=None, gains: dict | None = None, *,
-                         extra_time: float = 0.5, sensors: SensorSettings | None = None) -> StageSimulations:
+                         extra_time: float = 0.5, sensors: SensorSettings | None = None,
+                         kinds: tuple[str, ...] = STAGE_CONTROLLERS) -> StageSimulations:
     """Track ``trajectory`` (or else the problem's motion) with each of :data:`STAGE_CONTROLLERS`.
 
     Exact state, at ``gains["rate_hz"]`` (default 1 kHz), with the gains
@@ -123,6 +124,8 @@ def simulate_controllers(problem, trajectory=None, gains: dict | None = None, *,
         s at rest after a planned trajectory.
     sensors : SensorSettings, optional
         Sensing of every run (default exact state; the main job passes :func:`realistic_sensors`).
+    kinds : tuple of str
+        The controllers to run (default :data:`STAGE_CONTROLLERS`).
 
     Returns
     -------
@@ -141,7 +144,7 @@ def simulate_controllers(problem, trajectory=None, gains: dict | None = None, *,
     settings = SimulationSettings(duration=float(reference.duration) + extra_time, control_rate=rate,
                                   **({"sensors": sensors} if sensors is not None else {}))
     origins, results = [], []
-    for kind in STAGE_CONTROLLERS:
+    for kind in kinds:
         g = gains.get("computed_torque" if kind == "qp_computed_torque" else kind)
         if g is not None:
             kp, kd, origin = g["kp"], g["kd"], "tuned"
@@ -151,5 +154,5 @@ def simulate_controllers(problem, trajectory=None, gains: dict | None = None, *,
         results.append(simulate(model, controller, reference, settings, name=f"sim_{kind}"))
         origins.append(origin)
     return StageSimulations(source=source, reference_duration=float(reference.duration), extra_time=extra_time,
-                            rate_hz=rate, kinds=STAGE_CONTROLLERS, gain_origins=tuple(origins),
+                            rate_hz=rate, kinds=tuple(kinds), gain_origins=tuple(origins),
                             results=tuple(results), sensing=describe_sensing(sensors))

@@ -6,6 +6,8 @@ the path position s, the posture psi, what is needed and the limit.
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 from ..errors import InfeasibleError, SingularPostureError
@@ -56,8 +58,15 @@ def fixed_path_inputs(problem, path: Path | None, limits: Limits | None):
     path = path or problem_path(problem)
     act = problem.mechanism.actuators
     limits = limits or Limits.from_actuators(act)
-    check_path(model, path)
+    checked = _CHECKED.setdefault(model, weakref.WeakSet())
+    if path not in checked:            # a path of a model is checked once (it does not change)
+        check_path(model, path)
+        checked.add(path)
     return model, path, act, limits
+
+
+#: per model, the paths that passed :func:`check_path` (by identity)
+_CHECKED: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 def _fmt_psi(psi) -> str:

@@ -9,10 +9,12 @@ import weakref
 import casadi as ca
 import numpy as np
 
-from ..errors import InputError, SolverError
+from ..errors import InfeasibleError, InputError, SolverError
 from ..paths import Path, point_to_point, problem_path
 from .check import check_trajectory, tightened_scale
+from .convex import convex_topp
 from .limits import Limits
+from .node_nlp import Block, NodeNLP
 from .options import DEFAULTS
 from .path_dynamics import model_for
 from .reachability import topp
@@ -29,12 +31,19 @@ class _CollocationNLP:
     ID(psi_k, dpsi_k, ddpsi_k), and at the end of the last one, boxed by max_torque; the joint
     rates at the nodes are boxed by max_speed (between nodes the fine re-check decides).
     Objective T, or T + w sum_k h |dtau/dt|^2 (torque-rate regularisation, w > 0; a separate
-    NLP, since the term's exact Hessian is costly). Parameters: start, goal, boundary rates,
-    w; limits are constraint bounds. Built directly in SX (the model's SX
-    Functions are inlined), so IPOPT gets the exact, sparse Hessian of the Lagrangian.
-    With ``envelope``, the speed-torque envelope |tau| + c |dtheta| <= T at the nodes (c = T / w0,
-    3 more parameters) as the rows tau + c dtheta and tau - c dtheta, each boxed by +-T (the four
-    facets of the diamond |tau| + c |dtheta| <= T; +-inf bounds on joints without an envelope).
+    NLP). Parameters: start, goal, boundary rates, w (and 1 / N last); limits are constraint
+    bounds. With ``envelope``, the speed-torque envelope |tau| + c |dtheta| <= T at the nodes
+    (c = T / w0, 3 more parameters) as the rows tau + c dtheta and tau - c dtheta, each boxed by
+    +-T (the four facets of the diamond |tau| + c |dtheta| <= T; +-inf bounds on joints without
+    an envelope).
+
+    Variables x = [T, vec(X) (6, N + 1) of [psi; dpsi] at the nodes, vec(U) (3, N) of ddpsi];
+    constraints g = [vec(defects) (6, N), X_0 - start state, X_N - goal state, vec(tau)
+    (3, N + 1), vec(rates) (3, N + 1)[, vec(tau + c rates), vec(tau - c rates)]]. The NLP is
+    assembled by :class:`~.node_nlp.NodeNLP` from compiled per-node blocks (the defects of an
+    interval, the torques and rates of a node, the boundary conditions with the objective T, and with w > 0 the torque-rate
+    term of two neighbouring intervals), so IPOPT gets the exact, sparse Hessian of the
+    Lagrangian without one expanded expression graph of the whole grid.
     """
 
     def __init__(self, model, n: int, regularised: bool = False, envelope: bool = False):
@@ -42,32 +51,56 @@ class _CollocationNLP:
         self.envelope = envelope
         f = model.functions
         ID, JR = f["inverse_dynamics"], f["joint_rates"]
-        T = ca.SX.sym("T")
-        X = ca.SX.sym("X", 6, n + 1)              # [psi; dpsi] at the nodes
-        U = ca.SX.sym("U", 3, n)                  # ddpsi on the intervals
-        P = ca.SX.sym("P", 12 + 1 + (3 if envelope else 0))   # start, dpsi0, goal, dpsi1, w[, c]
-        h = T / n
-        psi, dpsi = X[:3, :], X[3:, :]
-        defect = ca.vertcat(psi[:, 1:] - (psi[:, :-1] + h * dpsi[:, :-1] + 0.5 * h**2 * U),
-                            dpsi[:, 1:] - (dpsi[:, :-1] + h * U))
-        tau = ca.horzcat(ID(psi[:, :-1], dpsi[:, :-1], U), ID(psi[:, -1], dpsi[:, -1], U[:, -1]))
-        rates = JR(psi, dpsi)
-        g = [ca.vec(defect), X[:, 0] - P[0:6], X[:, -1] - P[6:12]]
-        g_tau = ca.vec(tau)
-        g_rate = ca.vec(rates)
-        g_env = []
-        if envelope:
-            cr = ca.repmat(P[13:16], 1, n + 1) * rates
-            g_env = [ca.vec(tau + cr), ca.vec(tau - cr)]
-        J = T + P[12] * ca.sumsqr(tau[:, 1:n] - tau[:, :n - 1]) / h if regularised else T
-        x = ca.vertcat(T, ca.vec(X), ca.vec(U))
+        n_p = 12 + 1 + (3 if envelope else 0) + 1       # start, dpsi0, goal, dpsi1, w[, c], 1 / N
+        P = ca.SX.sym("P", n_p)
         self.n_eq = 6 * n + 12
         self.n_tau = 3 * (n + 1)
         self.n_rate = 3 * (n + 1)
-        nlp = {"x": x, "p": P, "f": J, "g": ca.vertcat(*g, g_tau, g_rate, *g_env)}
+        m = n + 1
+        iu = 1 + 6 * m                                   # first index of U in x
+        xi = lambda k: 1 + 6 * k + np.arange(6)          # noqa: E731  indices of X[:, k]
+        ui = lambda k: iu + 3 * k + np.arange(3)         # noqa: E731  indices of U[:, k]
+
+        def node_rows(k):                                # g rows of tau, rates[, envelope] at node k
+            r = [self.n_eq + 3 * k, self.n_eq + self.n_tau + 3 * k]
+            if envelope:
+                base = self.n_eq + self.n_tau + self.n_rate
+                r += [base + 3 * k, base + 3 * m + 3 * k]
+            return np.concatenate([q + np.arange(3) for q in r])
+
+        def node_g(x, u):                                # tau, rates[, tau +- c rates] of one node
+            tau, rate = ID(x[:3], x[3:], u), JR(x[:3], x[3:])
+            return [tau, rate] + ([tau + P[13:16] * rate, tau - P[13:16] * rate] if envelope else [])
+
+        T = ca.SX.sym("T")
+        xk, uk, xk1, uk1 = ca.SX.sym("xk", 6), ca.SX.sym("uk", 3), ca.SX.sym("xk1", 6), ca.SX.sym("uk1", 3)
+        h = T * P[-1]
+        defect = ca.vertcat(xk1[:3] - (xk[:3] + h * xk[3:] + 0.5 * h**2 * uk), xk1[3:] - (xk[3:] + h * uk))
+        zero = ca.SX(0)
+        interval = ca.Function("p2p_defect", [ca.vertcat(T, xk, uk, xk1), P], [zero, defect])
+        node = ca.Function("p2p_node", [ca.vertcat(xk, uk), P], [zero, ca.vertcat(*node_g(xk, uk))])
+        x0, xn = ca.SX.sym("x0", 6), ca.SX.sym("xn", 6)
+        ends = ca.Function("p2p_ends", [ca.vertcat(T, x0, xn), P], [T, ca.vertcat(x0 - P[0:6], xn - P[6:12])])
+        ks = np.arange(n)
+        blocks = [   # node n (the end of the last interval) takes the last interval's ddpsi
+            Block(interval, np.array([np.concatenate([[0], xi(k), ui(k), xi(k + 1)]) for k in ks]),
+                  np.array([6 * k + np.arange(6) for k in ks])),
+            Block(node, np.array([np.concatenate([xi(k), ui(min(k, n - 1))]) for k in range(m)]),
+                  np.array([node_rows(k) for k in range(m)])),
+            Block(ends, np.concatenate([[0], xi(0), xi(n)])[None, :], (6 * n + np.arange(12))[None, :]),
+        ]
+        if regularised:
+            dtau = ID(xk1[:3], xk1[3:], uk1) - ID(xk[:3], xk[3:], uk)
+            pair = ca.Function("p2p_torque_rate", [ca.vertcat(T, xk, uk, xk1, uk1), P],
+                               [P[12] * ca.sumsqr(dtau) / h, ca.SX(0, 1)])
+            kp = np.arange(n - 1)
+            blocks.append(Block(pair, np.array([np.concatenate([[0], xi(k), ui(k), xi(k + 1), ui(k + 1)])
+                                                for k in kp]), np.zeros((n - 1, 0), int)))
+        n_g = self.n_eq + self.n_tau + self.n_rate + (2 * 3 * m if envelope else 0)
+        built = NodeNLP(blocks, 1 + 6 * m + 3 * n, n_g, n_p)
         opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
-                "ipopt.tol": 1e-8, "ipopt.max_iter": 500}
-        self.solver = ca.nlpsol("min_time_p2p", "ipopt", nlp, opts)
+                "ipopt.tol": 1e-8, "ipopt.max_iter": 500, **built.options}
+        self.solver = ca.nlpsol("min_time_p2p", "ipopt", built.nlp, opts)
 
     def bounds(self, max_torque, max_speed, envelope_torque=None):
         """Constraint bounds; ``envelope_torque`` (3,) N*m (np.inf: none) for an envelope NLP."""
@@ -109,7 +142,9 @@ def collocation(problem, path: Path | None = None, *, collocation_intervals: int
     """Free minimum-time point-to-point motion (the path is not fixed), CasADi + IPOPT.
 
     From the path's start to its goal with its ``start_velocity`` / ``goal_velocity`` (rest by
-    default). See :class:`_CollocationNLP` for the transcription. Warm start: the TOPP timing
+    default). Only the two ends of ``path`` count: the motion between them is free, so a
+    waypoint path's intermediate waypoints are *not* visited (the message says so; use
+    :func:`topp` to time the path itself). See :class:`_CollocationNLP` for the transcription. Warm start: the TOPP timing
     of the geodesic between the two postures (or ``warm_start``), sampled on the N + 1 nodes.
     The result is re-checked at the check rate and between nodes; if the check fails the
     limits are tightened and the NLP re-solved (``retime_cost_s`` reports the cost).
@@ -131,7 +166,19 @@ def collocation(problem, path: Path | None = None, *, collocation_intervals: int
     n = int(collocation_intervals)
     if n < 4:
         raise InputError(f"collocation_intervals = {n}: must be >= 4")
-    warm = warm_start or topp(problem, geo, limits=limits, check_rate=check_rate, tolerance=tolerance)
+    warm_note = ""
+    if warm_start is None:
+        try:
+            warm_start = topp(problem, geo, limits=limits, check_rate=check_rate, tolerance=tolerance)
+        except InfeasibleError as exc:
+            # toppra's seidel LPs can fail on a short, fast geodesic (coefficients a ~ 1e-4 N*m s^2:
+            # shoulder_waypoints.toml's start -> goal) although a timing exists: the CasADi
+            # transcription of the same geodesic is the warm start then
+            warm_start = convex_topp(problem, geo, limits=limits, check_rate=check_rate, tolerance=tolerance)
+            if not np.isfinite(warm_start.duration_s):
+                raise exc
+            warm_note = f" (warm start: CasADi transcription of the geodesic; TOPP failed: {exc})"
+    warm = warm_start
     T0 = warm.duration_s
     tg = np.linspace(0.0, T0, n + 1)
     psi, dpsi, ddpsi = warm.trajectory.sample(tg)
@@ -155,6 +202,7 @@ def collocation(problem, path: Path | None = None, *, collocation_intervals: int
             Te = limits.envelope_torque * scale[2]
             env_T = np.where(np.isfinite(w0), Te, np.inf)
             p = np.concatenate([p, np.where(np.isfinite(w0), Te / np.where(np.isfinite(w0), w0, 1.0), 0.0)])
+        p = np.append(p, 1.0 / n)
         lbg, ubg = nlp.bounds(limits.max_torque * scale[0], limits.max_speed * scale[1], env_T)
         ts = time.perf_counter()
         sol = nlp.solver(x0=x0, p=p, lbx=lbx, lbg=lbg, ubg=ubg)
@@ -179,10 +227,14 @@ def collocation(problem, path: Path | None = None, *, collocation_intervals: int
             scale[idx][:] = tightened_scale(scale[idx], chk.ratios[kind], kind, tolerance)
     ok = chk.max_violation <= tolerance
     msg = (f"free minimum-time point-to-point: {traj.duration:.4f} s with N = {n} intervals "
-           f"(TOPP on the geodesic: {T0:.4f} s); IPOPT {solve_times[0]:.3f} s (first solve); fine re-check "
+           f"(the geodesic by {warm.method}: {T0:.4f} s); IPOPT {solve_times[0]:.3f} s (first solve); fine re-check "
            f"max violation {100 * chk.max_violation:.3g} %")
     if it:
         msg += f"; re-solved {it} time(s), cost {traj.duration - nominal:.4g} s"
+    if path.kind != "point_to_point":
+        msg += (f"; the path is free: only the [path]'s start and goal are kept, its "
+                f"{path.kind} geometry (e.g. intermediate waypoints) is not followed (use 'topp' to time it)")
+    msg += warm_note
     if not ok:
         msg = "FAILED: " + msg
     return TimingResult(ok, msg, "collocation", traj.duration, traj, chk.max_violation, chk.max_abs_torque,

@@ -42,7 +42,7 @@ def plan(problem, method: str | None = None, **options) -> TimingResult:
     """
     opts = timing_options(problem)
     drive = any(k in opts or k in options for k in SMOOTH_KEYS)
-    method = method or opts.pop("method", "smooth" if drive else "topp")
+    method = opts.pop("method", "smooth" if drive else "topp") if method is None else method   # "" is refused below
     opts.pop("method", None)
     unknown = set(options) - set(DEFAULTS) - set(SMOOTH_KEYS) - {"path", "limits", "sd_start", "sd_end",
                                                                   "ipopt_options", "warm_start"}

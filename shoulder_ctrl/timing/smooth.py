@@ -26,11 +26,16 @@ tau = a(s) sddot + b(s) sdot^2 + c(s) with the same compiled coefficients as TOP
 in :func:`~.convex.convex_topp`), entering as NLP *parameters*: their second-order Taylor
 expansion about each node's position, re-expanded about the solution until the nodes move by
 less than 1e-3 in s (the expansion error is O(ds^3), ~1e-8 relative there; each re-solve
-warm-started). So the NLP is pure SX, built once per interval count and cached (1.5 s), and
-solved by IPOPT with exact derivatives, started from the TOPP optimum under the headroom (a
-feasible upper bound on speed) stretched by 10 %. On the reference cycle the step with no
-torque-rate or jerk limit is ill-posed (the path jerk is free) and the re-check may fail:
-give a limit.
+warm-started). So the NLP is pure SX, built once per interval count and cached, and solved by
+IPOPT with exact derivatives. Scaling: the variables are the derivatives in normalised time
+t / T (T sdot, T^2 sddot, T^3 u), so the integrator steps are linear and T-free. A jerk
+regularisation of ~1e-4 of the duration keeps the problem well posed when no rate or jerk
+limit binds (the path jerk is otherwise free). Starts, tried in turn when IPOPT fails: the last
+solution on the same path (kept per model, path and end conditions: a continuation along a
+trade-off sweep, and repeated plans are cheap), the TOPP optimum under the headroom slowed by
+10 % with its sddot averaged over the time the torque rate needs to sweep the torque range, and
+the same slowed by 50 % and twice as smooth; IPOPT runs the monotone barrier rule from mu = 1e-2
+(the adaptive rule drove mu to 1e7 from such starts and took hundreds of iterations).
 
 Feasible means feasible between samples: the fine re-check (:func:`~.check.check_trajectory`)
 also differences the torque and the joint accelerations on the fine grid; a violated limit is
@@ -114,25 +119,32 @@ class _Transcription:
     """
 
     def __init__(self, act, n, limits: Limits):
-        S, SD, SDD = ca.SX.sym("s", n + 1), ca.SX.sym("sd", n + 1), ca.SX.sym("sdd", n + 1)
-        U, T = ca.SX.sym("u", n), ca.SX.sym("T")
+        # normalised time tau = t / T: the variables are s and its tau-derivatives V = T sdot,
+        # W = T^2 sddot and Z = T^3 u (all O(1)-O(100)), so the triple-integrator steps are
+        # *linear* (T-free) and only the limit rows carry T
+        S, V, W = ca.SX.sym("s", n + 1), ca.SX.sym("v", n + 1), ca.SX.sym("w", n + 1)
+        Z, T = ca.SX.sym("z", n), ca.SX.sym("T")
         S0 = ca.SX.sym("s0", n + 1)
         Q = [ca.SX.sym(f"q{d}", n + 1, 15) for d in range(3)]
+        reg = ca.SX.sym("reg")
+        env = ca.SX.sym("env", 3)                       # T / w0 of the speed-torque envelope, N*m s/rad
         self.n = n
+        SD, SDD, U = V / T, W / T**2, Z / T**3
         d = S - S0
         cols = {}
         for i, name in enumerate(("a", "b", "c", "k", "j")):
             for jj in range(3):
                 c = 3 * i + jj
                 cols[name, jj] = (Q[0][:, c] + Q[1][:, c] * d + Q[2][:, c] * d**2 / 2, Q[1][:, c] + Q[2][:, c] * d)
-        h = T / n
+        dt = 1.0 / n
         UL = ca.vertcat(U[0], U)                        # jerk before node k (u_0 at the start)
         UR = ca.vertcat(U, U[-1])                       # jerk after node k
         eps = act.coulomb_smoothing
-        sd_mid = SD[:-1] + SDD[:-1] * h / 2 + U * h**2 / 8
-        rows = {"dynamics": [S[1:] - (S[:-1] + SD[:-1] * h + SDD[:-1] * h**2 / 2 + U * h**3 / 6),
-                             SD[1:] - (SD[:-1] + SDD[:-1] * h + U * h**2 / 2),
-                             SDD[1:] - (SDD[:-1] + U * h)]}
+        sd_mid = (V[:-1] + W[:-1] * dt / 2 + Z * dt**2 / 8) / T
+        ends = ca.SX.sym("sd_ends", 2)                  # sdot at the ends, 1/s
+        rows = {"dynamics": [S[1:] - (S[:-1] + V[:-1] * dt + W[:-1] * dt**2 / 2 + Z * dt**3 / 6),
+                             V[1:] - (V[:-1] + W[:-1] * dt + Z * dt**2 / 2),
+                             W[1:] - (W[:-1] + Z * dt), ca.vertcat(V[0], V[-1]) - T * ends]}
         for jj in range(3):
             (A, dA), (B, dB), (C, dC) = cols["a", jj], cols["b", jj], cols["c", jj]
             (K, dK), (J, dJ) = cols["k", jj], cols["j", jj]
@@ -149,6 +161,8 @@ class _Transcription:
             rows.setdefault("speed", []).append(ca.vertcat(th_d, K[:-1] * sd_mid, K[1:] * sd_mid))
             if np.isfinite(limits.max_acceleration).any():
                 rows.setdefault("acceleration", []).append(th_dd)
+            if limits.has_envelope:     # |tau| + (T / w0) |dtheta| <= T, exactly, as two rows in [-T, T]
+                rows.setdefault("envelope", []).append(ca.vertcat(tau + env[jj] * th_d, tau - env[jj] * th_d))
             for u in (UL, UR):
                 if np.isfinite(limits.max_torque_rate).any():
                     rate = dA * SD * SDD + A * u + dB * SD**3 + 2 * B * SD * SDD + dC * SD + fric_rate
@@ -158,9 +172,11 @@ class _Transcription:
                     rows.setdefault("jerk", []).append(jerk)
         self.rows = {k: ca.vertcat(*v) for k, v in rows.items()}
         self.sizes = {k: v.shape[0] for k, v in self.rows.items()}
-        X = ca.vertcat(S, SD, SDD, U, T)
-        P = ca.vertcat(S0, *(ca.vec(q) for q in Q))
-        self.nlp = {"x": X, "p": P, "f": T, "g": ca.vertcat(*self.rows.values())}
+        X = ca.vertcat(S, V, W, Z, T)
+        P = ca.vertcat(S0, *(ca.vec(q) for q in Q), reg, ends, env)
+        # a small jerk regularisation (weight ``reg``, set per solve to ~1e-4 of the duration):
+        # without a rate or jerk limit the path jerk is otherwise free and the problem ill-posed
+        self.nlp = {"x": X, "p": P, "f": T + reg * ca.sumsqr(Z) * dt, "g": ca.vertcat(*self.rows.values())}
         self.solver = None
 
     @classmethod
@@ -168,15 +184,17 @@ class _Transcription:
         """The transcription for this structure (built once per interval count, friction and kinds
         of limit; the path enters through the parameters), set up for ``model`` and ``path``."""
         kinds = tuple(bool(np.isfinite(getattr(limits, k)).any())
-                      for k in ("max_acceleration", "max_torque_rate", "max_jerk"))
+                      for k in ("max_acceleration", "max_torque_rate", "max_jerk", "no_load_speed"))
         key = (n, act.has_friction, tuple(np.ravel(act.viscous_friction)), tuple(np.ravel(act.coulomb_friction)),
                float(act.coulomb_smoothing), kinds, repr(sorted((ipopt_options or {}).items())))
         self = _NLPS.get(key)
         if self is None:
             self = _NLPS[key] = cls(act, n, limits)
         self.model, self.path = model, path
+        if not hasattr(self, "memory") or getattr(self, "memory_model", None) is not model:
+            self.memory, self.memory_model = {}, model      # last solution per path (warm starts)
         self.cg = coefficients(model, path, np.linspace(0.0, 1.0, n + 1))
-        self.zero_acc, self.sd = zero_end_acceleration, (sd_start, sd_end)
+        self.zero_acc, self.sd = zero_end_acceleration, np.array([sd_start, sd_end], float)
         return self
 
     def _parameters(self, s0):
@@ -192,12 +210,16 @@ class _Transcription:
     def _coeffs(self, s):
         return coefficients(self.model, self.path, s)
 
-    def solve(self, limits: Limits, x0, ipopt_options):
-        """Solve for ``limits``; returns the variables (s, sdot, sddot, jerk, T) and IPOPT's stats."""
+    def solve(self, limits: Limits, x0, ipopt_options, lam=None):
+        """Solve for ``limits`` from ``x0`` = (s, sdot, sddot at the nodes, jerk per interval, T) in
+        physical units; returns the solution in the same layout and IPOPT's stats. ``lam``: the
+        multipliers (lam_x, lam_g) of a previous solve to start from too (IPOPT's warm start)."""
         n = self.n
         if self.solver is None:
-            opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-7, "ipopt.max_iter": 3000,
-                    "ipopt.mu_strategy": "adaptive", "ipopt.sb": "yes"}
+            opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-7, "ipopt.max_iter": 600,
+                    # monotone from a moderate barrier: the start violates the rate rows, and the
+                    # adaptive rule then drives mu to 1e7 and crawls back over hundreds of steps
+                    "ipopt.mu_strategy": "monotone", "ipopt.mu_init": 1e-2, "ipopt.sb": "yes"}
             opts.update(ipopt_options or {})
             self.solver = ca.nlpsol("smooth_topp", "ipopt", self.nlp, opts)
             opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,
@@ -206,33 +228,55 @@ class _Transcription:
             self.warm_solver = ca.nlpsol("smooth_topp_warm", "ipopt", self.nlp, opts)
         big = 1e8
         per_node = {"torque": limits.max_torque, "speed": limits.max_speed, "acceleration": limits.max_acceleration,
-                    "torque_rate": limits.max_torque_rate, "jerk": limits.max_jerk}
-        lbg, ubg = [np.zeros(3 * n)], [np.zeros(3 * n)]
+                    "torque_rate": limits.max_torque_rate, "jerk": limits.max_jerk,
+                    "envelope": np.where(np.isfinite(limits.no_load_speed), limits.envelope_torque, np.inf)}
+        env = np.where(np.isfinite(limits.no_load_speed), limits.envelope_torque / limits.no_load_speed, 0.0)
+        lbg, ubg = [np.zeros(3 * n + 2)], [np.zeros(3 * n + 2)]
         for kind in list(self.rows)[1:]:
             reps = self.sizes[kind] // 3
             hi = np.repeat(np.minimum(per_node[kind], big), reps)     # rows are in blocks per joint
             lbg.append(-hi)
             ubg.append(hi)
+        lbg, ubg = np.concatenate(lbg), np.concatenate(ubg)
         lbx = np.concatenate([np.zeros(n + 1), np.zeros(n + 1), np.full(n + 1, -big), np.full(n, -big), [1e-3]])
         ubx = np.concatenate([np.ones(n + 1), np.full(n + 1, big), np.full(n + 1, big), np.full(n, big), [1e3]])
-        for i, (sv, sdv) in ((0, (0.0, self.sd[0])), (n, (1.0, self.sd[1]))):
+        for i, sv in ((0, 0.0), (n, 1.0)):
             lbx[i] = ubx[i] = sv
-            lbx[n + 1 + i] = ubx[n + 1 + i] = sdv
             if self.zero_acc:
                 lbx[2 * n + 2 + i] = ubx[2 * n + 2 + i] = 0.0
-        x = np.clip(x0, lbx, ubx)
-        warm = {}
+        x = np.clip(_to_scaled(x0, n), lbx, ubx)
+        # jerk regularisation ~1e-4 of the duration at the start (see the NLP's objective)
+        reg = 1e-4 * x[-1] / max(float(np.sum(x[3 * n + 3:4 * n + 3] ** 2)) / n, 1.0)
+        mult = {"lam_x0": lam[0], "lam_g0": lam[1]} if lam is not None else {}
         for _ in range(6):                      # re-expand the coefficients about the solution
             s0 = x[:n + 1].copy()
-            solver = self.warm_solver if warm else self.solver
-            sol = solver(x0=x, p=self._parameters(s0), lbx=lbx, ubx=ubx, lbg=np.concatenate(lbg),
-                         ubg=np.concatenate(ubg), **warm)
+            solver = self.warm_solver if mult else self.solver
+            sol = solver(x0=x, p=np.concatenate([self._parameters(s0), [reg], self.sd, env]), lbx=lbx, ubx=ubx,
+                         lbg=lbg, ubg=ubg, **mult)
             x = np.asarray(sol["x"]).ravel()
-            warm = {"lam_x0": sol["lam_x"], "lam_g0": sol["lam_g"]}
             self.last_stats = solver.stats()
-            if not self.last_stats.get("success", False) or np.abs(x[:n + 1] - s0).max() < 1e-3:
+            if not self.last_stats.get("success", False):
+                self.lam = None
                 break
-        return x, self.last_stats
+            mult = {"lam_x0": sol["lam_x"], "lam_g0": sol["lam_g"]}
+            self.lam = (sol["lam_x"], sol["lam_g"])
+            if np.abs(x[:n + 1] - s0).max() < 1e-3:
+                break
+        return _from_scaled(x, n), self.last_stats
+
+
+def _to_scaled(x, n: int) -> np.ndarray:
+    """(s, sdot, sddot, u, T) -> the NLP's variables (s, T sdot, T^2 sddot, T^3 u, T)."""
+    T = x[-1]
+    return np.concatenate([x[:n + 1], T * x[n + 1:2 * n + 2], T**2 * x[2 * n + 2:3 * n + 3],
+                           T**3 * x[3 * n + 3:4 * n + 3], [T]])
+
+
+def _from_scaled(x, n: int) -> np.ndarray:
+    """The inverse of :func:`_to_scaled`."""
+    T = x[-1]
+    return np.concatenate([x[:n + 1], x[n + 1:2 * n + 2] / T, x[2 * n + 2:3 * n + 3] / T**2,
+                           x[3 * n + 3:4 * n + 3] / T**3, [T]])
 
 
 def smooth_topp(problem, path: Path | None = None, *, grid_points: int = DEFAULTS["grid_points"],
@@ -269,7 +313,9 @@ def smooth_topp(problem, path: Path | None = None, *, grid_points: int = DEFAULT
     -------
     TimingResult
         ``method = "smooth"``; ``details`` holds the torque-only duration (the warm start), the
-        peak torque rate and jerk found by the fine re-check and IPOPT's statistics.
+        peak torque rate and jerk found by the fine re-check, IPOPT's statistics and ``restarts``
+        (the fallback starts used). ``success`` is False (with the reason) when IPOPT fails from
+        every start or the fine re-check still fails after ``max_retime`` passes.
 
     Raises
     ------
@@ -302,26 +348,40 @@ def smooth_topp(problem, path: Path | None = None, *, grid_points: int = DEFAULT
                                               nominal.no_load_speed, nominal.peak_torque),
                grid_points=grid_points, sd_start=sd_start, sd_end=sd_end, check_rate=check_rate,
                tolerance=tolerance, max_retime=max_retime)
-    T0 = 1.1 * ref.duration_s
-    s0, sd0, sdd0 = ref.trajectory.path_state(np.linspace(0.0, ref.duration_s, n + 1))
-    x0 = np.concatenate([s0, sd0 / 1.1, sdd0 / 1.21, np.diff(sdd0 / 1.21) / (T0 / n), [T0]])
+    window = _ramp_time(nominal, ref.duration_s)
     kinds = ("torque", "torque_rate", "jerk", "speed", "acceleration", "envelope")
     scale = {k: np.ones(3) for k in kinds}
     first = None
-    it = 0
+    # starts, in order: the last solution on this path (any limits: a continuation, e.g. along a
+    # trade-off curve), the smoothed torque-only optimum slowed by 10 %, then by 50 % and smoother
+    memory_key = (path, bool(zero_end_acceleration), float(sd_start), float(sd_end))
+    starts = [nlp.memory[memory_key]] if memory_key in nlp.memory else []
+    starts += [lambda: (_initial_guess(ref, n, 1.1, window), None),
+               lambda: (_initial_guess(ref, n, 1.5, 2 * window), None)]
+    it, restarts, (x0, lam) = 0, 0, starts[0]()
     while True:
         lim = nominal.tightened(scale)
-        x, stats = nlp.solve(lim, x0, ipopt_options)
+        x, stats = nlp.solve(lim, x0, ipopt_options, lam)
         status = stats.get("return_status", "")
+        if not stats.get("success", False) and restarts + 1 < len(starts):
+            restarts += 1             # fallback: the next start, the multipliers dropped
+            it, (x0, lam), scale = 0, starts[restarts](), {k: np.ones(3) for k in kinds}
+            continue
+        if stats.get("success", False):
+            nlp.memory[memory_key] = lambda x=x, lam=nlp.lam: (x, lam)
         if status == "Infeasible_Problem_Detected":
             err = _diagnose(nlp.cg, s, lim, None)
             raise InfeasibleError(f"IPOPT: {status} under torque_headroom {torque_headroom:g}, max_torque_rate "
                                   f"{nominal.max_torque_rate}, max_jerk {nominal.max_jerk}; {err}",
                                   joint=err.joint, s=err.s, psi=err.psi, needed=err.needed, limit=err.limit)
         if not stats.get("success", False):
-            return TimingResult(False, f"IPOPT failed: {status}", "smooth", float("nan"), None, float("nan"),
-                                limits=nominal, solve_time_s=time.perf_counter() - t0,
-                                details={"ipopt_status": status, "torque_only_duration_s": ref.duration_s})
+            return TimingResult(False, f"IPOPT failed: {status} (also from the fallback start)", "smooth",
+                                float("nan"), None, float("nan"), limits=nominal,
+                                solve_time_s=time.perf_counter() - t0,
+                                details={"ipopt_status": status, "torque_only_duration_s": ref.duration_s,
+                                         "torque_headroom": float(torque_headroom), "restarts": restarts,
+                                         "peak_torque_rate": np.full(3, np.nan), "peak_jerk": np.full(3, np.nan),
+                                         "worst": None, "zero_end_acceleration": bool(zero_end_acceleration)})
         traj = SplinePathTrajectory(path, _cubic_spline(x, n))
         chk = check_trajectory(model, traj, nominal, rate=check_rate)
         first = traj.duration if first is None else first
@@ -330,7 +390,7 @@ def smooth_topp(problem, path: Path | None = None, *, grid_points: int = DEFAULT
         for kind, ratio in chk.ratios.items():
             if kind in scale:
                 scale[kind] = tightened_scale(scale[kind], ratio, kind, tolerance)
-        x0, it = x, it + 1
+        x0, lam, it = x, nlp.lam, it + 1      # re-time from this solution and its multipliers
     ok = chk.max_violation <= tolerance
     msg = (f"smooth (torque headroom {torque_headroom:g}, torque rate {_fmt(nominal.max_torque_rate)} N*m/s, "
            f"jerk {_fmt(nominal.max_jerk)} rad/s^3{', zero end acceleration' if zero_end_acceleration else ''}): "
@@ -341,11 +401,33 @@ def smooth_topp(problem, path: Path | None = None, *, grid_points: int = DEFAULT
     details = {"grid_points": n + 1, "ipopt_status": status, "ipopt_iterations": stats.get("iter_count"),
                "torque_only_duration_s": ref.duration_s, "torque_headroom": float(torque_headroom),
                "peak_torque_rate": chk.max_abs_torque_rate, "peak_jerk": chk.max_abs_jerk, "worst": chk.worst,
-               "zero_end_acceleration": bool(zero_end_acceleration),
+               "zero_end_acceleration": bool(zero_end_acceleration), "restarts": restarts,
                "solver": "CasADi + IPOPT, time transcription, piecewise-constant path jerk"}
     return TimingResult(ok, msg, "smooth", traj.duration, traj, chk.max_violation, chk.max_abs_torque,
                         chk.max_abs_joint_rate, nominal, time.perf_counter() - t0, first, traj.duration - first,
                         it, details)
+
+
+def _ramp_time(limits: Limits, duration: float) -> float:
+    """Time over which the warm start's path acceleration is smoothed, s: the time the torque rate
+    takes to sweep the torque range (else the jerk limit the acceleration range; else 1 % of the
+    duration), within [1 %, 10 %] of ``duration``."""
+    rate = np.min(2 * limits.max_torque / limits.max_torque_rate)
+    jerk = np.min(2 * np.minimum(limits.max_acceleration, 1e3) / limits.max_jerk)
+    t = min(rate, jerk)
+    return float(np.clip(t if np.isfinite(t) and t > 0 else 0.0, 0.01 * duration, 0.1 * duration))
+
+
+def _initial_guess(ref: TimingResult, n: int, stretch: float, window: float) -> np.ndarray:
+    """The NLP's start (s, sdot, sddot at n + 1 nodes, jerk on n intervals, T) from the torque-only
+    optimum ``ref`` slowed by ``stretch`` (sdot / stretch, sddot / stretch^2), its sddot averaged
+    over ``window`` seconds (so the start's jerk, and torque rate, are of the order of the limits)."""
+    T = stretch * ref.duration_s
+    s, sd, sdd = ref.trajectory.path_state(np.linspace(0.0, ref.duration_s, n + 1))
+    w = max(int(round(window / (T / n))) | 1, 1)
+    sdd = np.convolve(np.pad(sdd, w // 2), np.ones(w) / w, mode="valid")
+    sdd = sdd / stretch**2
+    return np.concatenate([s, sd / stretch, sdd, np.diff(sdd) / (T / n), [T]])
 
 
 def _cubic_spline(x, n: int) -> PPoly:

@@ -30,7 +30,8 @@ def linearisation_function(model):
     x = ca.vertcat(psi, dpsi, ddpsi)
     tau = f["inverse_dynamics"](psi, dpsi, ddpsi)
     y = ca.vertcat(f["ik"](psi), f["joint_rates"](psi, dpsi), f["joint_accelerations"](psi, dpsi, ddpsi))
-    return ca.Function("joint_linearisation", [psi, dpsi, ddpsi], [ca.jacobian(tau, x), ca.jacobian(y, x)],
+    return ca.Function("joint_linearisation", [psi, dpsi, ddpsi],
+                       [ca.densify(ca.jacobian(tau, x)), ca.densify(ca.jacobian(y, x))],
                        ["psi", "dpsi", "ddpsi"], ["JF", "JPhi"])
 
 
@@ -40,17 +41,28 @@ def joint_linearisation(model, psi, dpsi, ddpsi):
     The inverse dynamics linearised about a reference (psi, dpsi, ddpsi), each (N, 3), in the
     joint coordinates the controller acts on (e = theta - theta_ref).
     """
-    import casadi as ca
     key = "_tuning_linearisation"
-    fun = model.__dict__.get(key)
-    if fun is None:
+    entry = model.__dict__.get(key)
+    if entry is None:
         from ..codegen import compiled
-        fun = compiled(linearisation_function(model))
-        model.__dict__[key] = fun
+        entry = model.__dict__[key] = (compiled(linearisation_function(model)), {})
+    fun, maps = entry
     n = len(psi)
-    JF, JPhi = fun.map(n)(np.asarray(psi, float).T, np.asarray(dpsi, float).T, np.asarray(ddpsi, float).T)
-    JF = np.asarray(JF.full()).reshape(3, n, 9).transpose(1, 0, 2)
-    JPhi = np.asarray(JPhi.full()).reshape(9, n, 9).transpose(1, 0, 2)
+    if n not in maps:
+        if len(maps) > 16:
+            maps.clear()
+        maps[n] = fun.map(n).buffer()
+    buf, evaluate = maps[n]
+    # an (n, 3) C-ordered array is CasADi's column-major 3 x n input; each dense output sample
+    # is column-major, so the (n, 9, r) buffers hold the transposed Jacobians
+    ins = [np.ascontiguousarray(a, dtype=float) for a in (psi, dpsi, ddpsi)]
+    JF_t, JPhi_t = np.empty((n, 9, 3)), np.empty((n, 9, 9))
+    for i, a in enumerate(ins):
+        buf.set_arg(i, memoryview(a))
+    buf.set_res(0, memoryview(JF_t))
+    buf.set_res(1, memoryview(JPhi_t))
+    evaluate()
+    JF, JPhi = JF_t.transpose(0, 2, 1), JPhi_t.transpose(0, 2, 1)
     D = np.linalg.solve(JPhi.transpose(0, 2, 1), JF.transpose(0, 2, 1)).transpose(0, 2, 1)
     return D[:, :, 0:3], D[:, :, 3:6], 0.5 * (D[:, :, 6:9] + D[:, :, 6:9].transpose(0, 2, 1))
 
@@ -82,10 +94,24 @@ class LoopSettings:
     actuator_lag: float = 0.0
 
 
-def _quantise(theta, res):
+def _wrap(a):
+    """Angles wrapped to (-pi, pi]: ``np.angle(np.exp(1j * a))`` without ``np.angle``'s Python wrapper."""
+    z = np.exp(1j * a)
+    return np.arctan2(z.imag, z.real)
+
+
+def _quantiser(res):
+    """theta -> the encoder reading of theta (rad, wrapped) for resolutions ``res`` (3,) (0: none)."""
     res = np.asarray(res, float)
-    q = np.where(res > 0, res * np.floor(theta / np.where(res > 0, res, 1.0) + 0.5), theta)
-    return np.angle(np.exp(1j * q))
+    on = res > 0
+    if not on.any():
+        return _wrap
+    div = np.where(on, res, 1.0)
+    return lambda theta: _wrap(np.where(on, res * np.floor(theta / div + 0.5), theta))
+
+
+def _quantise(theta, res):
+    return _quantiser(res)(theta)
 
 
 def predict_response(plant_model, controller_model, reference, kp, kd, loop: LoopSettings, duration: float,
@@ -155,30 +181,40 @@ def predict_response(plant_model, controller_model, reference, kp, kd, loop: Loo
     res = np.asarray(loop.resolution, float)
     d = 0 if loop.exact else int(loop.delay_ticks)
     alpha = 1.0 if loop.velocity_cutoff is None else 1.0 - math.exp(-2 * math.pi * loop.velocity_cutoff * ts)
-    past = [_quantise(theta0 - j * ts * dtheta0, res) for j in range(d + 1, 0, -1)]
+    quantise = _quantiser(res)
+    past = [quantise(theta0 - j * ts * dtheta0) for j in range(d + 1, 0, -1)]
     prev, buf, v = past[0], list(past[1:]), dtheta0.copy()
     e_out, tau_out, sat = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3), bool)
-    first = True
+    # the loop below runs the same floating-point operations in the same order as the
+    # simulator-like tick it stands for; only Python overhead is taken out of it (ufuncs
+    # called directly, the reference's friction term per tick computed once for all ticks,
+    # the zero lag input skipped)
+    neg_tmax = -tmax
+    tanh_ref = np.tanh(dtheta_r[:-1] / s_fric) if coulomb else None
+    exact = loop.exact
     for k in range(n):
         e, de = x[0:3], x[3:6]
-        if loop.exact:
-            theta_m, v = theta_r[k] + e, dtheta_r[k] + de
+        th_r, dth_r = theta_r[k], dtheta_r[k]
+        if exact:
+            theta_m, v = th_r + e, dth_r + de
         else:
-            buf.append(_quantise(theta_r[k] + e, res))
+            buf.append(quantise(th_r + e))
             theta_m = buf.pop(0)
-            raw = np.angle(np.exp(1j * (theta_m - prev))) / ts
+            raw = _wrap(theta_m - prev) / ts
             prev = theta_m
             v = v + alpha * (raw - v)
-        u = tau_ff[k] + kp @ np.angle(np.exp(1j * (theta_r[k] - theta_m))) + kd @ (dtheta_r[k] - v)
-        us = np.clip(u, -tmax, tmax)
+        u = tau_ff[k] + kp @ _wrap(th_r - theta_m) + kd @ (dth_r - v)
+        us = np.minimum(np.maximum(u, neg_tmax), tmax)
         sat[k] = np.abs(u) > tmax
-        if first and lag > 0:    # the torque loop starts at the first command, as in the simulator
+        if k == 0 and lag > 0:   # the torque loop starts at the first command, as in the simulator
             x[6:9] = us - tau_star[0]
-        first = False
         e_out[k], tau_out[k] = e, u
-        f_c = (c_fric * (np.tanh((dtheta_r[k] + x[3:6]) / s_fric) - np.tanh(dtheta_r[k] / s_fric))
-               if coulomb else 0.0)
-        x = Ad[k] @ x + Bu[k] @ (us - tau_star[k] - f_c) + Bw[k] @ w[k]
+        if coulomb:
+            x = Ad[k] @ x + Bu[k] @ (us - tau_star[k] - c_fric * (np.tanh((dth_r + x[3:6]) / s_fric) - tanh_ref[k]))
+        else:
+            x = Ad[k] @ x + Bu[k] @ (us - tau_star[k] - 0.0)
+        if lag > 0:
+            x = x + Bw[k] @ w[k]
     K = pm.np.velocity_map(psi_r[:-1])
     dpsi_err = np.linalg.solve(K, e_out[..., None])[..., 0]
     return {"t": t[:-1], "e": e_out, "tau": tau_out, "saturated": sat, "psi": psi_r[:-1] + dpsi_err,
@@ -199,12 +235,28 @@ def bandwidth_from_step(t, y) -> float:
     G = lambda w: np.abs(np.exp(-1j * np.outer(np.atleast_1d(w), k) * ts) @ dy)
     g0 = float(G(0.0)[0])
     w = np.geomspace(1e-2, math.pi / ts, 800)
-    mag = G(w)
+    mag = _grid_magnitude(w, dy, ts)
     below = np.nonzero(mag < g0 / math.sqrt(2))[0]
     if not below.size or below[0] == 0:
         return float("nan")
     i = below[0]
     return float(brentq(lambda x: G(x)[0] - g0 / math.sqrt(2), w[i - 1], w[i], xtol=1e-9)) / (2 * math.pi)
+
+
+def _grid_magnitude(w, dy, ts, block: int = 64):
+    """|sum_k dy_k e^(-j w k T)| on a grid w (n,) for dy (N,), in blocks of ``block`` samples.
+
+    e^(-j w k T) = e^(-j w k0 T) e^(-j w (k - k0) T): the phases of one block are computed once
+    and each block's sum is turned by its start's phase (n (block + N / block) exponentials
+    instead of n N). Agrees with the direct sum to rounding (about 1e-13 relative); it only
+    brackets the crossing, which :func:`bandwidth_from_step` then finds on the direct sum.
+    """
+    n_samples = len(dy)
+    pad = -n_samples % block
+    d = np.concatenate([dy, np.zeros(pad)]).reshape(-1, block)            # (blocks, block)
+    inner = np.exp(-1j * np.outer(w, np.arange(block)) * ts)             # (n, block)
+    start = np.exp(-1j * np.outer(w, np.arange(d.shape[0]) * block) * ts)  # (n, blocks)
+    return np.abs(np.sum(start * (inner @ d.T), axis=1))
 
 
 def step_metrics(t, e, e0: float) -> dict:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..config import MAX_CONTROL_RATE_HZ
 from ..errors import InputError
 
 
@@ -19,6 +20,15 @@ from ..errors import InputError
 DEFAULT_RATE_HZ = 1000.0
 DEFAULT_BANDWIDTH_HZ = 10.0
 DEFAULT_DAMPING = 0.7
+
+#: bounds of a design target: damping ratio of the placed poles; phase margin, deg; settling
+#: time in control periods (its step response is simulated over a few of them); actuator lag, s;
+#: velocity filter cutoff, Hz (below it the filter's pole sits on the unit circle to rounding)
+DAMPING_RANGE = (0.01, 10.0)
+MIN_PHASE_MARGIN_DEG = 1.0
+MAX_SETTLING_PERIODS = 100_000
+MAX_ACTUATOR_LAG_S = 1.0
+MIN_VELOCITY_FILTER_HZ = 0.1
 
 _CASES = ("min", "nominal", "max")
 _VELOCITY = ("difference", "exact")
@@ -31,17 +41,17 @@ class DesignTarget:
     Parameters
     ----------
     rate_hz : float
-        Control rate, Hz (> 0).
+        Control rate, Hz (> 0, at most :data:`~shoulder_ctrl.config.MAX_CONTROL_RATE_HZ`).
     bandwidth_hz : float, optional
         Closed-loop -3 dB bandwidth of the position loop at the design inertia, Hz. Exclusive
         with ``settling_time``; when neither is given, :data:`DEFAULT_BANDWIDTH_HZ`.
     settling_time : float, optional
         2 % settling time of the position step response at the design inertia, s.
     damping : float, optional
-        Damping ratio of the placed closed-loop pole pair (> 0). Exclusive with
+        Damping ratio of the placed closed-loop pole pair (in :data:`DAMPING_RANGE`). Exclusive with
         ``phase_margin_deg``; when neither is given, :data:`DEFAULT_DAMPING`.
     phase_margin_deg : float, optional
-        Phase margin at the design inertia, deg (0 < PM < 90).
+        Phase margin at the design inertia, deg (:data:`MIN_PHASE_MARGIN_DEG` <= PM < 90).
     delay_ticks : int
         Ticks of delay between the measurement and the torque (>= 0).
     actuator_lag : float
@@ -87,12 +97,26 @@ class DesignTarget:
         if self.damping is not None and self.phase_margin_deg is not None:
             raise InputError(f"damping = {self.damping:g} and phase_margin_deg = {self.phase_margin_deg:g}: "
                              "give one of them, not both")
+        if self.rate_hz > MAX_CONTROL_RATE_HZ:
+            raise InputError(f"rate_hz = {self.rate_hz:g} Hz: must be at most {MAX_CONTROL_RATE_HZ:g} Hz")
         if self.phase_margin_deg is not None and not (0 < self.phase_margin_deg < 90):
             raise InputError(f"phase_margin_deg = {self.phase_margin_deg:g} deg: must be in (0, 90)")
+        if self.phase_margin_deg is not None and self.phase_margin_deg < MIN_PHASE_MARGIN_DEG:
+            raise InputError(f"phase_margin_deg = {self.phase_margin_deg:g} deg: must be at least "
+                             f"{MIN_PHASE_MARGIN_DEG:g} deg")
+        lo, hi = DAMPING_RANGE
+        if self.damping is not None and not (lo <= self.damping <= hi):
+            raise InputError(f"damping = {self.damping:g}: must be in [{lo:g}, {hi:g}]")
+        if self.settling_time is not None and self.settling_time > MAX_SETTLING_PERIODS / self.rate_hz:
+            raise InputError(f"settling_time = {self.settling_time:g} s: must be at most {MAX_SETTLING_PERIODS:,} "
+                             f"control periods ({MAX_SETTLING_PERIODS / self.rate_hz:g} s at {self.rate_hz:g} Hz)")
+        if self.velocity_filter_hz is not None and self.velocity_filter_hz < MIN_VELOCITY_FILTER_HZ:
+            raise InputError(f"velocity_filter_hz = {self.velocity_filter_hz:g} Hz: must be at least "
+                             f"{MIN_VELOCITY_FILTER_HZ:g} Hz")
         if not isinstance(self.delay_ticks, (int, np.integer)) or not 0 <= self.delay_ticks <= 20:
             raise InputError(f"delay_ticks = {self.delay_ticks}: must be a whole number of ticks in 0..20")
-        if not (math.isfinite(self.actuator_lag) and self.actuator_lag >= 0):
-            raise InputError(f"actuator_lag = {self.actuator_lag:g} s: must be >= 0")
+        if not (math.isfinite(self.actuator_lag) and 0 <= self.actuator_lag <= MAX_ACTUATOR_LAG_S):
+            raise InputError(f"actuator_lag = {self.actuator_lag:g} s: must be in [0, {MAX_ACTUATOR_LAG_S:g}] s")
         if self.velocity not in _VELOCITY:
             raise InputError(f"velocity = {self.velocity!r}: must be one of {', '.join(_VELOCITY)}")
         if self.velocity == "exact" and self.velocity_filter_hz is not None:

@@ -38,8 +38,14 @@ def mismatched_plant(problem, scale: float = 1.2):
         body = RigidBody("extra", base.mass * (scale - 1), base.com, base.inertia * (scale - 1))
         what = f"no payload in the problem: platform x {scale:g} (+{body.mass:.3g} kg)"
     model = build_model(mech.with_payload(body))
-    model.compile()
+    model.compile(PLANT_FUNCTIONS)
     return model, what
+
+
+#: the Functions a plant model evaluates through its numpy adapters in :func:`verify` (the
+#: simulator builds its compiled loop from the symbolic Functions); compiling only these spares
+#: the cache the mass-dependent rest (six libraries), which the mismatched plant never calls
+PLANT_FUNCTIONS = ("ik", "inverse_dynamics", "joint_rates", "velocity_map")
 
 
 def _sim_loop(target: DesignTarget, counts: float = 0.0) -> tuple:
