@@ -97,7 +97,8 @@ def test_numpy_rotations_are_zyx_euler_angles():
     for _ in range(10):
         psi, dpsi = rng.uniform(-1.2, 1.2, 3), rng.uniform(-3, 3, 3)
         R = rotation_zyx(psi)
-        np.testing.assert_allclose(R, Rotation.from_euler("ZYX", psi).as_matrix(), atol=1e-14)
+        # rotation matrices have unit scale (orthonormal): 1e-14 is ~50 eps of it
+        np.testing.assert_allclose(R, Rotation.from_euler("ZYX", psi).as_matrix(), atol=1e-14 * np.abs(R).max())
         # omega = E dpsi from skew(omega) = Rdot R^T (central differences)
         h = 1e-6
         Rdot = (rotation_zyx(psi + h * dpsi) - rotation_zyx(psi - h * dpsi)) / (2 * h)
@@ -157,14 +158,15 @@ def test_joint_state_closes_the_loops(case):
         # MuJoCo's kinematics puts every platform copy at R
         R = rotation_zyx(psi)
         for b in mj.copy_ids:
-            np.testing.assert_allclose(mj.data.xmat[b].reshape(3, 3), R, atol=1e-12)
+            np.testing.assert_allclose(mj.data.xmat[b].reshape(3, 3), R, atol=1e-12 * np.abs(R).max())   # unit scale
         # velocity closure, with MuJoCo's Jacobians: own closure Jacobian and the welds' efc_J
         assert np.abs(mj.closure_jacobian() @ st.qvel).max() < 1e-12
         assert np.abs(mj.equality_jacobian() @ st.qvel).max() < 1e-12
         # the platform turns at omega = E dpsi, and the base rates are the model's joint_rates
         vel = np.zeros(6)
         mujoco.mj_objectVelocity(mj.model, mj.data, mujoco.mjtObj.mjOBJ_BODY, mj.copy_ids[0], vel, 0)
-        np.testing.assert_allclose(vel[:3], euler_rate_matrix(psi) @ dpsi, atol=1e-12)
+        omega = euler_rate_matrix(psi) @ dpsi        # rad/s: compared relative to the rate scale |dpsi|
+        np.testing.assert_allclose(vel[:3], omega, atol=1e-12 * max(1.0, np.abs(dpsi).max()))
         np.testing.assert_allclose(st.qvel[mj.dof_index[:, 0]], model.np.joint_rates(psi, dpsi), atol=1e-12)
 
 

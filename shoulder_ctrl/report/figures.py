@@ -40,7 +40,22 @@ MAX_POINTS = 2000
 #: worker processes of :func:`render_figure` (``SHOULDER_CTRL_FIGURE_WORKERS``; 0 draws in the caller)
 #: default 0: forking a process that runs BLAS, CasADi and Dask threads can deadlock the child, and two
 #: workers were no faster than one process under load (benchmarks/bench_figures.py); opt in with the variable
-WORKERS = int(os.environ.get("SHOULDER_CTRL_FIGURE_WORKERS", "0"))
+def _workers_from_env() -> int:
+    """``SHOULDER_CTRL_FIGURE_WORKERS`` as a count; an unusable value draws in the caller, with one warning."""
+    raw = os.environ.get("SHOULDER_CTRL_FIGURE_WORKERS", "0").strip() or "0"
+    try:
+        n = int(raw)
+    except ValueError:
+        n = -1
+    if not 0 <= n <= 64:
+        import warnings
+        warnings.warn(f"SHOULDER_CTRL_FIGURE_WORKERS = {raw!r}: must be an integer in [0, 64]; "
+                      "drawing figures in this process", RuntimeWarning, stacklevel=2)
+        return 0
+    return n
+
+
+WORKERS = _workers_from_env()
 
 _POOL: ProcessPoolExecutor | None = None
 _POOL_PID: int | None = None
