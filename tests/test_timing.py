@@ -44,14 +44,23 @@ def independent_violation(model, traj, limits, rate=1000.0, seed=0):
     return max(np.max(np.abs(tau) / limits.max_torque), np.max(np.abs(dth) / limits.max_speed)) - 1
 
 
+def assert_casadi_agrees(model, top, cas):
+    """The CasADi transcription checks toppra: both succeed, their optima (before re-timing) agree to
+    0.5 % (different grids and discretisations of one problem), and the CasADi trajectory it returns,
+    re-timed where its optimum exceeds the limits between grid points, passes an independent check."""
+    assert top.success and cas.details["ipopt_status"] == "Solve_Succeeded", (top.message, cas.message)
+    assert cas.success, cas.message                               # feasible after its own fine re-check
+    assert abs(cas.nominal_duration_s - top.nominal_duration_s) / cas.nominal_duration_s < 5e-3
+    assert cas.nominal_duration_s <= cas.duration_s <= 1.01 * cas.nominal_duration_s   # re-timing only slows, a little
+    assert independent_violation(model, cas.trajectory, cas.limits) <= 1e-3
+
+
 # ----------------------------------------------------------------- the reference problem
 def test_reference_cycle_toppra_and_casadi_agree(ref, ref_plan):
     cas = timing.plan(ref, "casadi")
-    assert ref_plan.success and cas.details["ipopt_status"] == "Solve_Succeeded", (ref_plan.message, cas.message)
     assert cas.success == (cas.max_limit_violation <= 1e-3)      # never feasible-marked unless checked
-    rel = abs(cas.duration_s - ref_plan.nominal_duration_s) / cas.duration_s
-    assert rel < 5e-3, (ref_plan.nominal_duration_s, cas.duration_s)
-    assert abs(ref_plan.duration_s - cas.duration_s) / cas.duration_s < 5e-3
+    assert_casadi_agrees(ref.model, ref_plan, cas)
+    assert abs(ref_plan.duration_s - cas.nominal_duration_s) / cas.nominal_duration_s < 5e-3
     # both bind: the optimum touches the torque and the speed limits
     assert np.max(ref_plan.max_abs_torque) > 0.999 * 0.3
     assert np.max(ref_plan.max_abs_joint_rate) > 0.999 * 6.0
@@ -75,9 +84,8 @@ def test_every_path_problem_toppra_and_casadi_agree(problem_file):
     prob = load_problem(problem_file)
     top = timing.plan(prob, "topp")
     cas = timing.plan(prob, "casadi")
-    assert top.success and cas.details["ipopt_status"] == "Solve_Succeeded", (top.message, cas.message)
-    assert abs(cas.duration_s - top.nominal_duration_s) / cas.duration_s < 5e-3
-    assert abs(cas.duration_s - top.duration_s) / cas.duration_s < 5e-3
+    assert_casadi_agrees(prob.model, top, cas)
+    assert abs(cas.nominal_duration_s - top.duration_s) / cas.nominal_duration_s < 5e-3
     assert independent_violation(prob.model, top.trajectory, top.limits) <= 1e-3
 
 
@@ -109,9 +117,9 @@ def test_with_viscous_and_coulomb_friction_agrees_with_casadi(ref):
     prob = with_limits(ref, viscous_friction=[0.004, 0.004, 0.004], coulomb_friction=[0.01, 0.01, 0.01])
     top = timing.plan(prob, "topp")
     cas = timing.plan(prob, "casadi")
-    assert top.success and cas.details["ipopt_status"] == "Solve_Succeeded", (top.message, cas.message)
+    assert_casadi_agrees(prob.model, top, cas)
     assert top.duration_s > timing.plan(ref, "topp").duration_s               # friction costs time
-    assert abs(cas.duration_s - top.duration_s) / cas.duration_s < 5e-3
+    assert abs(cas.nominal_duration_s - top.duration_s) / cas.nominal_duration_s < 5e-3
     assert independent_violation(prob.model, top.trajectory, top.limits) <= 1e-3
 
 
@@ -120,7 +128,8 @@ def test_acceleration_limit_is_respected(ref, ref_plan):
     top = timing.plan(prob, "topp")
     cas = timing.plan(prob, "casadi")
     assert top.success and top.duration_s > ref_plan.duration_s
-    assert abs(cas.duration_s - top.duration_s) / cas.duration_s < 5e-3
+    assert_casadi_agrees(prob.model, top, cas)
+    assert abs(cas.nominal_duration_s - top.duration_s) / cas.nominal_duration_s < 5e-3
     smp = top.trajectory.evaluate(prob.model, rate=2000.0)
     assert np.max(np.abs(smp.ddtheta)) <= 150.0 * (1 + 1e-3)
 
@@ -152,7 +161,8 @@ def test_no_speed_limit_still_gives_a_trajectory(ref):
     assert res.success
     assert res.duration_s < timing.plan(ref, "topp").duration_s
     cas = timing.plan(prob, "casadi")
-    assert abs(cas.duration_s - res.duration_s) / cas.duration_s < 5e-3
+    assert_casadi_agrees(prob.model, res, cas)
+    assert abs(cas.nominal_duration_s - res.duration_s) / cas.nominal_duration_s < 5e-3
 
 
 def test_modified_limits_share_the_model(ref, ref_plan):
@@ -381,9 +391,8 @@ def test_envelope_linearisation_over_estimates_the_speed_term(ref):
 
 def test_envelope_toppra_and_casadi_agree_and_it_binds(env_problem, env_plans):
     top, cas = env_plans
-    assert top.success and cas.details["ipopt_status"] == "Solve_Succeeded", (top.message, cas.message)
-    assert abs(cas.duration_s - top.nominal_duration_s) / cas.duration_s < 5e-3
-    assert abs(cas.duration_s - top.duration_s) / cas.duration_s < 5e-3
+    assert_casadi_agrees(env_problem.model, top, cas)
+    assert envelope_excess(env_problem.model, cas.trajectory, cas.limits) <= 1e-3
     chk = timing.check_trajectory(env_problem.model, top.trajectory, top.limits)
     assert chk.ratios["envelope"].max() > 0.999
     # it binds at speed, where the flat limit alone would allow more torque: 2.5 rad/s leaves 69 % of T
@@ -401,7 +410,7 @@ def test_envelope_toppra_and_casadi_agree_and_it_binds(env_problem, env_plans):
 def test_envelope_makes_the_cycle_slower(ref, ref_plan, env_plans):
     top, cas = env_plans
     assert top.duration_s > 1.05 * ref_plan.duration_s
-    assert cas.duration_s > 1.05 * timing.plan(ref, "casadi").duration_s
+    assert cas.nominal_duration_s > 1.05 * timing.plan(ref, "casadi").nominal_duration_s
 
 
 def test_fine_check_reports_an_envelope_violation(ref, ref_plan, env_problem):
