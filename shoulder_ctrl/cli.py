@@ -257,11 +257,13 @@ def tune(problem: Path = typer.Argument(..., help="problem file (TOML)"),
          phase_margin: Optional[float] = typer.Option(None, "--phase-margin",
                                                       help="phase margin target, deg (instead of --damping)"),
          rate: float = typer.Option(1000.0, help="control rate, Hz"),
-         delay: int = typer.Option(1, help="ticks of delay between measurement and torque"),
+         delay: Optional[int] = typer.Option(None, help="ticks of delay between measurement and torque "
+                                                        "(default: the problem's [sensors] delay_ticks, else 1)"),
          lag: float = typer.Option(0.0, help="actuator (torque loop) time constant, s"),
          velocity: str = typer.Option("difference", help="difference | exact: how the drive gets joint rates"),
          velocity_filter: Optional[float] = typer.Option(None, "--velocity-filter",
-                                                         help="low-pass on the differences, Hz"),
+                                                         help="low-pass on the differences, Hz (default: the "
+                                                              "problem's [sensors] velocity_cutoff, else none)"),
          verify: bool = typer.Option(False, "--verify/--no-verify", help="also simulate the tuned gains"),
          lqr: bool = typer.Option(False, "--lqr/--no-lqr",
                                   help="also design an LQR on the linearised coupled model and compare (~1 s)"),
@@ -291,10 +293,15 @@ def tune(problem: Path = typer.Argument(..., help="problem file (TOML)"),
 
     with _options_named(options):      # name the options, not the DesignTarget fields
         target = DesignTarget(rate_hz=rate, bandwidth_hz=bandwidth, settling_time=settling, damping=damping,
-                              phase_margin_deg=phase_margin, delay_ticks=delay, actuator_lag=lag, velocity=velocity,
-                              velocity_filter_hz=velocity_filter)
+                              phase_margin_deg=phase_margin, delay_ticks=1 if delay is None else delay,
+                              actuator_lag=lag, velocity=velocity, velocity_filter_hz=velocity_filter)
         step("loading the problem")
         prob = load_problem(problem)
+        if (delay is None or velocity_filter is None) and "sensors" in prob.raw:   # the loop the drive runs
+            from dataclasses import replace
+            target = replace(target, delay_ticks=prob.sensing.delay_ticks if delay is None else delay,
+                             velocity_filter_hz=(prob.sensing.velocity_cutoff if velocity_filter is None
+                                                 and velocity == "difference" else velocity_filter))
         prob.model.compile()
         result = run_tune(prob, target, lqr=lqr, progress=step)
     if verify:

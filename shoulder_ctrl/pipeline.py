@@ -67,7 +67,8 @@ def _simulate(problem: Problem, out_dir: Path, context: dict, *, extra_time: flo
     from .report.simulation import stage_report
     from .simulation import simulate_controllers
     from .simulation.stage import realistic_sensors
-    sensors = realistic_sensors(context.get("tuning")) if context.get("realistic_sensing", True) else None
+    sensors = (realistic_sensors(context.get("tuning"), problem.sensing) if context.get("realistic_sensing", True)
+               else None)
     runs = simulate_controllers(problem, context.get("trajectory"), context.get("gains"), extra_time=extra_time,
                                 sensors=sensors)
     if runs.skipped:
@@ -85,8 +86,10 @@ def _tune(problem: Problem, out_dir: Path, context: dict) -> StageReport:
     ``context["gains"]`` (``{"pd_feedforward": {"kp", "kd"}, "computed_torque": {...}, "rate_hz"}``) and the
     :class:`~shoulder_ctrl.tuning.TuningResult` in ``context["tuning"]``. Runs before ``_simulate``."""
     from .report.tuning import tuning_report
-    from .tuning import tune_and_verify
-    result = tune_and_verify(problem, trajectory=context.get("trajectory"))
+    from .tuning import DesignTarget, tune_and_verify
+    sensing = problem.sensing            # the gains are designed for the loop the problem's drive runs
+    target = DesignTarget(delay_ticks=sensing.delay_ticks, velocity_filter_hz=sensing.velocity_cutoff)
+    result = tune_and_verify(problem, target, trajectory=context.get("trajectory"))
     context["gains"] = result.gains()
     context["tuning"] = result
     return tuning_report(result, out_dir)

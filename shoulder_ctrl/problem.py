@@ -51,6 +51,11 @@ Schema (SI units, angles in rad)::
     gamma = "pi/6*sin(6*t)"
     duration = 5.0                    # s
     # table: t = [...], alpha = [...], beta = [...], gamma = [...]  or  csv = "file.csv"
+
+    [sensors]                         # optional: the drive's sensing, as the main job simulates and tunes it
+    counts_per_rev = 4096             # encoder counts per motor revolution (joint: x gear_ratio); one or 3; 0 = ideal
+    delay_ticks = 1                   # control ticks between measurement and torque
+    velocity_cutoff = 150.0           # Hz, low-pass on the differenced velocity (omit: raw differences)
 """
 
 from __future__ import annotations
@@ -79,6 +84,37 @@ MIN_LENGTH = 1e-4
 MIN_SPEED = 1e-3
 
 
+#: the main job's default sensing (:class:`Sensing`): encoder counts per motor revolution, ticks of delay
+DEFAULT_COUNTS_PER_REV = 4096.0
+DEFAULT_DELAY_TICKS = 1
+#: bounds of ``velocity_cutoff``, Hz: tuning.target.MIN_VELOCITY_FILTER_HZ and the Nyquist frequency of the
+#: main job's 1 kHz control rate (tuning.target.DEFAULT_RATE_HZ; tests/test_problem.py checks they agree)
+MIN_VELOCITY_CUTOFF_HZ, SENSING_NYQUIST_HZ = 0.1, 500.0
+
+
+@dataclass(frozen=True)
+class Sensing:
+    """How the drive measures the joints, from the problem's ``[sensors]`` table.
+
+    The main job designs the gains for this loop and simulates it ("realistic sensing"): encoders
+    quantise the joint angle, the controller sees it ``delay_ticks`` late and differences it for the rate.
+
+    Attributes
+    ----------
+    counts_per_rev : tuple of float, length 3
+        Encoder counts per motor revolution, per joint (the joint resolution is
+        2 pi / (counts_per_rev * gear_ratio) rad); 0 = unquantised.
+    delay_ticks : int
+        Control ticks between the measurement and the torque (>= 0).
+    velocity_cutoff : float or None
+        Cutoff of a first-order low-pass on the differenced velocity, Hz; None = raw differences.
+    """
+
+    counts_per_rev: tuple = (DEFAULT_COUNTS_PER_REV,) * 3
+    delay_ticks: int = DEFAULT_DELAY_TICKS
+    velocity_cutoff: float | None = None
+
+
 @dataclass(frozen=True)
 class Problem:
     """A validated problem file.
@@ -101,6 +137,8 @@ class Problem:
     description: str = ""
     #: thresholds of the ``[criteria]`` table (only the overridden ones; see :mod:`shoulder_ctrl.criteria`)
     criteria: dict = field(default_factory=dict)
+    #: the ``[sensors]`` table (defaults when absent)
+    sensing: Sensing = field(default_factory=Sensing)
 
     @cached_property
     def model(self):
@@ -135,7 +173,7 @@ def load_problem(path: str | Path) -> Problem:
         raise ProblemFileError(f"{path}: this is a scenario file, not a problem: a problem has [mechanism], "
                                "[mass_model] and [actuators] (see problems/*.toml)")
     root.allow("name", "description", "gravity", "mechanism", "mass_model", "payload", "actuators",
-               "motion", "criteria", *EXTENSION_TABLES)
+               "motion", "criteria", "sensors", *EXTENSION_TABLES)
     name = root.name("name", Path(path).stem)
     description = root.str("description", "", allow_empty=True)
     gravity = root.vector("gravity", 3, np.array([0.0, 0.0, -9.81]), ge=-100, le=100)   # m/s^2
@@ -169,10 +207,11 @@ def load_problem(path: str | Path) -> Problem:
         criteria = validate_criteria(crit.data, where=f"{crit.file}: {crit.path}")
         crit.ignore(*crit.data)
         crit.finish()
+    sensing = _sensing(root.table("sensors")) if root.has("sensors") else Sensing()
     root.ignore(*EXTENSION_TABLES)
     root.finish()
     mech = Mechanism(U, V0, mode, frames, conns, platform, payload, gravity, actuators, name)
-    problem = Problem(name, Path(path), mech, motion, root.data, description, criteria)
+    problem = Problem(name, Path(path), mech, motion, root.data, description, criteria, sensing)
     _validate_extensions(problem)
     return problem
 
@@ -269,6 +308,15 @@ def _mass_model(node: Node):
     platform = _rigid_body(pl, "platform")
     pl.finish()
     return frames, conns, platform
+
+
+def _sensing(node: Node) -> Sensing:
+    """The ``[sensors]`` table; the cutoff is checked against the default control rate's Nyquist limit."""
+    counts = node.vector("counts_per_rev", 3, np.full(3, DEFAULT_COUNTS_PER_REV), broadcast=True, ge=0, le=2.0 ** 32)
+    delay = node.int("delay_ticks", DEFAULT_DELAY_TICKS, ge=0, le=100)
+    cutoff = node.float("velocity_cutoff", None, ge=MIN_VELOCITY_CUTOFF_HZ, lt=SENSING_NYQUIST_HZ)   # Hz
+    node.finish()
+    return Sensing(tuple(float(c) for c in counts), delay, cutoff)
 
 
 def _actuators(node: Node) -> Actuators:

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from shoulder_ctrl.problem import load_problem
+
 from conftest import PAPER_PROBLEM, PROBLEMS, ROOT
 
 from shoulder_ctrl.criteria import DEFAULT_CRITERIA, judge, worst
@@ -128,6 +130,15 @@ def test_run_on_every_shipped_problem(problem, tmp_path, schema):
             better = v["value"] >= v["threshold"] if ">=" in v["rule"] else v["value"] <= v["threshold"]
             assert better == (v["status"] == "pass"), v
     stages = {k: summary[k]["status"] for k in ("analysis", "plan", "tune", "simulate", "select-motors")}
+    # the gains are designed for, verified with and simulated with the problem's own [sensors]
+    sensing = load_problem(problem).sensing
+    if stages["tune"] != "skipped":
+        assert summary["tune"]["target"]["delay_ticks"] == sensing.delay_ticks
+        assert summary["tune"]["target"]["velocity_filter_hz"] == sensing.velocity_cutoff
+        assert summary["tune"]["verification"]["counts_per_rev"] == list(sensing.counts_per_rev)
+    if stages["simulate"] != "skipped":
+        assert summary["simulate"]["sensing"].startswith(f"encoders {sensing.counts_per_rev[0]:g} counts/rev, "
+                                                         f"{sensing.delay_ticks} tick")
     page = (out / "index.md").read_text()
     assert page.index("## Decision") < page.index("## Stages")
     for name, status in stages.items():

@@ -64,6 +64,11 @@ CASES = [
     ("duration = 5.0", "duration = -1", r"motion\.duration = -1: must be > 0"),
     ("gravity = [0.0, 0.0, -9.8]", "gravity = [0.0, 0.0, -9.8]\ngravty = 1", r"gravty: unknown key"),
     ("[actuators]", "[actuator]", r"actuator: unknown key"),
+    ("counts_per_rev = 16384", "counts_per_rev = -1", r"sensors\.counts_per_rev = -1: must be >= 0"),
+    ("counts_per_rev = 16384", "counts_per_rev = [16384, 16384]", r"sensors\.counts_per_rev = .*must have 3 entries"),
+    ("delay_ticks = 1 ", "delay_ticks = 0.5 ", r"sensors\.delay_ticks = 0\.5: must be an integer"),
+    ("delay_ticks = 1 ", "delay_ticks = 1\nvelocity_cutoff = 500 ", r"sensors\.velocity_cutoff = 500: must be < 500"),
+    ("delay_ticks = 1 ", "delay_tick = 1 ", r"sensors\.delay_tick: unknown key"),
 ]
 
 
@@ -123,3 +128,22 @@ def test_table_motion_and_payload(tmp_path):
     bad = text.replace("t = [0.0, 0.05", "t = [0.0, 0.0", 1)
     with pytest.raises(ProblemFileError, match="strictly increasing"):
         shoulder_ctrl.load_problem(write(tmp_path, bad))
+
+
+def test_sensors_table_is_the_main_jobs_sensing(paper_problem, tmp_path):
+    from shoulder_ctrl.problem import MIN_VELOCITY_CUTOFF_HZ, SENSING_NYQUIST_HZ, Sensing
+    from shoulder_ctrl.simulation.stage import describe_sensing, realistic_sensors
+    from shoulder_ctrl.tuning.target import DEFAULT_RATE_HZ, MIN_VELOCITY_FILTER_HZ
+    assert (MIN_VELOCITY_CUTOFF_HZ, SENSING_NYQUIST_HZ) == (MIN_VELOCITY_FILTER_HZ, DEFAULT_RATE_HZ / 2)
+    assert paper_problem.sensing == Sensing((16384.0,) * 3, 1, None)
+    s = realistic_sensors(None, paper_problem.sensing)
+    assert s.counts_per_rev == (16384.0,) * 3 and s.delay_ticks == 1 and s.velocity_cutoff is None
+    assert describe_sensing(s) == "encoders 16384 counts/rev, 1 tick delay, differenced velocity"
+    # a problem without [sensors] gets the documented defaults; per-joint values and a filter are kept
+    bare = shoulder_ctrl.load_problem(write(tmp_path, BASE[:BASE.index("[sensors]")]))
+    assert bare.sensing == Sensing() and Sensing().counts_per_rev == (4096.0,) * 3
+    per = shoulder_ctrl.load_problem(write(tmp_path, edit("counts_per_rev = 16384", "counts_per_rev = [4096, 0, 8192]\n"
+                                                            "velocity_cutoff = 150.0")))
+    s = realistic_sensors(None, per.sensing)
+    assert s.counts_per_rev == (4096.0, 0.0, 8192.0) and s.velocity_cutoff == 150.0
+    assert describe_sensing(s).startswith("encoders 4096/0/8192 counts/rev")

@@ -81,26 +81,33 @@ def describe_sensing(sensors: SensorSettings | None) -> str:
     if sensors is None or sensors.is_exact:
         return "exact state"
     counts = np.broadcast_to(np.asarray(sensors.counts_per_rev, float), (3,))
-    res = "unquantised encoders" if not np.any(counts) else f"encoders {counts[0]:g} counts/rev"
+    res = ("unquantised encoders" if not np.any(counts) else
+           "encoders " + (f"{counts[0]:g}" if np.all(counts == counts[0]) else "/".join(f"{c:g}" for c in counts))
+           + " counts/rev")
     vel = "differenced velocity" + (f" filtered at {sensors.velocity_cutoff:g} Hz" if sensors.velocity_cutoff else "")
     return f"{res}, {sensors.delay_ticks} tick{'s' if sensors.delay_ticks != 1 else ''} delay, {vel}"
 
 
-def realistic_sensors(tuning=None, counts_per_rev: float = 4096.0) -> SensorSettings:
-    """The main job's default sensing: encoders, the delay and velocity filter the gains were designed for.
+def realistic_sensors(tuning=None, sensing=None) -> SensorSettings:
+    """The main job's default sensing: the problem's encoders, the delay and velocity filter the gains were
+    designed for.
 
     Parameters
     ----------
     tuning : TuningResult, optional
-        The tuned design (its ``target`` gives ``delay_ticks`` and ``velocity_filter_hz``);
-        default one tick of delay and raw differences.
-    counts_per_rev : float
-        Encoder resolution, counts per motor revolution.
+        The tuned design (its ``target`` gives ``delay_ticks`` and ``velocity_filter_hz``); without it,
+        ``sensing``'s delay and cutoff.
+    sensing : Sensing, optional
+        The problem's ``[sensors]`` (:attr:`shoulder_ctrl.problem.Problem.sensing`): encoder counts per motor
+        revolution; default :class:`shoulder_ctrl.problem.Sensing` (4096 counts, one tick, raw differences).
     """
+    from ..problem import Sensing
+    sensing = sensing if sensing is not None else Sensing()
     target = getattr(tuning, "target", None)
-    delay = int(target.delay_ticks) if target is not None else 1
-    cutoff = target.velocity_filter_hz if target is not None else None
-    return SensorSettings("encoders", counts_per_rev=counts_per_rev, delay_ticks=delay, velocity_cutoff=cutoff)
+    delay = int(target.delay_ticks) if target is not None else sensing.delay_ticks
+    cutoff = target.velocity_filter_hz if target is not None else sensing.velocity_cutoff
+    return SensorSettings("encoders", counts_per_rev=tuple(sensing.counts_per_rev), delay_ticks=delay,
+                          velocity_cutoff=cutoff)
 
 
 def simulate_controllers(problem, trajectory=None, gains: dict | None = None, *,

@@ -48,13 +48,15 @@ def mismatched_plant(problem, scale: float = 1.2):
 PLANT_FUNCTIONS = ("ik", "inverse_dynamics", "joint_rates", "velocity_map")
 
 
-def _sim_loop(target: DesignTarget, counts: float = 0.0) -> tuple:
-    """(SensorSettings, LoopSettings) of the simulator that match the design's loop."""
+def _sim_loop(target: DesignTarget, counts=0.0) -> tuple:
+    """(SensorSettings, LoopSettings) of the simulator that match the design's loop (``counts``: counts
+    per motor revolution, one number or 3; 0 = unquantised)."""
     from ..simulation import SensorSettings
     t = target
-    if t.velocity == "exact" and t.delay_ticks == 0 and not counts:
+    counts = tuple(float(c) for c in np.broadcast_to(np.asarray(counts, float), (3,)))
+    if t.velocity == "exact" and t.delay_ticks == 0 and not any(counts):
         return SensorSettings("exact"), LoopSettings(t.rate_hz, 0, True, (0.0, 0.0, 0.0), None, t.actuator_lag)
-    sens = SensorSettings("encoders", counts_per_rev=float(counts), delay_ticks=int(t.delay_ticks),
+    sens = SensorSettings("encoders", counts_per_rev=counts, delay_ticks=int(t.delay_ticks),
                           velocity_cutoff=t.velocity_filter_hz)
     return sens, None
 
@@ -67,7 +69,7 @@ def _error_metrics(t, e, psi, psi_ref) -> dict:
             "rms_error_deg": float(np.sqrt(np.mean(ang**2))), "max_error_deg": float(ang.max())}
 
 
-def verify(result: TuningResult, problem, *, offset_deg: float = 1.0, counts_per_rev: float = 4096.0,
+def verify(result: TuningResult, problem, *, offset_deg: float = 1.0, counts_per_rev=None,
            mismatch: float = 1.2, cycle=None, progress=None) -> TuningResult:
     """Run the tuned gains through the simulator and compare with the predictions.
 
@@ -82,7 +84,8 @@ def verify(result: TuningResult, problem, *, offset_deg: float = 1.0, counts_per
       (``timing.plan(problem, "topp")`` when the problem has a ``[path]``, else its motion):
       RMS / max joint and orientation tracking error, predicted by the linearised loop;
     * each nominal, with the plant ``mismatch`` times heavier (:func:`mismatched_plant`), and with
-      ``counts_per_rev`` encoders (quantisation);
+      ``counts_per_rev`` encoders (quantisation; counts per motor revolution, one number or 3, default
+      the problem's ``[sensors]``, :attr:`~shoulder_ctrl.problem.Problem.sensing`);
     * computed torque (task space, the tuned Kp = w_n^2, Kd = 2 zeta w_n) recovering from the offset.
 
     progress : callable(str), optional
@@ -105,12 +108,15 @@ def verify(result: TuningResult, problem, *, offset_deg: float = 1.0, counts_per
     loop0 = LoopSettings(t.rate_hz, t.delay_ticks, sens0.is_exact, (0.0, 0.0, 0.0), t.velocity_filter_hz,
                          t.actuator_lag)
     gear = np.asarray(problem.actuators.gear_ratio, float)
-    res_q = tuple(2 * np.pi / (counts_per_rev * gear))
-    sens_q, _ = _sim_loop(t, counts_per_rev)
-    loop_q = replace(loop0, exact=False, resolution=res_q)
+    counts = np.broadcast_to(np.asarray(problem.sensing.counts_per_rev if counts_per_rev is None else counts_per_rev,
+                                        float), (3,))
     plant_mm, mm_what = mismatched_plant(problem, mismatch)
-    conditions = {"nominal": (model, sens0, loop0), f"+{(mismatch - 1) * 100:.0f} % mass": (plant_mm, sens0, loop0),
-                  f"{counts_per_rev:g} counts/rev": (model, sens_q, loop_q)}
+    conditions = {"nominal": (model, sens0, loop0), f"+{(mismatch - 1) * 100:.0f} % mass": (plant_mm, sens0, loop0)}
+    if np.all(counts > 0):        # an unquantised encoder is the nominal case
+        res_q = tuple(2 * np.pi / (counts * gear))
+        sens_q, _ = _sim_loop(t, counts)
+        conditions[f"{_counts_text(counts)} counts/rev"] = (model, sens_q, replace(loop0, exact=False,
+                                                                                  resolution=res_q))
     pd = make_controller("pd_feedforward", model, result.kp, result.kd)
     ct_design = result.computed_torque
     ct = make_controller("computed_torque", model, np.full(3, ct_design.kp), np.full(3, ct_design.kd))
@@ -259,21 +265,28 @@ def verify(result: TuningResult, problem, *, offset_deg: float = 1.0, counts_per
                      "predicted, linearised coupled": float("nan"), "simulated": 1e3 * ms["settling_time"]})
     cases["computed torque, offset at home"] = {"success": sim.success, "message": sim.message}
 
-    note = _verification_note(rows, cases, mm_what, counts_per_rev, t)
+    note = _verification_note(rows, cases, mm_what, counts * gear, t)
     note += (f" The least-damped posture of the coupled loop is psi = {np.round(psi_w, 3).tolist()} rad (dominant "
              f"zeta {zeta_slow[k_w]:.3g}); its heaviest direction v = {np.round(v, 3).tolist()} carries "
              f"{lam[-1]:.4g} kg*m^2, {lam[-1] / J.effective('nominal').mean():.2f} times the home inertia: a "
              "fixed-gain PD designed at home overshoots most there (rows 'v').")
     ver = {"rows": rows, "cases": cases, "note": note, "mismatch": mm_what, "offset_deg": offset_deg,
-           "counts_per_rev": counts_per_rev, "sensors": {"kind": sens0.kind, "delay_ticks": sens0.delay_ticks,
+           "counts_per_rev": counts.tolist(), "sensors": {"kind": sens0.kind, "delay_ticks": sens0.delay_ticks,
                                                           "velocity_cutoff": sens0.velocity_cutoff}}
     if progress:
         progress("verdicts")
     return judged(replace(result, verification=ver, traces=tuple(traces)))
 
 
+def _counts_text(counts) -> str:
+    """``"4096"`` when every joint has the same encoder, else ``"4096/4096/16384"``."""
+    c = np.asarray(counts, float)
+    return f"{c[0]:g}" if np.all(c == c[0]) else "/".join(f"{x:g}" for x in c)
+
+
 def _verification_note(rows, cases, mm_what, counts, target) -> str:
-    """Where prediction and simulation differ by more than 10 %, what the prediction leaves out."""
+    """Where prediction and simulation differ by more than 10 %, what the prediction leaves out
+    (``counts``: encoder counts per joint revolution, shape (3,))."""
     lines = [f"Simulator sensors matched to the design ({target.delay_ticks} tick(s) of measurement delay, "
              + ("exact state" if target.velocity == "exact" and target.delay_ticks == 0 else "velocities from differences")
              + f"); mass mismatch: {mm_what}. Bandwidths measured from the simulated recovery itself "
@@ -300,7 +313,7 @@ def _verification_note(rows, cases, mm_what, counts, target) -> str:
         c = cases.get(f"{r['case']}, {r['condition']}", {})
         why = []
         if "counts" in r["condition"] and r["quantity"].startswith("settling"):
-            why.append(f"one encoder count ({2e3 * math.pi / counts:.3g} mrad at a 1:1 joint) is wider than the "
+            why.append(f"one encoder count ({2e3 * math.pi / np.min(counts):.3g} mrad at the joint) is wider than the "
                        "2 % band, so the error dithers between counts in and out of the band: the settling time "
                        "is the last exit within the simulated horizon (inf: still outside at its end), which "
                        "depends on the exact count sequence")
