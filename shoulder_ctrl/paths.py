@@ -32,7 +32,7 @@ import casadi as ca
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from .batch import BatchFunction  # noqa: F401  (re-exported for timing)
+from .batch import BatchFunction
 from .config import Node
 from .errors import InputError
 from .kinematics import rotation_zyx

@@ -39,11 +39,10 @@ def _plan(problem: Problem, out_dir: Path, context: dict) -> StageReport:
     """Time the problem's ``[path]``; put the trajectory in ``context["trajectory"]`` (and the
     :class:`~shoulder_ctrl.timing.TimingResult` in ``context["timing"]``) when it succeeds."""
     from .errors import InfeasibleError
-    from .report.timing import infeasible_report, no_path_report, plan_report
+    from .report.timing import TITLE, infeasible_report, plan_report
     from .timing import model_for, plan
     if "path" not in problem.raw:
-        rep = no_path_report()
-        return skipped_stage(rep.name, rep.title, "the problem has no [path] table to time")
+        return skipped_stage("plan", TITLE, "the problem has no [path] table to time")
     try:
         result = plan(problem)
     except InfeasibleError as exc:

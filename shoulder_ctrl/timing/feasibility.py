@@ -100,9 +100,11 @@ def _diagnose(co, s, limits: Limits, K) -> InfeasibleError:
     k = where if where is not None else int(np.argmax(ratio.max(axis=1)))
     j = int(np.argmax(ratio[k]))
     return InfeasibleError(
-        f"no feasible timing: the path cannot be followed near s = {s[k]:.4f} (posture psi = "
-        f"{_fmt_psi(co['psi'][k])}); joint {j + 1} binds there, gravity alone needs "
-        f"{abs(co['c'][k, j]):.4g} N*m of max_torque[{j}] = {limits.max_torque[j]:.4g} N*m",
+        f"no feasible timing found: toppra's controllable set is empty near s = {s[k]:.4f} (posture psi = "
+        f"{_fmt_psi(co['psi'][k])}), where joint {j + 1} binds; gravity alone needs only "
+        f"{abs(co['c'][k, j]):.4g} N*m of max_torque[{j}] = {limits.max_torque[j]:.4g} N*m there, so the "
+        "velocity-dependent torque or the solver's conditioning is the cause, not a proof that no timing "
+        "exists (method 'casadi' solves the same problem independently)",
         joint=j + 1, s=float(s[k]), psi=co["psi"][k], needed=float(abs(co["c"][k, j])),
         limit=float(limits.max_torque[j]))
 

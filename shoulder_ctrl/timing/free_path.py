@@ -177,7 +177,8 @@ def collocation(problem, path: Path | None = None, *, collocation_intervals: int
             warm_start = convex_topp(problem, geo, limits=limits, check_rate=check_rate, tolerance=tolerance)
             if not np.isfinite(warm_start.duration_s):
                 raise exc
-            warm_note = f" (warm start: CasADi transcription of the geodesic; TOPP failed: {exc})"
+            warm_note = (f" (warm start: the CasADi transcription of the geodesic, {warm_start.duration_s:.4g} s, "
+                         f"which shows a timing exists where toppra found none: {exc})")
     warm = warm_start
     T0 = warm.duration_s
     tg = np.linspace(0.0, T0, n + 1)
