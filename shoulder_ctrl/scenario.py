@@ -71,7 +71,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import MAX_INTEGRATION_STEPS, Node, read_csv_table, read_toml, resolve_inside
+from .config import Node, read_csv_table, read_toml, resolve_inside
 from .errors import InputError, ProblemFileError, SolverError
 from .mechanism import RigidBody
 from .problem import MAX_DURATION, Problem, _rigid_body, load_problem
@@ -329,10 +329,6 @@ def load_scenario(path: str | Path) -> Scenario:
     span = duration if duration is not None else (
         problem.motion.duration + extra_time if ref["kind"] == "motion" else
         csv_duration + extra_time if ref["kind"] == "csv" else None)
-    if span is not None and span * rate * substeps > MAX_INTEGRATION_STEPS:
-        raise ProblemFileError(f"{path}: control.rate = {rate:g} Hz x substeps = {substeps} over {span:g} s is "
-                               f"{span * rate * substeps:.3g} integration steps: must be at most "
-                               f"{MAX_INTEGRATION_STEPS:.3g} (lower the rate, the substeps or the duration)")
     if sampling == "continuous" and (sensors.kind != "exact" or lag > 0):
         raise ProblemFileError(f"{path}: control.sampling = 'continuous': needs sensors.kind = 'exact' and "
                                "actuators.lag = 0")
@@ -343,6 +339,11 @@ def load_scenario(path: str | Path) -> Scenario:
                                   actuator_lag=lag, saturate=saturate, initial_offset=tuple(offset),
                                   initial_rate_offset=tuple(rate_offset), disturbance=disturbance,
                                   sampling=sampling, method=method)
+    if span is not None:                    # a planned reference is checked after planning (simulation.loop)
+        try:
+            settings.integration_steps(span)
+        except InputError as exc:
+            raise ProblemFileError(f"{path}: {exc}") from None
     return Scenario(name, path, problem, ref, ctrl, settings, plant_payload, mismatch, criteria, description,
                     extra_time)
 

@@ -38,12 +38,14 @@ def test_pd_feedforward_is_inverse_dynamics_on_the_reference_plus_joint_pd(model
         ref = ReferencePoint(psi[k], dpsi[k], ddpsi[k])
         on_ref = _estimate(model, psi[k], dpsi[k])
         tau_ff = model.np.inverse_dynamics(psi[k], dpsi[k], ddpsi[k])
-        np.testing.assert_allclose(ctrl.torque(0.0, on_ref, ref), tau_ff, rtol=1e-12, atol=1e-14)
+        # the same inverse dynamics evaluated twice: rounding only (atol for entries near 0, of |tau|)
+        tol = 1e-13 * np.abs(tau_ff).max()
+        np.testing.assert_allclose(ctrl.torque(0.0, on_ref, ref), tau_ff, rtol=1e-12, atol=tol)
         # the PD part acts on the joint errors exactly linearly
         d_theta, d_rate = np.array([1e-3, -2e-3, 5e-4]), np.array([0.1, 0.0, -0.2])
         off = Estimate(on_ref.psi, on_ref.dpsi, on_ref.theta - d_theta, on_ref.dtheta - d_rate)
         np.testing.assert_allclose(ctrl.torque(0.0, off, ref), tau_ff + kp * d_theta + kd * d_rate,
-                                   rtol=1e-12, atol=1e-14)
+                                   rtol=1e-12, atol=tol)
 
 
 def test_pd_feedforward_wraps_the_joint_error(model):
@@ -70,9 +72,11 @@ def test_computed_torque_matches_the_task_space_formula(model):
         f = model.np.mass_matrix(psi[k]) @ a + model.np.coriolis(psi[k], dpsi[k]) + model.np.gravity(psi[k])
         expected = np.linalg.solve(K.T, f)
         tau = ctrl.torque(0.0, est, ref)
-        np.testing.assert_allclose(tau, expected, rtol=1e-10, atol=1e-13)
-        # and the forward dynamics turns that torque back into the commanded acceleration
-        np.testing.assert_allclose(model.np.forward_dynamics(psi[k], dpsi[k], tau), a, rtol=1e-9, atol=1e-9)
+        # two well-conditioned 3x3 solves (cond K^T ~ 10): eps-level of |tau|, measured 1e-16 N*m
+        np.testing.assert_allclose(tau, expected, rtol=1e-10, atol=1e-13 * np.abs(expected).max())
+        # and the forward dynamics turns that torque back into the commanded acceleration (of |a|, ~300 rad/s^2)
+        np.testing.assert_allclose(model.np.forward_dynamics(psi[k], dpsi[k], tau), a, rtol=1e-9,
+                                   atol=1e-12 * np.abs(a).max())
 
 
 def _qp_reference_solution(model, ctrl, est, ref):
@@ -95,6 +99,9 @@ def test_qp_controller_equals_computed_torque_when_feasible_and_respects_limits_
     ct = ComputedTorque(model, 900.0, 60.0)
     rng = np.random.default_rng(11)
     n_active, diffs = 0, []
+    # OSQP stops at eps = 1e-9 (absolute and relative) and |tau| <= tau_max: a few eps of tau_max
+    # (measured 5e-12 N*m = 2e-11 of tau_max); a wrong law or limit is off by a fraction of tau_max
+    tol = 3e-9 * ctrl.tau_max.max()
     for k in range(40):
         psi = rng.uniform(-0.4, 0.4, 3)
         dpsi = rng.uniform(-3, 3, 3)
@@ -104,11 +111,11 @@ def test_qp_controller_equals_computed_torque_when_feasible_and_respects_limits_
         assert np.all(np.abs(tau) <= ctrl.tau_max)
         tau_ref, tau_ct = _qp_reference_solution(model, ctrl, est, ref)
         if np.all(np.abs(tau_ct) <= ctrl.tau_max):
-            np.testing.assert_allclose(tau, ct.torque(0.0, est, ref), atol=1e-6)
+            np.testing.assert_allclose(tau, ct.torque(0.0, est, ref), atol=tol)   # the unconstrained optimum
         else:
             n_active += 1
         diffs.append(np.abs(tau - tau_ref).max())
-        np.testing.assert_allclose(tau, tau_ref, atol=1e-9)      # measured: 5e-12 N*m
+        np.testing.assert_allclose(tau, tau_ref, atol=tol)
     print("largest |tau_osqp - tau_bvls| N*m:", max(diffs))
     assert n_active >= 5, "the random cases should exercise the torque limits"
     s = ctrl.stats.summary()
@@ -122,7 +129,8 @@ def test_qp_mass_weighting_is_accepted_and_bounded(model):
     ref = ReferencePoint(np.array([0.6, -0.3, 0.4]), np.zeros(3), np.zeros(3))
     tau = ctrl.torque(0.0, est, ref)
     assert np.all(np.abs(tau) <= model.mechanism.actuators.max_torque)
-    assert np.max(np.abs(tau)) == pytest.approx(0.3, abs=1e-6)      # a large step binds a limit
+    # a large step binds a limit: |tau| = max_torque to OSQP's eps = 1e-7 (relative to the torque)
+    assert np.max(np.abs(tau)) == pytest.approx(model.mechanism.actuators.max_torque.max(), rel=3e-6)
 
 
 def test_zero_torque(model):

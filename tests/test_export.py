@@ -116,7 +116,8 @@ def test_c_step_matches_python_controller_in_closed_loop(path, out_root):
     ts = np.array([0.0, 0.5 * reference.duration, reference.duration + 0.25])
     for t, pr, vr, ar in zip(ts, *map(np.atleast_2d, _sample(reference, ts))):
         for a, b in zip(lib.reference(t), (pr, vr, ar)):
-            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+            # C against numpy, rounding of the magnitude (psi in rad: unit scale; ddpsi up to ~300 rad/s^2)
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * max(1.0, np.abs(b).max()))
 
 
 def _sample(reference, t):
@@ -200,5 +201,6 @@ def test_plant_tick_matches_the_simulator_plant_step(tmp_path):
     xn, ts = D9(), D3()
     fn = lib.lib[f"{lib.prefix}_plant_tick"]
     assert fn(lib._ctx, D9(*x), D6(*u), xn, ts) == 0
-    np.testing.assert_allclose(np.array(xn[:]), x_ref, rtol=0, atol=1e-13)
+    # the same generated expressions in C: rounding of |x| (rad, rad/s, N*m, all of order 1; measured: identical)
+    np.testing.assert_allclose(np.array(xn[:]), x_ref, rtol=0, atol=1e-13 * max(1.0, np.abs(x_ref).max()))
     np.testing.assert_allclose(np.array(ts[:]), tau_ref, rtol=0, atol=0)

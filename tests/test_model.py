@@ -177,7 +177,7 @@ def test_power_balance_along_random_smooth_motions(loaded_model):
 
 
 def test_energy_conserved_without_torque_or_friction(paper_problem):
-    """RK4 of the forward dynamics, tau = 0, no friction, 2 s at dt = 1 ms: |drift| < 1e-9 J."""
+    """RK4 of the forward dynamics, tau = 0, no friction, 2 s at dt = 1 ms: |drift| < 1e-7 of max T."""
     import shoulder_ctrl
     from dataclasses import replace
     mech = paper_problem.mechanism
@@ -196,9 +196,12 @@ def test_energy_conserved_without_torque_or_friction(paper_problem):
     step = ca.Function("step", [x], [x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)]).mapaccum(2000)
     x0 = np.array([0.2, -0.1, 0.3, 1.0, -0.5, 0.8])
     traj = np.array(step(x0)).T
-    energy = m.np.kinetic_energy(traj[:, :3], traj[:, 3:]) + m.np.potential_energy(traj[:, :3])
+    kinetic = m.np.kinetic_energy(traj[:, :3], traj[:, 3:])
+    energy = kinetic + m.np.potential_energy(traj[:, :3])
     e0 = m.np.kinetic_energy(x0[:3], x0[3:]) + m.np.potential_energy(x0[:3])
-    assert np.max(np.abs(energy - e0)) < 1e-9
+    # drift against the kinetic energy exchanged (E's zero is arbitrary): RK4's h^4 truncation,
+    # measured 1.8e-12 J of max T = 9.4e-3 J (x16 per doubling of dt); a wrong force is O(max T)
+    assert np.max(np.abs(energy - e0)) < 1e-7 * kinetic.max()
     assert np.ptp(traj[:, 0]) > 0.1  # it really moved
 
 

@@ -299,8 +299,9 @@ def test_thermal_discretisation_matches_the_matrix_exponential():
     Cw, Ch = tw / R1, tm / R2
     A = np.array([[-1 / (R1 * Cw), 1 / (R1 * Cw)], [1 / (R1 * Ch), -1 / (R1 * Ch) - 1 / (R2 * Ch)]])
     E = scipy.linalg.expm(np.block([[A, np.array([[1 / Cw], [0.0]])], [np.zeros((1, 3))]]) * h)
-    np.testing.assert_allclose(Ad, E[:2, :2], atol=1e-14)
-    np.testing.assert_allclose(Bd, E[:2, 2], atol=1e-14)
+    # expm's rounding is relative to the whole exponential (|E| ~ 1), not to each block (measured 1.1e-15)
+    np.testing.assert_allclose(Ad, E[:2, :2], atol=1e-14 * np.abs(E).max())
+    np.testing.assert_allclose(Bd, E[:2, 2], atol=1e-14 * np.abs(E).max())
 
 
 def test_constant_loss_steady_state_by_hand():
@@ -409,7 +410,9 @@ def test_local_threads_and_dask_cluster_agree(paper_problem, shipped):
     for k in local.checks:
         np.testing.assert_array_equal(local.checks[k], remote.checks[k], err_msg=k)
         np.testing.assert_array_equal(local.checks[k], remote_by_address.checks[k], err_msg=k)
-        np.testing.assert_allclose(local.checks[k], single.checks[k], rtol=1e-12, atol=1e-14, err_msg=k)
+        # other chunking, same sums: rounding of each check's own scale (N*m, V, degC, ...; measured: identical)
+        scale = np.abs(np.asarray(single.checks[k], float)).max(initial=0.0)
+        np.testing.assert_allclose(local.checks[k], single.checks[k], rtol=1e-12, atol=1e-14 * scale, err_msg=k)
     for a, b in zip(local.rankings, remote.rankings):
         np.testing.assert_array_equal(a.order, b.order)
     assert local.summary()["joints"] == remote.summary()["joints"]

@@ -160,14 +160,16 @@ def test_joint_state_closes_the_loops(case):
         for b in mj.copy_ids:
             np.testing.assert_allclose(mj.data.xmat[b].reshape(3, 3), R, atol=1e-12 * np.abs(R).max())   # unit scale
         # velocity closure, with MuJoCo's Jacobians: own closure Jacobian and the welds' efc_J
-        assert np.abs(mj.closure_jacobian() @ st.qvel).max() < 1e-12
-        assert np.abs(mj.equality_jacobian() @ st.qvel).max() < 1e-12
+        rate_tol = 1e-12 * max(1.0, np.abs(st.qvel).max())      # rad/s: rounding of the rate scale
+        assert np.abs(mj.closure_jacobian() @ st.qvel).max() < rate_tol
+        assert np.abs(mj.equality_jacobian() @ st.qvel).max() < rate_tol
         # the platform turns at omega = E dpsi, and the base rates are the model's joint_rates
         vel = np.zeros(6)
         mujoco.mj_objectVelocity(mj.model, mj.data, mujoco.mjtObj.mjOBJ_BODY, mj.copy_ids[0], vel, 0)
         omega = euler_rate_matrix(psi) @ dpsi        # rad/s: compared relative to the rate scale |dpsi|
         np.testing.assert_allclose(vel[:3], omega, atol=1e-12 * max(1.0, np.abs(dpsi).max()))
-        np.testing.assert_allclose(st.qvel[mj.dof_index[:, 0]], model.np.joint_rates(psi, dpsi), atol=1e-12)
+        dtheta = model.np.joint_rates(psi, dpsi)                 # rad/s, compared at the joint-rate scale
+        np.testing.assert_allclose(st.qvel[mj.dof_index[:, 0]], dtheta, atol=1e-12 * max(1.0, np.abs(dtheta).max()))
 
 
 def test_closure_check_detects_an_open_loop(paper):
@@ -196,7 +198,9 @@ def test_energies_equal_the_model(case):
         pots.append(potential)
     # differences between postures (the reference level cancels)
     model_pots = [model.np.potential_energy(psi) for psi, _, _ in states]
-    np.testing.assert_allclose(np.diff(pots), np.diff(model_pots), rtol=0, atol=1e-13)
+    # a difference keeps the rounding of the energies themselves: of max |E| (J, below 1 here; measured 2e-16)
+    np.testing.assert_allclose(np.diff(pots), np.diff(model_pots), rtol=0,
+                               atol=1e-13 * max(1.0, np.abs(model_pots).max()))
     assert np.ptp(pots) > 1e-3          # the postures really differ in potential energy
 
 

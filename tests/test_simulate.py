@@ -100,7 +100,8 @@ def test_energy_is_conserved_without_torque_and_friction(model):
     kinetic = model.np.kinetic_energy(r.psi, r.dpsi)
     assert kinetic.max() > 1e-3                       # it really moves (swings of +-0.65 rad)
     drift = np.abs(r.energy - r.energy[0]).max()
-    assert drift < 1e-10                              # measured 5.7e-13 J
+    # against the kinetic energy exchanged (|E| has an arbitrary zero): measured 5.7e-13 J of 4.3e-3 J
+    assert drift < 2e-8 * kinetic.max()
 
 
 def test_power_balance_per_tick(problem, model):
@@ -124,8 +125,8 @@ def test_compiled_and_python_paths_agree(problem, model):
     a = simulate(model, ct, problem.motion, replace(s, method="compiled"))
     b = simulate(model, ct, problem.motion, replace(s, method="python"))
     assert a.method == "compiled" and b.method == "python"
-    np.testing.assert_allclose(a.psi, b.psi, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.psi, b.psi, rtol=0, atol=1e-12)     # rad, unit scale (measured: identical)
+    np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=5e-12 * np.abs(b.tau).max())   # rounding, of |tau|
 
 
 # ----------------------------------------------------------------------------- actuators
@@ -264,8 +265,8 @@ def test_every_shipped_scenario_runs(path):
     assert np.isfinite(s["rms_error_deg"]) and np.isfinite(s["max_error_deg"])
     assert np.all(np.abs(r.tau) <= r.tau_max)
     if sc.name.startswith("topp"):
-        # the cycle uses the full torque (to OSQP's tolerance, eps = 1e-7, for the QP law)
-        assert s["peak_torque"] == pytest.approx([0.3] * 3, abs=1e-6)
+        # the cycle uses the full torque (to OSQP's tolerance, eps = 1e-7, for the QP law): of max_torque
+        assert s["peak_torque"] == pytest.approx(r.tau_max, rel=3e-6)
     if sc.name == "topp_cycle_saturation":
         assert max(s["saturated_fraction"]) > 0                          # saturation is active
     if sc.name == "arm_payload_mismatch":
@@ -384,7 +385,8 @@ def test_compiled_encoder_path_agrees_with_the_python_loop(problem, model, cpr, 
     if cpr == 0:      # no rounding: the two evaluations agree to rounding error
         np.testing.assert_allclose(a.psi, b.psi, rtol=0, atol=1e-10)
         np.testing.assert_allclose(a.psi_est, b.psi_est, rtol=0, atol=1e-10)
-        np.testing.assert_allclose(a.tau_cmd, b.tau_cmd, rtol=0, atol=1e-9)
+        # of |tau_cmd|: the FK estimates differ by Newton's stopping tolerance (measured 2e-14 N*m)
+        np.testing.assert_allclose(a.tau_cmd, b.tau_cmd, rtol=0, atol=5e-9 * np.abs(b.tau_cmd).max())
     else:             # a reading exactly at a count boundary may round differently in the two
         np.testing.assert_allclose(a.psi, b.psi, rtol=0, atol=1e-6)
         assert a.metrics()["rms_error_deg"] == pytest.approx(b.metrics()["rms_error_deg"], rel=1e-3)
