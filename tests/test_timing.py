@@ -99,7 +99,8 @@ def test_trajectory_sampling_is_consistent(ref_plan):
     # away from the grid points (where sddot jumps) the central differences match
     knots = traj.t_knots
     away = np.min(np.abs(t[:, None] - knots[None, :]), axis=1) > 10 * h
-    np.testing.assert_allclose(((pp - pm) / (2 * h))[away], dpsi[away], atol=1e-5)
+    # central differences at h = 1e-7 s: truncation ~ h^2 |dddpsi|, rounding ~ eps |psi| / h ~ 1e-9 rad/s
+    np.testing.assert_allclose(((pp - pm) / (2 * h))[away], dpsi[away], atol=1e-5 * max(1.0, np.abs(dpsi).max()))
     np.testing.assert_allclose(((dp - dm) / (2 * h))[away], ddpsi[away], atol=1e-3 * np.abs(ddpsi).max())
     start, _, _ = traj.sample(np.array([0.0, traj.duration]))
     np.testing.assert_allclose(start[0], [0, np.pi / 6, 0], atol=1e-12)
@@ -276,8 +277,9 @@ def test_ruckig_is_smooth_torque_feasible_and_through_waypoints(problem_file):
     assert independent_violation(prob.model, tr, res.limits) <= 1e-3
     # zero velocity and acceleration at both ends: no torque step for computed torque
     _, v, a = tr.sample(np.array([0.0, tr.duration]))
-    np.testing.assert_allclose(v, 0, atol=1e-9)
-    np.testing.assert_allclose(a, 0, atol=1e-9)
+    vmax, amax = np.abs(tr.sample(tr.time_grid(1000.0))[1]).max(), np.abs(tr.sample(tr.time_grid(1000.0))[2]).max()
+    np.testing.assert_allclose(v, 0, atol=1e-9 * vmax)      # zero to rounding of the profile's own scale
+    np.testing.assert_allclose(a, 0, atol=1e-9 * amax)
     # acceleration is continuous (jerk-limited): no jumps at the pieces' breakpoints
     x = tr.ppoly.x[1:-1]
     _, _, al = tr.sample(x - 1e-9)
@@ -314,8 +316,8 @@ def test_collocation_beats_the_geodesic_and_is_feasible(p2p):
     assert independent_violation(prob.model, col.trajectory, col.limits) <= 1e-3
     tr = col.trajectory
     psi, v, _ = tr.sample(np.array([0.0, tr.duration]))
-    np.testing.assert_allclose(psi, [[-0.4, 0.3, -0.3], [0.5, -0.2, 0.4]], atol=1e-6)
-    np.testing.assert_allclose(v, 0, atol=1e-6)
+    np.testing.assert_allclose(psi, [[-0.4, 0.3, -0.3], [0.5, -0.2, 0.4]], atol=1e-6)   # rad, unit scale
+    np.testing.assert_allclose(v, 0, atol=1e-6 * np.abs(tr.sample(tr.time_grid(1000.0))[1]).max())   # IPOPT tol
 
 
 def test_collocation_torque_rate_regularisation_costs_a_little_time(p2p):
@@ -337,7 +339,7 @@ def test_collocation_with_boundary_velocity(p2p):
     res = timing.plan(prob, "collocation", path=path)
     assert res.success, res.message
     _, v, _ = res.trajectory.sample(np.array([res.duration_s]))
-    np.testing.assert_allclose(v[0], [1.0, -0.5, 0.8], atol=1e-6)
+    np.testing.assert_allclose(v[0], [1.0, -0.5, 0.8], atol=1e-6)   # rad/s, of the unit-scale boundary velocity
 
 
 # ----------------------------------------------------------------- the motor's speed-torque envelope
