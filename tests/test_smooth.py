@@ -128,3 +128,100 @@ def test_plan_report_shows_before_and_after(ref, smooth, tmp_path):
     rep = plan_report(smooth, timing.model_for(ref), tmp_path)
     assert rep.success and "Drive limits: before and after" in rep.markdown
     assert f"{smooth.details['torque_only_duration_s']:.4f} s" in rep.markdown
+
+
+def test_shipped_limits_with_a_jerk_limit(ref):
+    # the shipped [timing] (80 % headroom, 15 N*m/s, zero end acceleration) and 3000 rad/s^3 together
+    res = timing.plan(ref, "smooth", grid_points=GRID, max_jerk=3000.0)
+    assert res.success, res.message
+    smp = _resample(ref, res)
+    dt = np.diff(smp.t)[:, None]
+    assert (np.abs(np.diff(smp.ddtheta, axis=0)) / dt).max() <= 3000.0 * (1 + 2e-3)
+    assert (np.abs(np.diff(smp.tau_ff, axis=0)) / dt).max() <= RATE * (1 + 2e-3)
+
+
+def test_speed_torque_envelope(ref):
+    import dataclasses
+
+    from shoulder_ctrl.timing.check import envelope_ratio
+    act = dataclasses.replace(ref.actuators, no_load_speed=np.full(3, 8.0))
+    env = dataclasses.replace(ref, mechanism=ref.mechanism.with_actuators(act))
+    res = timing.plan(env, "smooth", grid_points=GRID)
+    assert res.success, res.message
+    smp = _resample(env, res)
+    assert envelope_ratio(res.limits, smp.tau_ff, smp.dtheta).max() <= 1 + 2e-3
+    assert (np.abs(np.diff(smp.tau_ff, axis=0)) / np.diff(smp.t)[:, None]).max() <= RATE * (1 + 2e-3)
+
+
+# ----------------------------------------------------------------- ruckig beside TOPP (issue 12, item 6)
+def _via_states(res):
+    """psi, dpsi, ddpsi of the ruckig chain at its breakpoints nearest to each waypoint."""
+    tr, pts = res.trajectory, res.details["waypoint_postures"]
+    x = tr.ppoly.x
+    psi = tr.sample(x)[0]
+    t = x[[int(np.argmin(np.linalg.norm(psi - p, axis=1))) for p in pts]]
+    return t, tr.sample(t)
+
+
+def test_ruckig_via_velocities_are_the_time_optimal_profiles(ref, torque_only):
+    res = timing.ruckig_plan(ref)
+    assert res.success, res.message
+    d = res.details
+    assert d["via_speed"] == 1.0 and d["via_acceleration"] and d["segment_timing"] and d["waypoints"] == 7
+    # the TOPP profile's velocity at the waypoints (time-scaled by min(scale, 1)), not half of it
+    topp = timing.plan(ref, "topp")
+    path = timing.problem_path(ref)
+    s_k = np.linspace(0.0, 1.0, d["waypoints"])
+    t_k = np.interp(s_k, topp.trajectory.s, topp.trajectory.t_knots)
+    expected = topp.trajectory.sample(t_k)[1] * min(d["scale"], 1.0)
+    np.testing.assert_allclose(d["via_velocities"], expected, rtol=1e-9, atol=1e-12)
+    t, (psi, dpsi, _) = _via_states(res)
+    np.testing.assert_allclose(psi, path.evaluate(s_k)[0], atol=1e-9)
+    np.testing.assert_allclose(dpsi, expected, atol=1e-7 * max(1.0, np.abs(expected).max()))   # ruckig's tolerance
+    # its duration beside TOPP's for the same path and limits
+    assert d["topp_duration_s"] == pytest.approx(torque_only.duration_s, rel=1e-3)
+    assert f"TOPP along the same path and limits: {d['topp_duration_s']:.4f} s" in res.message
+    assert f"{res.duration_s:.4f} s" in res.message
+
+
+def test_ruckig_via_accelerations_and_segment_times(ref):
+    res = timing.ruckig_plan(ref, via_acceleration=True, segment_timing=True, waypoints=7)
+    assert res.success, res.message
+    d = res.details
+    assert np.abs(d["via_accelerations"][1:-1]).max() > 0
+    _, (_, dpsi, ddpsi) = _via_states(res)
+    np.testing.assert_allclose(dpsi, d["via_velocities"], atol=1e-7 * max(1.0, np.abs(dpsi).max()))
+    np.testing.assert_allclose(ddpsi, d["via_accelerations"], atol=1e-6 * max(1.0, np.abs(ddpsi).max()))
+    assert res.max_limit_violation <= 1e-3
+
+
+def test_ruckig_options_through_plan_and_the_timing_table(ref, tmp_path):
+    # the velocities alone on 9 waypoints (exact via states cost time: slower than with the profile's
+    # accelerations and segment times, the default)
+    vel_only = timing.plan(ref, "ruckig", waypoints=9, via_acceleration=False, segment_timing=False)
+    default = timing.plan(ref, "ruckig")
+    assert vel_only.success and default.success
+    assert vel_only.details["waypoints"] == 9 and not vel_only.details["via_acceleration"]
+    assert default.duration_s < vel_only.duration_s
+    from shoulder_ctrl.errors import ProblemFileError
+    from shoulder_ctrl.problem import load_problem
+    text = Path(ref.path).read_text().replace("[timing]", "[timing]\nvia_speed = 2.0", 1)
+    (tmp_path / "p.toml").write_text(text)
+    with pytest.raises(ProblemFileError, match=r"timing\.via_speed = 2: must be <= 1"):
+        load_problem(tmp_path / "p.toml")
+
+
+def test_ruckig_bad_options_are_named(ref):
+    from shoulder_ctrl.errors import InputError
+    with pytest.raises(InputError, match="via_speed"):
+        timing.ruckig_plan(ref, via_speed=-1.0)
+    with pytest.raises(InputError, match="waypoints"):
+        timing.ruckig_plan(ref, waypoints=1)
+
+
+def test_plan_report_shows_ruckig_beside_topp(ref, tmp_path):
+    from shoulder_ctrl.report.timing import plan_report
+    res = timing.ruckig_plan(ref)
+    rep = plan_report(res, timing.model_for(ref), tmp_path)
+    assert f"TOPP along the same path and limits: {res.details['topp_duration_s']:.4f} s" in rep.markdown
+    assert rep.summary["details"]["topp_duration_s"] == res.details["topp_duration_s"]

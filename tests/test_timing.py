@@ -291,9 +291,11 @@ def test_ruckig_is_smooth_torque_feasible_and_through_waypoints(problem_file):
     np.testing.assert_allclose(psi_ends, pts[[0, -1]], atol=1e-9)
     # the largest feasible scale: 3 % larger kinematic limits break the torque or speed limits
     d, lam = res.details, 1.03
-    vias = d["via_velocities"] * (lam if d["scale"] * lam <= 1 else 1.0)
-    faster = timing.ruckig_chain._ruckig_chain(pts, vias, lam * d["max_velocity"], lam**2 * d["max_acceleration"],
-                                               lam**3 * d["max_jerk"])
+    c = lam if d["scale"] * lam <= 1 else 1.0          # the via states scale like a time scaling below lam = 1
+    durations = None if d["segment_durations"] is None else d["segment_durations"] / c
+    faster = timing.ruckig_chain._ruckig_chain(pts, d["via_velocities"] * c, lam * d["max_velocity"],
+                                               lam**2 * d["max_acceleration"], lam**3 * d["max_jerk"],
+                                               d["via_accelerations"] * c**2, durations)
     assert faster.duration < tr.duration
     assert independent_violation(prob.model, faster, res.limits) > 1e-3
 

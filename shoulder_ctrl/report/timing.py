@@ -229,6 +229,11 @@ def plan_report(result: TimingResult, model, out_dir, *, rate: float = 1000.0) -
         md += ["", "![torque against speed](plan_torque_speed.png)"]
     if result.method == "smooth":
         md += ["", _smooth_section(result)]
+    if result.method == "ruckig":
+        d = result.details
+        md += ["", f"ruckig (jerk-limited, via velocities {d['via_speed']:g} x the time-optimal profile's): "
+                   f"{result.duration_s:.4f} s; TOPP along the same path and limits: {d['topp_duration_s']:.4f} s "
+                   f"(x {result.duration_s / d['topp_duration_s']:.3f})."]
     return StageReport("plan", TITLE, s, "\n".join(md), bool(result.success), tuple(files))
 
 
@@ -246,12 +251,6 @@ def _smooth_section(result: TimingResult) -> str:
         "feed-forward torque.", "",
         markdown_table(["joint", "peak |dtau/dt| (N*m/s)", "max_torque_rate (N*m/s)", "peak |jerk| (rad/s^3)",
                         "max_jerk (rad/s^3)"], rows)])
-
-
-def no_path_report() -> StageReport:
-    """The plan stage's section for a problem without a ``[path]`` table (skipped, a success)."""
-    return StageReport("plan", TITLE, {"skipped": "no [path] table"},
-                       "The problem file has no `[path]` table: nothing to time.", True)
 
 
 def infeasible_report(exc: InfeasibleError) -> StageReport:

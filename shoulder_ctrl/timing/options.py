@@ -7,6 +7,11 @@ Drive limits in ``[timing]`` (imposed by ``method = "smooth"``, :mod:`.smooth`):
 * ``max_jerk``: |dddtheta| per joint, rad/s^3, > 0, a number or a 3-list (default none);
 * ``zero_end_acceleration`` (alias ``rest_to_rest_acceleration``): bool, zero path
   acceleration at both ends (default false).
+
+Options of ``method = "ruckig"`` (:mod:`.ruckig_chain`): ``waypoints`` (int >= 2, samples of an
+expression path, default 7), ``via_speed`` (in (0, 1], the fraction of the TOPP profile's velocity
+at the waypoints, default 1), ``via_acceleration`` and ``segment_timing`` (bool, default true: the
+profile's accelerations and times between waypoints).
 """
 
 from __future__ import annotations
@@ -29,6 +34,11 @@ DEFAULTS = {
     "collocation_intervals": 100,
     "torque_rate_weight": 0.0,   # collocation regularisation, (N*m/s)^-2 s
     "ruckig_jerk_factor": 20.0,  # max jerk = factor * max acceleration, 1/s
+    # ruckig chain (timing.ruckig_chain): waypoints of an expression path, via states from the TOPP profile
+    "waypoints": 7,
+    "via_speed": 1.0,            # via velocities = via_speed x the profile's
+    "via_acceleration": True,    # via accelerations = the profile's (capped so ruckig can reach them)
+    "segment_timing": True,      # each segment lasts at least the profile's time between its waypoints
 }
 
 
@@ -47,8 +57,14 @@ def timing_options(problem) -> dict:
     for key in ("grid_points", "max_retime", "casadi_grid_points", "collocation_intervals"):
         if node.has(key):
             out[key] = node.int(key, ge=0 if key == "max_retime" else 3, le=100 if key == "max_retime" else MAX_GRID_POINTS)
+    if node.has("waypoints"):
+        out["waypoints"] = node.int("waypoints", ge=2, le=1000)
+    for key in ("via_acceleration", "segment_timing"):
+        if node.has(key):
+            out[key] = node.bool(key)
     for key, kw in (("check_rate", {"gt": 0, "le": 1e5}), ("tolerance", {"gt": 0, "lt": 0.1}),
-                    ("torque_rate_weight", {"ge": 0}), ("ruckig_jerk_factor", {"gt": 0})):
+                    ("torque_rate_weight", {"ge": 0}), ("ruckig_jerk_factor", {"gt": 0}),
+                    ("via_speed", {"gt": 0, "le": 1})):
         if node.has(key):
             out[key] = node.float(key, **kw)
     if node.has("torque_headroom"):

@@ -26,16 +26,22 @@ tau = a(s) sddot + b(s) sdot^2 + c(s) with the same compiled coefficients as TOP
 in :func:`~.convex.convex_topp`), entering as NLP *parameters*: their second-order Taylor
 expansion about each node's position, re-expanded about the solution until the nodes move by
 less than 1e-3 in s (the expansion error is O(ds^3), ~1e-8 relative there; each re-solve
-warm-started). So the NLP is pure SX, built once per interval count and cached, and solved by
-IPOPT with exact derivatives. Scaling: the variables are the derivatives in normalised time
-t / T (T sdot, T^2 sddot, T^3 u), so the integrator steps are linear and T-free. A jerk
+warm-started). The NLP is the same few expressions per interval and per node, so it is
+assembled from per-node blocks (:func:`_assemble`): each differentiated once in its own
+variables, compiled once per cache, mapped over the grid; built once per interval count and
+cached, and solved by IPOPT with exact derivatives (MUMPS with the QAMD ordering: the KKT
+matrix is banded but for T's dense column; METIS, MUMPS's automatic choice, factorised it
+about 10x slower and, with a jerk limit, ran IPOPT into its iteration limit). Scaling: the
+variables are the derivatives in normalised time t / T (T sdot, T^2 sddot, T^3 u), so the
+integrator steps are linear and T-free. A jerk
 regularisation of ~1e-4 of the duration keeps the problem well posed when no rate or jerk
 limit binds (the path jerk is otherwise free). Starts, tried in turn when IPOPT fails: the last
 solution on the same path (kept per model, path and end conditions: a continuation along a
 trade-off sweep, and repeated plans are cheap), the TOPP optimum under the headroom slowed by
 10 % with its sddot averaged over the time the torque rate needs to sweep the torque range, and
-the same slowed by 50 % and twice as smooth; IPOPT runs the monotone barrier rule from mu = 1e-2
-(the adaptive rule drove mu to 1e7 from such starts and took hundreds of iterations).
+the same slowed by 50 % and twice as smooth; IPOPT runs the monotone barrier rule from mu = 1e-3
+(the adaptive rule drove mu to 1e7 from such starts and took hundreds of iterations; from 1e-2 the
+same optima took 1.2-3.5x longer, from 1e-1 4x).
 
 Feasible means feasible between samples: the fine re-check (:func:`~.check.check_trajectory`)
 also differences the torque and the joint accelerations on the fine grid; a violated limit is
@@ -46,17 +52,20 @@ tightened by :func:`~.check.tightened_scale` and the NLP re-solved (warm-started
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 from scipy.interpolate import PPoly
 
+from ..codegen import compiled_many
 from ..errors import InfeasibleError, InputError
 from ..paths import Path
 from ..trajectory import Trajectory
 from .check import check_trajectory, tightened_scale
 from .feasibility import _check_rest_ends, _diagnose, fixed_path_inputs
 from .limits import Limits
+from .node_nlp import _summing
 from .options import DEFAULTS
 from .path_dynamics import coefficients
 from .reachability import topp
@@ -121,62 +130,76 @@ class _Transcription:
     def __init__(self, act, n, limits: Limits):
         # normalised time tau = t / T: the variables are s and its tau-derivatives V = T sdot,
         # W = T^2 sddot and Z = T^3 u (all O(1)-O(100)), so the triple-integrator steps are
-        # *linear* (T-free) and only the limit rows carry T
-        S, V, W = ca.SX.sym("s", n + 1), ca.SX.sym("v", n + 1), ca.SX.sym("w", n + 1)
-        Z, T = ca.SX.sym("z", n), ca.SX.sym("T")
-        S0 = ca.SX.sym("s0", n + 1)
-        Q = [ca.SX.sym(f"q{d}", n + 1, 15) for d in range(3)]
-        reg = ca.SX.sym("reg")
-        env = ca.SX.sym("env", 3)                       # T / w0 of the speed-torque envelope, N*m s/rad
-        self.n = n
-        SD, SDD, U = V / T, W / T**2, Z / T**3
-        d = S - S0
-        cols = {}
-        for i, name in enumerate(("a", "b", "c", "k", "j")):
-            for jj in range(3):
-                c = 3 * i + jj
-                cols[name, jj] = (Q[0][:, c] + Q[1][:, c] * d + Q[2][:, c] * d**2 / 2, Q[1][:, c] + Q[2][:, c] * d)
+        # *linear* (T-free) and only the limit rows carry T. x = (S, V, W at the n + 1 nodes, Z on
+        # the n intervals, T); p = (NPAR expansion parameters per node, reg, sdot at both ends,
+        # T / w0 of the envelope per joint).
+        self.n, nv = n, 4 * n + 4
         dt = 1.0 / n
-        UL = ca.vertcat(U[0], U)                        # jerk before node k (u_0 at the start)
-        UR = ca.vertcat(U, U[-1])                       # jerk after node k
-        eps = act.coulomb_smoothing
-        sd_mid = (V[:-1] + W[:-1] * dt / 2 + Z * dt**2 / 8) / T
-        ends = ca.SX.sym("sd_ends", 2)                  # sdot at the ends, 1/s
-        rows = {"dynamics": [S[1:] - (S[:-1] + V[:-1] * dt + W[:-1] * dt**2 / 2 + Z * dt**3 / 6),
-                             V[1:] - (V[:-1] + W[:-1] * dt + Z * dt**2 / 2),
-                             W[1:] - (W[:-1] + Z * dt), ca.vertcat(V[0], V[-1]) - T * ends]}
-        for jj in range(3):
-            (A, dA), (B, dB), (C, dC) = cols["a", jj], cols["b", jj], cols["c", jj]
-            (K, dK), (J, dJ) = cols["k", jj], cols["j", jj]
-            th_d, th_dd = K * SD, K * SDD + J * SD**2
-            tau = A * SDD + B * SD**2 + C
-            fric_rate = 0
-            if act.has_friction:
-                fv, fc = float(act.viscous_friction[jj]), float(act.coulomb_friction[jj])
-                tau = tau + fv * th_d + fc * ca.tanh(th_d / eps)
-                fric_rate = fv * th_dd + fc * (1 - ca.tanh(th_d / eps) ** 2) * th_dd / eps
-            rows.setdefault("torque", []).append(tau)
-            # speed also mid-interval (sdot there from the cubic; k of either neighbour node), where
-            # an unbounded path jerk would otherwise let sdot bulge between the nodes
-            rows.setdefault("speed", []).append(ca.vertcat(th_d, K[:-1] * sd_mid, K[1:] * sd_mid))
-            if np.isfinite(limits.max_acceleration).any():
-                rows.setdefault("acceleration", []).append(th_dd)
-            if limits.has_envelope:     # |tau| + (T / w0) |dtheta| <= T, exactly, as two rows in [-T, T]
-                rows.setdefault("envelope", []).append(ca.vertcat(tau + env[jj] * th_d, tau - env[jj] * th_d))
-            for u in (UL, UR):
-                if np.isfinite(limits.max_torque_rate).any():
-                    rate = dA * SD * SDD + A * u + dB * SD**3 + 2 * B * SD * SDD + dC * SD + fric_rate
-                    rows.setdefault("torque_rate", []).append(rate)
-                if np.isfinite(limits.max_jerk).any():
-                    jerk = dK * SD * SDD + K * u + dJ * SD**3 + 2 * J * SD * SDD
-                    rows.setdefault("jerk", []).append(jerk)
-        self.rows = {k: ca.vertcat(*v) for k, v in rows.items()}
-        self.sizes = {k: v.shape[0] for k, v in self.rows.items()}
-        X = ca.vertcat(S, V, W, Z, T)
-        P = ca.vertcat(S0, *(ca.vec(q) for q in Q), reg, ends, env)
-        # a small jerk regularisation (weight ``reg``, set per solve to ~1e-4 of the duration):
-        # without a rate or jerk limit the path jerk is otherwise free and the problem ill-posed
-        self.nlp = {"x": X, "p": P, "f": T + reg * ca.sumsqr(Z) * dt, "g": ca.vertcat(*self.rows.values())}
+        kinds = [k for k, on in (("acceleration", np.isfinite(limits.max_acceleration).any()),
+                                 ("envelope", limits.has_envelope),
+                                 ("torque_rate", np.isfinite(limits.max_torque_rate).any()),
+                                 ("jerk", np.isfinite(limits.max_jerk).any())) if on]
+        n_p = NPAR * (n + 1) + 6
+        iS, iV, iW, iZ, iT = (lambda k: k), (lambda k: n + 1 + k), (lambda k: 2 * n + 2 + k), \
+            (lambda k: 3 * n + 3 + k), nv - 1
+        ipar = lambda k: NPAR * k + np.arange(NPAR)     # noqa: E731
+        shared = NPAR * (n + 1) + np.arange(6)          # reg, ends (2), env (3)
+        kcols = np.concatenate([[0], 1 + 9 + np.arange(3), 16 + 9 + np.arange(3), 31 + 9 + np.arange(3)])
+        row_kind, row_joint, blocks = [], [], []
+
+        def rows(labels):                        # allocate g rows, with their kind and joint
+            start = len(row_kind)
+            for kind, joint in labels:
+                row_kind.append(kind)
+                row_joint.append(joint)
+            return np.arange(start, len(row_kind))
+
+        sh = ca.SX.sym("shared", 6)
+        reg, ends, env = sh[0], sh[1:3], sh[3:6]
+        # intervals: the triple-integrator steps; the jerk regularisation (weight reg, ~1e-4 of the
+        # duration: without a rate or jerk limit the path jerk is otherwise free, the problem ill-posed);
+        # the speed also mid-interval (sdot there from the cubic, k of either neighbour node), where an
+        # unbounded path jerk would otherwise let sdot bulge between the nodes
+        s0, v0, w0, z, s1, v1, w1, T = (ca.SX.sym(nm) for nm in ("s0", "v0", "w0", "z", "s1", "v1", "w1", "T"))
+        pk0, pk1 = ca.SX.sym("pk0", 10), ca.SX.sym("pk1", 10)     # S0 and the k columns of both nodes
+        sd_mid = (v0 + w0 * dt / 2 + z * dt**2 / 8) / T
+
+        def k_of(s_, pk, jj):
+            d = s_ - pk[0]
+            return pk[1 + jj] + pk[4 + jj] * d + pk[7 + jj] * d**2 / 2
+
+        g = [s1 - (s0 + v0 * dt + w0 * dt**2 / 2 + z * dt**3 / 6), v1 - (v0 + w0 * dt + z * dt**2 / 2),
+             w1 - (w0 + z * dt)]
+        g += [k_of(s0, pk0, jj) * sd_mid for jj in range(3)] + [k_of(s1, pk1, jj) * sd_mid for jj in range(3)]
+        fun = ca.Function("smooth_interval", [ca.vertcat(s0, v0, w0, z, s1, v1, w1, T), ca.vertcat(pk0, pk1, sh)],
+                          [reg * z**2 * dt, ca.vertcat(*g)])
+        labels = [("dynamics", -1)] * 3 + [("speed", jj) for jj in range(3)] * 2
+        blocks.append(_Block(fun, np.array([[iS(k), iV(k), iW(k), iZ(k), iS(k + 1), iV(k + 1), iW(k + 1), iT]
+                                            for k in range(n)]),
+                             np.array([np.concatenate([ipar(k)[kcols], ipar(k + 1)[kcols], shared]) for k in range(n)]),
+                             np.array([rows(labels) for _ in range(n)])))
+        # nodes: torque, speed, acceleration, envelope, torque rate and jerk (with the jerk on either
+        # side; one interval's at the ends)
+        s_, v_, w_, ul, ur = (ca.SX.sym(nm) for nm in ("s", "v", "w", "ul", "ur"))
+        par = ca.SX.sym("par", NPAR)
+        node_g, labels = _node_rows(act, kinds, s_, v_, w_, [ul, ur], T, par, env)
+        end_g, _ = _node_rows(act, kinds, s_, v_, w_, [ul, ul], T, par, env)
+        mid = ca.Function("smooth_node", [ca.vertcat(s_, v_, w_, ul, ur, T), ca.vertcat(par, sh)], [ca.SX(0), node_g])
+        end = ca.Function("smooth_end_node", [ca.vertcat(s_, v_, w_, ul, T), ca.vertcat(par, sh)], [ca.SX(0), end_g])
+        ks = np.arange(1, n)
+        blocks.append(_Block(mid, np.array([[iS(k), iV(k), iW(k), iZ(k - 1), iZ(k), iT] for k in ks]),
+                             np.array([np.concatenate([ipar(k), shared]) for k in ks]),
+                             np.array([rows(labels) for _ in ks])))
+        blocks.append(_Block(end, np.array([[iS(k), iV(k), iW(k), iZ(min(k, n - 1)), iT] for k in (0, n)]),
+                             np.array([np.concatenate([ipar(k), shared]) for k in (0, n)]),
+                             np.array([rows(labels) for _ in (0, n)])))
+        # objective T; sdot at both ends
+        va, vb = ca.SX.sym("va"), ca.SX.sym("vb")
+        fun = ca.Function("smooth_ends", [ca.vertcat(va, vb, T), sh], [T, ca.vertcat(va, vb) - T * ends])
+        blocks.append(_Block(fun, np.array([[iV(0), iV(n), iT]]), shared[None, :],
+                             rows([("dynamics", -1)] * 2)[None, :]))
+        self.row_kind, self.row_joint = np.array(row_kind), np.array(row_joint)
+        self.nlp, self.derivatives = _assemble(blocks, nv, n_p, len(row_kind))
         self.solver = None
 
     @classmethod
@@ -205,7 +228,7 @@ class _Transcription:
         q0 = q[1] + (q[2] - q[0]) / (2 * h) * (s0 - sc)[:, None]
         q1 = (q[2] - q[0]) / (2 * h)
         q2 = (q[2] - 2 * q[1] + q[0]) / h**2
-        return np.concatenate([s0, q0.ravel(order="F"), q1.ravel(order="F"), q2.ravel(order="F")])
+        return np.column_stack([s0, q0, q1, q2]).ravel()         # NPAR per node
 
     def _coeffs(self, s):
         return coefficients(self.model, self.path, s)
@@ -219,7 +242,9 @@ class _Transcription:
             opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-7, "ipopt.max_iter": 600,
                     # monotone from a moderate barrier: the start violates the rate rows, and the
                     # adaptive rule then drives mu to 1e7 and crawls back over hundreds of steps
-                    "ipopt.mu_strategy": "monotone", "ipopt.mu_init": 1e-2, "ipopt.sb": "yes"}
+                    "ipopt.mu_strategy": "monotone", "ipopt.mu_init": 1e-3, "ipopt.sb": "yes",
+                    # QAMD (see the module docstring)
+                    "ipopt.mumps_pivot_order": 6, **self.derivatives}
             opts.update(ipopt_options or {})
             self.solver = ca.nlpsol("smooth_topp", "ipopt", self.nlp, opts)
             opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,
@@ -227,17 +252,15 @@ class _Transcription:
                          "ipopt.mu_strategy": "monotone"})
             self.warm_solver = ca.nlpsol("smooth_topp_warm", "ipopt", self.nlp, opts)
         big = 1e8
-        per_node = {"torque": limits.max_torque, "speed": limits.max_speed, "acceleration": limits.max_acceleration,
+        per_kind = {"torque": limits.max_torque, "speed": limits.max_speed, "acceleration": limits.max_acceleration,
                     "torque_rate": limits.max_torque_rate, "jerk": limits.max_jerk,
                     "envelope": np.where(np.isfinite(limits.no_load_speed), limits.envelope_torque, np.inf)}
         env = np.where(np.isfinite(limits.no_load_speed), limits.envelope_torque / limits.no_load_speed, 0.0)
-        lbg, ubg = [np.zeros(3 * n + 2)], [np.zeros(3 * n + 2)]
-        for kind in list(self.rows)[1:]:
-            reps = self.sizes[kind] // 3
-            hi = np.repeat(np.minimum(per_node[kind], big), reps)     # rows are in blocks per joint
-            lbg.append(-hi)
-            ubg.append(hi)
-        lbg, ubg = np.concatenate(lbg), np.concatenate(ubg)
+        ubg = np.zeros(len(self.row_kind))
+        for kind, lim in per_kind.items():
+            sel = self.row_kind == kind
+            ubg[sel] = np.minimum(np.asarray(lim, float), big)[self.row_joint[sel]]
+        lbg = -ubg
         lbx = np.concatenate([np.zeros(n + 1), np.zeros(n + 1), np.full(n + 1, -big), np.full(n, -big), [1e-3]])
         ubx = np.concatenate([np.ones(n + 1), np.full(n + 1, big), np.full(n + 1, big), np.full(n, big), [1e3]])
         for i, sv in ((0, 0.0), (n, 1.0)):
@@ -247,11 +270,12 @@ class _Transcription:
         x = np.clip(_to_scaled(x0, n), lbx, ubx)
         # jerk regularisation ~1e-4 of the duration at the start (see the NLP's objective)
         reg = 1e-4 * x[-1] / max(float(np.sum(x[3 * n + 3:4 * n + 3] ** 2)) / n, 1.0)
+        shared = np.concatenate([[reg], self.sd, env])
         mult = {"lam_x0": lam[0], "lam_g0": lam[1]} if lam is not None else {}
         for _ in range(6):                      # re-expand the coefficients about the solution
             s0 = x[:n + 1].copy()
             solver = self.warm_solver if mult else self.solver
-            sol = solver(x0=x, p=np.concatenate([self._parameters(s0), [reg], self.sd, env]), lbx=lbx, ubx=ubx,
+            sol = solver(x0=x, p=np.concatenate([self._parameters(s0), shared]), lbx=lbx, ubx=ubx,
                          lbg=lbg, ubg=ubg, **mult)
             x = np.asarray(sol["x"]).ravel()
             self.last_stats = solver.stats()
@@ -263,6 +287,146 @@ class _Transcription:
             if np.abs(x[:n + 1] - s0).max() < 1e-3:
                 break
         return _from_scaled(x, n), self.last_stats
+
+
+@dataclass(frozen=True)
+class _Block:
+    """One repeated piece of the NLP: ``fun`` (z (nz,), zp (nzp,)) -> (f (1,), g (m,)) in SX; per
+    repetition r, z = x[var[r]], zp = p[par[r]] and its rows are g[rows[r]] (shapes (R, nz),
+    (R, nzp), (R, m))."""
+
+    fun: ca.Function
+    var: np.ndarray
+    par: np.ndarray
+    rows: np.ndarray
+
+
+def _assemble(blocks, nx: int, n_p: int, ng: int):
+    """The NLP {x, p, f, g} of ``blocks`` (MX) and nlpsol's derivative options.
+
+    Each block is differentiated once in SX, in its own few variables (gradient, Jacobian, and
+    the Hessian of sigma f + lambda^T g; its parameters zp are not differentiated); the three
+    Functions are compiled with :func:`~shoulder_ctrl.codegen.compiled_many` (cached on disk,
+    path-independent: the path enters through ``p``) and mapped over the repetitions; their
+    nonzeros are summed into the global patterns with :func:`~.node_nlp._summing`, as
+    :class:`~.node_nlp.NodeNLP` does for blocks without per-repetition parameters. Exact
+    derivatives of the expanded NLP, built in ~0.1 s instead of the seconds CasADi spends
+    differentiating the whole SX graph (4 s of a 12 s first plan at 400 grid points).
+
+    Parameters
+    ----------
+    blocks : list of _Block
+    nx, n_p, ng : int
+        Sizes of x, p and g (every g row belongs to exactly one block repetition).
+
+    Returns
+    -------
+    nlp : dict
+        ``{"x", "p", "f", "g"}`` for ``nlpsol``.
+    options : dict
+        ``grad_f``, ``jac_g``, ``hess_lag`` (upper triangle) Functions for ``nlpsol``.
+    """
+    x, p = ca.MX.sym("x", nx), ca.MX.sym("p", n_p)
+    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
+    f, g_parts, g_rows = 0, [], []
+    gf, gf_i, jv, jr, jc, hv, hr, hc = [], [], [], [], [], [], [], []
+    for b in blocks:
+        R, nz = b.var.shape
+        m = b.rows.shape[1]
+        z, zp = ca.SX.sym("z", nz), ca.SX.sym("zp", b.par.shape[1])
+        fz, gz = b.fun(z, zp)
+        sigma, lam = ca.SX.sym("sigma"), ca.SX.sym("lam", m)
+        jac = ca.jacobian(gz, z)
+        hess = ca.hessian(sigma * fz + ca.dot(lam, gz), z)[0]
+        name = b.fun.name()
+        d0 = ca.Function(f"{name}_d0", [z, zp], [fz, gz])
+        d1 = ca.Function(f"{name}_d1", [z, zp], [ca.densify(ca.gradient(fz, z)), jac.nz[:]])
+        d2 = ca.Function(f"{name}_d2", [z, zp, sigma, lam], [hess.nz[:]])
+        Z = ca.reshape(x[b.var.ravel().tolist()], nz, R)
+        ZP = ca.reshape(p[b.par.ravel().tolist()], b.par.shape[1], R)
+        L = ca.reshape(lam_g[b.rows.ravel().tolist()], m, R)
+        d0, d1, d2 = compiled_many([d0, d1, d2])
+        F, G = d0.map(R)(Z, ZP)
+        GF, JV = d1.map(R)(Z, ZP)
+        HV = d2.map(R)(Z, ZP, lam_f, L)
+        f = f + ca.sum2(F)
+        g_parts.append(ca.vec(G))
+        g_rows.append(b.rows.ravel())
+        gf.append(ca.vec(GF))
+        gf_i.append(b.var.ravel())
+        r_, c_ = jac.sparsity().get_triplet()
+        jv.append(ca.vec(JV))
+        jr.append(b.rows[:, r_].ravel())
+        jc.append(b.var[:, c_].ravel())
+        r_, c_ = hess.sparsity().get_triplet()
+        hv.append(ca.vec(HV))
+        hr.append(b.var[:, r_].ravel())
+        hc.append(b.var[:, c_].ravel())
+    g = ca.vertcat(*g_parts)[np.argsort(np.concatenate(g_rows)).tolist()]
+    gi = np.concatenate(gf_i)
+    sp, A = _summing(gi, np.zeros_like(gi), nx, 1)
+    grad = ca.densify(ca.MX(sp, ca.mtimes(A, ca.vertcat(*gf))))
+    sp, A = _summing(np.concatenate(jr), np.concatenate(jc), ng, nx)
+    J = ca.MX(sp, ca.mtimes(A, ca.vertcat(*jv)))
+    hr, hc = np.concatenate(hr), np.concatenate(hc)
+    upper = hr <= hc                                 # the upper triangle in x's numbering
+    sp, A = _summing(hr[upper], hc[upper], nx, nx)
+    H = ca.MX(sp, ca.mtimes(A, ca.vertcat(*hv)[np.nonzero(upper)[0].tolist()]))
+    nlp = {"x": x, "p": p, "f": f, "g": g}
+    return nlp, {"grad_f": ca.Function("smooth_grad_f", [x, p], [f, grad]),
+                 "jac_g": ca.Function("smooth_jac_g", [x, p], [g, J]),
+                 "hess_lag": ca.Function("smooth_hess_l", [x, p, lam_f, lam_g], [H]),
+                 "calc_lam_p": False, "no_nlp_grad": True}
+
+
+#: expansion parameters per node: S0, then q(S0), q'(S0), q''(S0) of the 15 coefficient columns
+#: (a, b, c, k, j of joints 1-3)
+NPAR = 46
+
+
+def _node_rows(act, kinds, S, V, W, jerks, T, par, env):
+    """The limit rows of one node (SX) and their (kind, joint) labels.
+
+    ``S``, ``V``, ``W``: the node's s and normalised derivatives; ``jerks``: the normalised path
+    jerk Z before and after the node; ``par``: its NPAR expansion parameters; ``env``: T / w0 per
+    joint. Rows: per joint torque and speed, then the ``kinds`` present (acceleration, envelope
+    (two rows), torque rate and jerk (one per side)).
+    """
+    SD, SDD = V / T, W / T**2
+    d = S - par[0]
+
+    def col(name, jj):
+        c = 1 + 3 * ("abckj".index(name)) + jj
+        q0, q1, q2 = par[c], par[15 + c], par[30 + c]
+        return q0 + q1 * d + q2 * d**2 / 2, q1 + q2 * d
+
+    eps = act.coulomb_smoothing
+    out, labels = [], []
+    for jj in range(3):
+        (A, dA), (B, dB), (C, dC) = col("a", jj), col("b", jj), col("c", jj)
+        (K, dK), (J, dJ) = col("k", jj), col("j", jj)
+        th_d, th_dd = K * SD, K * SDD + J * SD**2
+        tau = A * SDD + B * SD**2 + C
+        fric_rate = 0
+        if act.has_friction:
+            fv, fc = float(act.viscous_friction[jj]), float(act.coulomb_friction[jj])
+            tau = tau + fv * th_d + fc * ca.tanh(th_d / eps)
+            fric_rate = fv * th_dd + fc * (1 - ca.tanh(th_d / eps) ** 2) * th_dd / eps
+        rows = [("torque", tau), ("speed", th_d)]
+        if "acceleration" in kinds:
+            rows.append(("acceleration", th_dd))
+        if "envelope" in kinds:     # |tau| + (T / w0) |dtheta| <= T, exactly, as two rows in [-T, T]
+            rows += [("envelope", tau + env[jj] * th_d), ("envelope", tau - env[jj] * th_d)]
+        for z in jerks:
+            u = z / T**3
+            if "torque_rate" in kinds:
+                rows.append(("torque_rate", dA * SD * SDD + A * u + dB * SD**3 + 2 * B * SD * SDD + dC * SD
+                             + fric_rate))
+            if "jerk" in kinds:
+                rows.append(("jerk", dK * SD * SDD + K * u + dJ * SD**3 + 2 * J * SD * SDD))
+        out += [r for _, r in rows]
+        labels += [(kind, jj) for kind, _ in rows]
+    return ca.vertcat(*out), labels
 
 
 def _to_scaled(x, n: int) -> np.ndarray:
