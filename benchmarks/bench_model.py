@@ -48,10 +48,11 @@ def adapter_figures() -> dict:
     """Median single-call time (s) and batch rates (samples/s) of the compiled numpy adapter.
 
     Timed in process CPU time (the machine is shared: wall time counts the other jobs' turns;
-    a threaded map's CPU time counts both threads). Keys: ``single_s``, ``batch_1000``, ``batch_100000``, ``package``. Only the API that the
+    a threaded map's CPU time counts both threads). Keys: ``single_s``, ``fastcall_s`` (:class:`~shoulder_ctrl.batch.FastCall` on the same Function), ``batch_1000``, ``batch_100000``, ``package``. Only the API that the
     baseline revision has too; the cache is the user's (compiled once, warm afterwards).
     """
-    problem = shoulder_ctrl.load_problem(ROOT / "problems" / "zhang2015_shoulder.toml")
+    # the problem file of the package's own tree (the baseline's file may not know today's keys)
+    problem = shoulder_ctrl.load_problem(Path(shoulder_ctrl.__file__).parents[1] / "problems" / "zhang2015_shoulder.toml")
     model = shoulder_ctrl.build_model(problem.mechanism).compile(["inverse_dynamics"])
     rng = np.random.default_rng(0)
     out = {"package": str(Path(shoulder_ctrl.__file__).parent)}
@@ -59,6 +60,9 @@ def adapter_figures() -> dict:
     f = model.np.inverse_dynamics
     f(p, v, a)
     out["single_s"] = median_time(lambda: f(p, v, a), repeat=15, number=5000, clock=time.process_time)
+    from shoulder_ctrl.batch import FastCall      # the floor: copy in, evaluate, no output copy
+    fast = FastCall(model.np._fun("inverse_dynamics"))
+    out["fastcall_s"] = median_time(lambda: fast(p, v, a), repeat=15, number=5000, clock=time.process_time)
     for n in (1_000, 100_000):
         args = (rng.uniform(-0.6, 0.6, (n, 3)), rng.uniform(-4, 4, (n, 3)), rng.uniform(-40, 40, (n, 3)))
         f(*args)
@@ -71,13 +75,14 @@ def print_adapter_figures(now: dict, before: dict | None, ref: str) -> None:
     """The issue-13 table: adapter single call and batch rates, now and at ``ref``."""
     print(f"numpy adapter, compiled inverse_dynamics (medians of CPU time; baseline = revision {ref}, same run)")
     rows = [("single sample, us", "single_s", 1e6, "<= 2"),
+            ("  FastCall alone, us", "fastcall_s", 1e6, ""),
             ("batch N = 1,000, M samples/s", "batch_1000", 1e-6, ""),
             ("batch N = 100,000, M samples/s", "batch_100000", 1e-6, ">= 3")]
     print(f"{'figure':<32}{'now':>9}{'target':>8}{'baseline':>10}{'ratio':>8}")
     for label, key, scale, target in rows:
         row = f"{label:<32}{now[key] * scale:>9.2f}{target:>8}"
         if before:
-            ratio = before[key] / now[key] if key == "single_s" else now[key] / before[key]
+            ratio = before[key] / now[key] if key.endswith("_s") else now[key] / before[key]
             row += f"{before[key] * scale:>10.2f}{ratio:>7.1f}x"
         print(row)
     print()

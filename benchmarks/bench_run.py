@@ -9,7 +9,7 @@ way with ``PYTHONPATH`` pointing at it, interleaved with the current tree's runs
 same load. Prints medians of the wall time, of the child's CPU time (user + system) and of each
 stage's time as the run prints it on stderr (``[i/5] stage: status in X s``). Run:
 
-    python benchmarks/bench_run.py [--repeats 3] [--cold-repeats 1] [--baseline REF | --no-baseline]
+    python benchmarks/bench_run.py [--repeats 3] [--cold-repeats 1] [--baseline REF | --baseline-tree DIR | --no-baseline]
 """
 
 from __future__ import annotations
@@ -82,11 +82,16 @@ def main():
     ap.add_argument("--cold-repeats", type=int, default=1, help="cold runs per case (median)")
     ap.add_argument("--baseline", default="daf9704", help="git revision of the baseline")
     ap.add_argument("--no-baseline", action="store_true", help="measure the current tree only")
+    ap.add_argument("--baseline-tree", type=Path, default=None,
+                    help="a folder holding the baseline's shoulder_ctrl/ and problems/ instead of --baseline "
+                         "(e.g. this tree with some files as they were)")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="bench_run_"))
     try:
         trees = {"now": ROOT}
-        if not args.no_baseline:
+        if args.baseline_tree is not None:
+            trees[f"baseline {args.baseline_tree.name}"] = args.baseline_tree.resolve()
+        elif not args.no_baseline:
             trees[f"baseline {args.baseline}"] = export_tree(args.baseline, Path(tempfile.mkdtemp(dir=work)))
         out = work / "out"
         print(f"load average at start: {os.getloadavg()[0]:.2f}", flush=True)

@@ -62,7 +62,7 @@ def whole_calls(repeats: int) -> dict:
     Only the API that the baseline revision has too.
     """
     import shoulder_ctrl as pkg
-    problem = load_problem(ROOT / "problems" / "zhang2015_shoulder.toml")
+    problem = load_problem(Path(pkg.__file__).parents[1] / "problems" / "zhang2015_shoulder.toml")  # the tree's own
     model = problem.model.compile()
     motion = problem.motion
     pd = PDFeedforward(model, *default_gains(model, "pd_feedforward"))
@@ -93,13 +93,13 @@ def whole_calls(repeats: int) -> dict:
 def measure_at_revision(ref: str, script: str, *args: str) -> dict | None:
     """The JSON that ``script --measure-json args`` prints when run on the package at git revision ``ref``.
 
-    Exports that revision's ``shoulder_ctrl`` with ``git archive`` to a temporary folder and runs
+    Exports that revision's ``shoulder_ctrl`` and ``problems`` with ``git archive`` to a temporary folder and runs
     the script in a child process with only that folder on ``PYTHONPATH``; None (with a line
     saying why) when the revision cannot be exported or fails, or the child imported another tree.
     """
     with tempfile.TemporaryDirectory(prefix="bench_baseline_") as tmp:
         try:
-            archive = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "shoulder_ctrl"],
+            archive = subprocess.run(["git", "-C", str(ROOT), "archive", ref, "shoulder_ctrl", "problems"],
                                      capture_output=True, check=True).stdout
             subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
         except (OSError, subprocess.CalledProcessError) as exc:

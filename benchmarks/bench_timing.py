@@ -11,7 +11,7 @@
 3. ``plan()`` fixed cost with the path reused: plan() on a 100-point grid minus its toppra solve
    and fine re-check, beside HEAD's code in a child process.
 
-Run: ``PYTHONPATH=. python3 benchmarks/bench_timing.py``.
+Run: ``PYTHONPATH=. python3 benchmarks/bench_timing.py [--p2p-only] [--repeats N]``.
 """
 
 from __future__ import annotations
@@ -123,10 +123,12 @@ from shoulder_ctrl import timing
 from shoulder_ctrl.problem import load_problem
 p2p = load_problem(sys.argv[1]); ref = load_problem(sys.argv[2])
 timing.model_for(p2p)
-t0 = time.perf_counter(); r = timing.plan(p2p, "collocation"); first = time.perf_counter() - t0
-warm = []
-for _ in range(3):
-    t0 = time.perf_counter(); timing.plan(p2p, "collocation"); warm.append(time.perf_counter() - t0)
+c0, t0 = time.process_time(), time.perf_counter(); r = timing.plan(p2p, "collocation")
+first, first_cpu = time.perf_counter() - t0, time.process_time() - c0
+warm, warm_cpu = [], []
+for _ in range(5):
+    c0, t0 = time.process_time(), time.perf_counter(); timing.plan(p2p, "collocation")
+    warm.append(time.perf_counter() - t0); warm_cpu.append(time.process_time() - c0)
 for _ in range(3): timing.plan(ref, grid_points=100, max_retime=0)
 fixed = []
 for _ in range(15):
@@ -138,6 +140,7 @@ for _ in range(15):
     fixed.append((total, total - work))
 fixed.sort()
 print(json.dumps({"first_s": first, "warm_s": statistics.median(warm), "duration_s": r.duration_s,
+                  "first_cpu_s": first_cpu, "warm_cpu_s": statistics.median(warm_cpu),
                   "plan_ms": 1e3 * fixed[7][0], "fixed_ms": 1e3 * statistics.median(f for _, f in fixed)}))
 """
 
@@ -151,8 +154,9 @@ def _child(root) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def compare_with_head():
-    """Point-to-point first / warm call and plan() fixed cost: this tree against HEAD."""
+def compare_with_head(repeats: int = 1):
+    """Point-to-point first / warm call and plan() fixed cost: this tree against HEAD (each child
+    run ``repeats`` times, interleaved, medians)."""
     with tempfile.TemporaryDirectory(prefix="bench_timing_head_") as tmp:
         archive = Path(tmp) / "head.tar"
         subprocess.run(["git", "archive", "-o", str(archive), "HEAD", "shoulder_ctrl"], cwd=ROOT, check=True)
@@ -160,10 +164,14 @@ def compare_with_head():
             tar.extractall(tmp, filter="data")
         for root in (Path(tmp), ROOT):        # first runs warm the disk cache of each
             _child(root)
-        base, ours = _child(Path(tmp)), _child(ROOT)
-    print("Free point-to-point N = 100 (new process, warm disk cache) and plan() fixed cost, vs HEAD")
-    print(f"  first call:  {ours['first_s']:7.2f} s   HEAD {base['first_s']:7.2f} s   target <= 1.5 s")
-    print(f"  warm call:   {ours['warm_s']:7.2f} s   HEAD {base['warm_s']:7.2f} s   target <= 0.5 s")
+        runs = [(_child(Path(tmp)), _child(ROOT)) for _ in range(repeats)]
+    base, ours = ({k: statistics.median(r[i][k] for r in runs) for k in runs[0][i]} for i in (0, 1))
+    print(f"Free point-to-point N = 100 (new process, warm disk cache) and plan() fixed cost, vs HEAD "
+          f"(medians of {repeats} interleaved child runs; wall / process CPU time)")
+    print(f"  first call:  {ours['first_s']:7.2f} s / {ours['first_cpu_s']:.2f} s CPU   HEAD {base['first_s']:7.2f} s / "
+          f"{base['first_cpu_s']:.2f} s CPU   target <= 1.5 s")
+    print(f"  warm call:   {ours['warm_s']:7.2f} s / {ours['warm_cpu_s']:.2f} s CPU   HEAD {base['warm_s']:7.2f} s / "
+          f"{base['warm_cpu_s']:.2f} s CPU   target <= 0.5 s")
     print(f"  duration:    {ours['duration_s']:.6f} s   HEAD {base['duration_s']:.6f} s   "
           f"({100 * abs(ours['duration_s'] / base['duration_s'] - 1):.3g} % apart, target <= 0.1 %)")
     print(f"  plan() fixed cost (100 points, path reused): {ours['fixed_ms']:6.1f} ms   HEAD {base['fixed_ms']:6.1f} ms"
@@ -171,5 +179,11 @@ def compare_with_head():
 
 
 if __name__ == "__main__":
-    main()
-    compare_with_head()
+    import argparse
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--p2p-only", action="store_true", help="only the comparison with HEAD (items 2 and 3)")
+    ap.add_argument("--repeats", type=int, default=1, help="child runs per tree in the comparison (median)")
+    cli = ap.parse_args()
+    if not cli.p2p_only:
+        main()
+    compare_with_head(cli.repeats)

@@ -15,6 +15,11 @@ anything else (truncated, empty, garbage, a folder, unreadable, missing record) 
 library is never handed to ``dlopen`` unverified: a truncated library mapped into the process
 kills it with SIGBUS.
 
+A third file, the index ``NAME_SKEY.key`` (SKEY a hash of the Function's serialization, the
+flags and the CasADi version), holds KEY once the library is verified, so a later process finds
+the entry without generating the code (several times the cost of serializing it); a missing,
+unreadable or garbled index only means the code is generated and hashed as without it.
+
 When the cache cannot be used at all (no C compiler, the cache path is a file or read-only, the
 compiler fails, the working directory was deleted with a relative cache path, ...) the Function
 itself (CasADi's SX virtual machine, slower but exact) is returned and one
@@ -38,7 +43,11 @@ from pathlib import Path
 
 import casadi as ca
 
-CFLAGS = ["-O2", "-shared", "-fPIC", "-fno-math-errno"]
+#: compiler flags of every library. -O1, not -O2: the generated functions are long straight-line
+#: code, which gcc compiles about a third faster at -O1 and which runs as fast (measured on the
+#: inverse dynamics, the simulation chunks and the QP loop); without -ffast-math or an FMA target
+#: both levels give the same results bit for bit
+CFLAGS = ["-O1", "-shared", "-fPIC", "-fno-math-errno"]
 
 #: one-time costs measured in this process: {function name: seconds spent compiling}
 compile_seconds: dict[str, float] = {}
@@ -180,6 +189,12 @@ def _load(fun: ca.Function, lib: Path, cc: str) -> ca.Function:
     except (OSError, RuntimeError, ValueError) as exc:  # file system, home folder, code generation
         return _fall_back(fun, f"{type(exc).__name__}: {_first_line(str(exc))}")
     _loaded[str(lib)] = ext
+    index = _unindexed.pop(str(lib), None)
+    if index is not None:          # the library is verified: later processes may skip code generation
+        try:
+            _publish(index, lib.name[len(fun.name()) + 1:-3].encode("ascii"))
+        except OSError:
+            pass
     return ext
 
 
@@ -204,11 +219,47 @@ def _entry(fun: ca.Function) -> tuple[str, Path, Path]:
     except OSError:
         raise _CacheUnusable(f"cache path {str(configured)!r} is relative and the working directory "
                              f"no longer exists") from None
-    cgen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
-    cgen.add(fun)
-    code = cgen.dump().encode()          # the code in memory: no file until it must be compiled
-    key = hashlib.sha256(code + " ".join(CFLAGS).encode() + ca.__version__.encode()).hexdigest()[:20]
+    index = _index_path(fun, target_dir)
+    key = _read_index(index)
+    if key is None:
+        cgen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+        cgen.add(fun)
+        code = cgen.dump().encode()      # the code in memory: no file until it must be compiled
+        key = hashlib.sha256(code + " ".join(CFLAGS).encode() + ca.__version__.encode()).hexdigest()[:20]
+        if index is not None:
+            _unindexed[str(target_dir / f"{name}_{key}.so")] = index
     return name, target_dir / f"{name}_{key}.so", target_dir / f"{name}_{key}.json"
+
+
+#: libraries whose index file is still to be written once they are verified: {library path: index path}
+_unindexed: dict[str, Path] = {}
+
+
+def _index_path(fun: ca.Function, target_dir: Path) -> Path | None:
+    """``NAME_SKEY.key``: the index file naming the code key of ``fun``, SKEY a hash of its serialization.
+
+    Generating the code only to hash it costs several times more than serializing the Function
+    (8 ms against 2 ms for the inverse dynamics); the index keeps the key of the generated code
+    (which names the library, as before) under a hash of the serialization, the compiler flags
+    and the CasADi version. None when the Function cannot be serialized.
+    """
+    try:
+        text = fun.serialize()
+    except Exception:            # noqa: BLE001  (any Function CasADi cannot serialize: no index, as before)
+        return None
+    skey = hashlib.sha256(text.encode() + " ".join(CFLAGS).encode() + ca.__version__.encode()).hexdigest()[:20]
+    return target_dir / f"{fun.name()}_{skey}.key"
+
+
+def _read_index(index: Path | None) -> str | None:
+    """The code key an index file holds (20 hex digits), or None (no index, unreadable, garbage)."""
+    if index is None:
+        return None
+    try:
+        key = index.read_text(encoding="ascii").strip()
+    except (OSError, UnicodeDecodeError):
+        return None
+    return key if len(key) == 20 and all(c in "0123456789abcdef" for c in key) else None
 
 
 def _cached_library(fun: ca.Function, cc: str, lib: Path | None = None) -> Path:

@@ -41,7 +41,7 @@ import casadi as ca
 import numpy as np
 
 from . import kinematics as kin
-from .batch import BlockMap
+from .batch import BlockMap, FastCall
 from .codegen import compiled, compiled_many
 from .errors import ConvergenceError, SingularPostureError
 from .mechanism import Mechanism
@@ -293,7 +293,8 @@ class NumpyAdapters:
     batch. Batches are evaluated with ``Function.map`` in one call (no Python loop); batches of
     at least ``BLOCK_MIN`` samples of a compiled Function go through a compiled map of
     ``BLOCK`` samples (:class:`~shoulder_ctrl.batch.BlockMap`: the loop over samples in C).
-    One sample (1-D numpy arrays) goes through buffers prepared at the first call.
+    One sample (1-D numpy arrays) goes through a :class:`~shoulder_ctrl.batch.FastCall` prepared
+    at the first call (float64 arrays of the input shapes copied straight into its buffers).
     """
 
     #: samples per compiled block map, and the smallest batch that uses it
@@ -324,20 +325,15 @@ class NumpyAdapters:
     def call(self, name: str, *args):
         """Evaluate Function ``name`` on numpy inputs; see the class docstring for shapes."""
         entry = self._buffers.get(name)
-        if entry is not None:                       # fast path: one sample, arrays of the input shapes
+        if entry is not None:                       # fast path: one sample, float64 arrays of the input shapes
+            load, evaluate, finish, _ = entry
             try:
-                fast = [a.shape for a in args] == entry[0]
-            except AttributeError:                  # lists, scalars: the general path
-                fast = False
-            if fast:
-                _, flat, _, evaluate, finish, _ = entry
-                try:
-                    np.concatenate(args, out=flat)  # one copy into the inputs' common buffer
-                except (TypeError, ValueError):     # not castable to float: the general path says why
-                    pass
-                else:
-                    evaluate()
-                    return finish()
+                load(*args)
+            except (TypeError, ValueError):         # batches, lists, other dtypes: the general path
+                pass
+            else:
+                evaluate()
+                return finish()
         args = [np.asarray(a, float) for a in args]
         batched = any(a.ndim == 2 for a in args)
         fun = self._fun(name)
@@ -402,11 +398,9 @@ class NumpyAdapters:
             return res[0] if len(res) == 1 else tuple(res)
         entry = self._buffers.get(name)
         if entry is None:
-            entry = self._buffers[name] = _single_buffers(fun)
-        _, _, ins, evaluate, finish, _ = entry   # (outputs are dense: see ShoulderModel)
-        for dst, src in zip(ins, args):
-            dst[:] = src.reshape(-1)
-        evaluate()
+            entry = self._buffers[name] = _single_call(fun)
+        _, _, finish, fast = entry               # (outputs are dense: see ShoulderModel)
+        fast(*(a.reshape(-1) for a in args))     # scalars and shapes to broadcast cast by numpy
         return finish()
 
     # named adapters ------------------------------------------------------------
@@ -552,25 +546,15 @@ def _inverse_condition_bound(A: np.ndarray) -> np.ndarray:
         return np.abs(det) / (fro * adj)
 
 
-def _single_buffers(fun: ca.Function) -> tuple:
-    """(input shapes, input buffer, input views, evaluate, finish, buffer) of one-sample calls of ``fun``.
+def _single_call(fun: ca.Function) -> tuple:
+    """(load, evaluate, finish, FastCall) of one-sample calls of ``fun`` (dense outputs).
 
-    The inputs are consecutive views of one flat buffer (filled by one ``np.concatenate``);
-    outputs are dense. ``finish()`` returns the outputs as the adapters do: (r,) copies for
-    column vectors, floats for scalars, (r, c) copies for matrices; a tuple for several
-    outputs. The buffer object is returned to be kept alive with ``evaluate``.
+    ``finish()`` returns the FastCall's outputs as the adapters do: (r,) copies for column
+    vectors, floats for scalars, (r, c) copies for matrices; a tuple for several outputs.
     """
-    buf, evaluate = fun.buffer()
-    sizes = [fun.nnz_in(i) for i in range(fun.n_in())]
-    flat = np.zeros(sum(sizes))
-    ins = np.split(flat, np.cumsum(sizes)[:-1])
-    outs = [np.zeros(fun.nnz_out(i)) for i in range(fun.n_out())]
-    for i, a in enumerate(ins):
-        buf.set_arg(i, memoryview(a))
-    for i, a in enumerate(outs):
-        buf.set_res(i, memoryview(a))
+    fast = FastCall(fun)
     getters = []
-    for o, (r, c) in zip(outs, (fun.size_out(i) for i in range(fun.n_out()))):
+    for o, (r, c) in zip(fast.outputs, (fun.size_out(i) for i in range(fun.n_out()))):
         if c > 1:
             getters.append(lambda o=o, r=r, c=c: o.reshape(c, r).T.copy())
         elif r > 1:
@@ -582,7 +566,7 @@ def _single_buffers(fun: ca.Function) -> tuple:
     else:
         def finish():
             return tuple(g() for g in getters)
-    return [(k,) for k in sizes], flat, ins, evaluate, finish, buf
+    return fast.load, fast.evaluate, finish, fast
 
 
 def _squeeze(a: np.ndarray, size: tuple[int, int]):

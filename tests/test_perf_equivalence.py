@@ -70,6 +70,51 @@ def test_single_sample_equals_dm_call(model):
     assert model.np.inverse_dynamics(p, v, a) is not model.np.inverse_dynamics(p, v, a)   # copies
 
 
+def test_single_sample_odd_inputs_take_the_general_path(model):
+    """Lists, ints, float32, strided views, scalars, (1, 3) rows: the path they took before."""
+    p, v, a = np.array([0.1, -0.2, 0.3]), np.array([1.0, 0.5, -2.0]), np.array([3.0, -4.0, 5.0])
+    ad = model.np
+    ref = ad.inverse_dynamics(p, v, a)
+    assert np.array_equal(ad.inverse_dynamics(p, v, a), ref)           # the fast path, bit for bit
+    wide = np.zeros(6)
+    wide[::2] = v
+    cases = [(list(p), v, a), (p.astype(np.float32).astype(float), v, a), (wide[::2], p, a),
+             (np.array([1, 0, 2]), v, a), (p.astype(">f8"), v, a), (p[None, :], v, a)]
+    for args in cases:
+        got = ad.inverse_dynamics(*args)
+        want = ad.call("inverse_dynamics", *[np.asarray(x, float) for x in args])
+        assert np.array_equal(got, want)
+    assert np.array_equal(ad.inverse_dynamics(list(p), list(v), list(a)), ref)
+    assert np.array_equal(ad.kinetic_energy(0.1, v), ad.kinetic_energy(np.full(3, 0.1), v))  # broadcast
+    with pytest.raises(ValueError):
+        ad.inverse_dynamics(np.array(["a", "b", "c"]), v, a)          # not castable to float
+    assert np.array_equal(ad.inverse_dynamics(p, v, a), ref)           # the buffers still right
+
+
+def test_fast_call_copies_like_numpy(model):
+    from shoulder_ctrl.batch import FastCall
+
+    fun = model.np._fun("inverse_dynamics")
+    fast = FastCall(fun)
+    p, v, a = np.array([0.1, -0.2, 0.3]), np.array([1.0, 0.5, -2.0]), np.array([3.0, -4.0, 5.0])
+    ref = fast(p, v, a)[0].copy()
+    assert np.array_equal(fast([0.1, -0.2, 0.3], v.astype(np.float32), a)[0], ref)   # numpy casts
+    assert np.array_equal(fast(p, v, a)[0], ref)
+    _close(ref, np.asarray(fun.call([ca.DM(x) for x in (p, v, a)])[0]).reshape(-1))
+
+
+@pytest.mark.parametrize("n", [512 * 16, 512 * 16 + 1, 512 * 33 + 7, 100_000])
+def test_block_map_groups_equal_single_blocks(model, n):
+    rng = np.random.default_rng(n)
+    args = [np.ascontiguousarray(rng.uniform(-0.5, 0.5, (n, 3))) for _ in range(3)]
+    blk = model.np._block("inverse_dynamics")
+    (got,) = blk(*args)
+    assert blk._group is not None
+    want = np.concatenate([blk.__class__(blk.fun, blk.block)(*[x[s:s + 512] for x in args])[0]
+                           for s in range(0, n, 512)])       # block by block (the group map unused)
+    assert np.array_equal(got, want)
+
+
 def _check_posture_loop(model, psi):
     """The per-sample check as it was before issue 13."""
     serial, A, euler = model.np.call("singularity", psi)
@@ -142,3 +187,40 @@ def test_qp_through_the_compiled_solver_equals_the_wrapper(model, paper_problem)
     _close(a.tau_cmd, b.tau_cmd)
     _close(a.psi, b.psi)
     assert a.qp["iterations_max"] == b.qp["iterations_max"] and a.qp["active_ticks"] > 0
+
+
+def test_cache_index_finds_the_library_code_generation_would(tmp_path, monkeypatch):
+    """The serialization index names the same library as hashing the generated code; a garbled
+    index is ignored (the code is generated and hashed, as without an index)."""
+    from shoulder_ctrl import codegen
+
+    monkeypatch.setenv("SHOULDER_CTRL_CACHE", str(tmp_path))
+    x = ca.SX.sym("x", 3)
+    fun = ca.Function("index_probe", [x], [ca.sin(x) * 2.0])
+    _, lib, _ = codegen._entry(fun)                  # no index yet: from the generated code
+    first = codegen.compiled(fun)
+    (index,) = tmp_path.glob("index_probe_*.key")
+    assert index.read_text() == lib.name[len("index_probe_"):-3]
+    assert codegen._entry(fun)[1] == lib               # from the index
+    index.write_text("not a key")
+    assert codegen._entry(fun)[1] == lib               # garbled: from the generated code again
+    np.testing.assert_array_equal(np.asarray(first(np.ones(3))), np.asarray(fun(np.ones(3))))
+
+
+def test_toppra_without_pyplot_at_import_still_plots():
+    # toppra imported with matplotlib.pyplot deferred: the planner works, pyplot is not loaded by it,
+    # and a later `import matplotlib.pyplot` (the report's figures) is the real module
+    import subprocess
+    import sys
+    code = ("import sys\n"
+            "from shoulder_ctrl.timing.reachability import _toppra\n"
+            "t = _toppra()\n"
+            "from toppra.algorithm import TOPPRA\n"
+            "assert 'matplotlib.pyplot' not in sys.modules, 'pyplot loaded'\n"
+            "import matplotlib\nmatplotlib.use('Agg')\n"
+            "import matplotlib.pyplot as plt\n"
+            "assert hasattr(plt, 'subplots') and plt.__file__.endswith('pyplot.py')\n"
+            "fig, ax = plt.subplots(); ax.plot([0, 1]); fig.canvas.draw()\n"
+            "print('ok')\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]

@@ -39,6 +39,47 @@ from .result import TimingResult
 logging.getLogger("toppra").setLevel(logging.ERROR)
 
 
+def _toppra():
+    """``import toppra`` without the ``matplotlib.pyplot`` toppra imports for its plots (about 1 s).
+
+    While toppra is first imported (and ``matplotlib.pyplot`` is not loaded yet), stand-in
+    modules serve its ``import matplotlib.pyplot``; they leave ``sys.modules`` afterwards, and
+    the first attribute access of one (toppra's ``plt``) imports the real module.
+    """
+    import sys
+    if "toppra" in sys.modules or "matplotlib.pyplot" in sys.modules:
+        import toppra
+        return toppra
+    import importlib
+    import types
+
+    class _OnUse(types.ModuleType):
+        def __getattr__(self, attr):
+            for name, stub in stubs.items():     # used while toppra imports: the real modules now
+                if sys.modules.get(name) is stub:
+                    del sys.modules[name]
+            return getattr(importlib.import_module(self.__name__), attr)
+
+    stubs = {"matplotlib.pyplot": _OnUse("matplotlib.pyplot")}
+    if "matplotlib" not in sys.modules:
+        stubs["matplotlib"] = _OnUse("matplotlib")
+        stubs["matplotlib"].pyplot = stubs["matplotlib.pyplot"]
+    sys.modules.update(stubs)
+    try:
+        import toppra
+    except Exception:        # noqa: BLE001  (a toppra that needs more of matplotlib at import: import it plainly)
+        for name in [m for m in sys.modules if m == "toppra" or m.startswith("toppra.")]:
+            del sys.modules[name]
+        toppra = None
+    finally:
+        for name, stub in stubs.items():
+            if sys.modules.get(name) is stub:
+                del sys.modules[name]
+    if toppra is None:
+        import toppra
+    return toppra
+
+
 class _CoefficientConstraint:
     """A toppra LinearConstraint whose coefficients were computed in one batched call.
 
@@ -48,7 +89,7 @@ class _CoefficientConstraint:
     """
 
     def __new__(cls, *args, **kwargs):
-        import toppra
+        _toppra()
         from toppra.constraint import DiscretizationType, LinearConstraint
         from toppra.constraint.linear_constraint import canlinear_colloc_to_interpolate
 
@@ -71,6 +112,7 @@ class _ToppraPath:
     """Adapter of a :class:`Path` to toppra's AbstractGeometricPath interface."""
 
     def __new__(cls, path: Path):
+        _toppra()
         from toppra.interpolator import AbstractGeometricPath
 
         class Impl(AbstractGeometricPath):
@@ -141,7 +183,7 @@ def _toppra_solve(co, s, limits: Limits, act, sd_start=0.0, sd_end=0.0, friction
     envelope, passes continue until the profile changes by less than ``envelope_rtol``
     (relative, max over the grid) or ``envelope_passes`` passes.
     """
-    import toppra
+    toppra = _toppra()
     from toppra.algorithm import TOPPRA
     nj = 3
     acc = np.isfinite(limits.max_acceleration).any()
