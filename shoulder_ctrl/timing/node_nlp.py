@@ -93,48 +93,76 @@ class NodeNLP:
     def __init__(self, blocks, nx: int, ng: int, np_: int):
         x, p = ca.MX.sym("x", nx), ca.MX.sym("p", np_)
         lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
-        f = 0
-        g_parts, g_rows, gf_parts, gf_idx = [], [], [], []
-        j_parts, j_r, j_c, h_parts, h_r, h_c = [], [], [], [], [], []
+        acc = Assembly(nx, ng)
         for blk in blocks:
             R, nz = blk.var.shape
             m = blk.rows.shape[1]
             d0, d1, d2, sp_j, sp_h = _derived(blk.fun)
             Z = ca.reshape(x[blk.var.ravel().tolist()], nz, R)       # column r: z of repetition r
             F0, G0 = d0.map(R)(Z, p)
-            f = f + ca.sum2(F0)
             GF, JG = d1.map(R)(Z, p)
             L = ca.reshape(lam_g[blk.rows.ravel().tolist()], m, R)
             H = d2.map(R)(Z, p, lam_f, L)
-            if m:
-                g_parts.append(ca.vec(G0))
-                g_rows.append(blk.rows.ravel())
-                jr, jc = sp_j.get_triplet()
-                j_parts.append(ca.vec(JG.nz[:]))
-                j_r.append(blk.rows[:, jr].ravel())
-                j_c.append(blk.var[:, jc].ravel())
-            gf_parts.append(ca.vec(GF))
-            gf_idx.append(blk.var.ravel())
-            hr, hc = sp_h.get_triplet()
-            h_parts.append(ca.vec(H.nz[:]))
-            h_r.append(blk.var[:, hr].ravel())
-            h_c.append(blk.var[:, hc].ravel())
-        order = np.argsort(np.concatenate(g_rows))
-        g = ca.vertcat(*g_parts)[order.tolist()]
-        gi = np.concatenate(gf_idx)
-        sp_G, A_G = _summing(gi, np.zeros_like(gi), nx, 1)
-        grad = ca.densify(ca.MX(sp_G, ca.mtimes(A_G, ca.vertcat(*gf_parts))))
-        sp_J, A_J = _summing(np.concatenate(j_r), np.concatenate(j_c), ng, nx)
-        J = ca.MX(sp_J, ca.mtimes(A_J, ca.vertcat(*j_parts)))
-        hr, hc = np.concatenate(h_r), np.concatenate(h_c)
-        upper = hr <= hc                                   # the upper triangle in x's numbering
-        sp_H, A_H = _summing(hr[upper], hc[upper], nx, nx)
-        Hx = ca.MX(sp_H, ca.mtimes(A_H, ca.vertcat(*h_parts)[np.nonzero(upper)[0].tolist()]))
+            acc.add(blk.var, blk.rows, F0, G0, GF, JG.nz[:], sp_j, H.nz[:], sp_h)
+        f, g, grad, J, Hx = acc.assemble()
         self.nlp = {"x": x, "p": p, "f": f, "g": g}
         self.options = {"grad_f": ca.Function("nlp_grad_f", [x, p], [f, grad]),
                         "jac_g": ca.Function("nlp_jac_g", [x, p], [g, J]),
                         "hess_lag": ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [Hx]),
                         "calc_lam_p": False, "calc_lam_x": False, "no_nlp_grad": True}
+
+
+class Assembly:
+    """Sums per-block values and derivative nonzeros into an NLP's f, g, grad f, Jacobian and Hessian.
+
+    Each :meth:`add` takes one block's mapped outputs over its R repetitions; :meth:`assemble` scatters
+    and sums them into the global patterns with constant sparse matrices (:func:`_summing`).
+
+    Parameters
+    ----------
+    nx, ng : int
+        Sizes of x and g (every g row belongs to exactly one block repetition).
+    """
+
+    def __init__(self, nx: int, ng: int):
+        self.nx, self.ng, self.f = nx, ng, 0
+        self._g, self._g_rows, self._gf, self._gf_idx = [], [], [], []
+        self._j, self._j_r, self._j_c, self._h, self._h_r, self._h_c = [], [], [], [], [], []
+
+    def add(self, var, rows, F, G, GF, JV, sp_j, HV, sp_h) -> None:
+        """One block: ``var`` (R, nz) and ``rows`` (R, m) its indices into x and g; ``F`` (1, R) and ``G``
+        (m, R) its objective shares and constraint rows; ``GF`` (nz, R) its objective gradients; ``JV`` and
+        ``HV`` the nonzeros (per repetition, column by column) of its Jacobian (sparsity ``sp_j``, m x nz)
+        and of its Hessian of the Lagrangian (``sp_h``, nz x nz)."""
+        self.f = self.f + ca.sum2(F)
+        if rows.shape[1]:
+            self._g.append(ca.vec(G))
+            self._g_rows.append(rows.ravel())
+            jr, jc = sp_j.get_triplet()
+            self._j.append(ca.vec(JV))
+            self._j_r.append(rows[:, jr].ravel())
+            self._j_c.append(var[:, jc].ravel())
+        self._gf.append(ca.vec(GF))
+        self._gf_idx.append(var.ravel())
+        hr, hc = sp_h.get_triplet()
+        self._h.append(ca.vec(HV))
+        self._h_r.append(var[:, hr].ravel())
+        self._h_c.append(var[:, hc].ravel())
+
+    def assemble(self):
+        """``(f, g, grad_f, J, H)`` MX: H is the upper triangle of the Hessian of the Lagrangian."""
+        nx, ng = self.nx, self.ng
+        g = ca.vertcat(*self._g)[np.argsort(np.concatenate(self._g_rows)).tolist()]
+        gi = np.concatenate(self._gf_idx)
+        sp_G, A_G = _summing(gi, np.zeros_like(gi), nx, 1)
+        grad = ca.densify(ca.MX(sp_G, ca.mtimes(A_G, ca.vertcat(*self._gf))))
+        sp_J, A_J = _summing(np.concatenate(self._j_r), np.concatenate(self._j_c), ng, nx)
+        J = ca.MX(sp_J, ca.mtimes(A_J, ca.vertcat(*self._j)))
+        hr, hc = np.concatenate(self._h_r), np.concatenate(self._h_c)
+        upper = hr <= hc                                   # the upper triangle in x's numbering
+        sp_H, A_H = _summing(hr[upper], hc[upper], nx, nx)
+        H = ca.MX(sp_H, ca.mtimes(A_H, ca.vertcat(*self._h)[np.nonzero(upper)[0].tolist()]))
+        return self.f, g, grad, J, H
 
 
 def _summing(rows, cols, nrow: int, ncol: int):

@@ -65,7 +65,7 @@ from ..trajectory import Trajectory
 from .check import check_trajectory, tightened_scale
 from .feasibility import _check_rest_ends, _diagnose, fixed_path_inputs
 from .limits import Limits
-from .node_nlp import _summing
+from .node_nlp import Assembly
 from .options import DEFAULTS
 from .path_dynamics import coefficients
 from .reachability import topp
@@ -308,7 +308,7 @@ def _assemble(blocks, nx: int, n_p: int, ng: int):
     the Hessian of sigma f + lambda^T g; its parameters zp are not differentiated); the three
     Functions are compiled with :func:`~shoulder_ctrl.codegen.compiled_many` (cached on disk,
     path-independent: the path enters through ``p``) and mapped over the repetitions; their
-    nonzeros are summed into the global patterns with :func:`~.node_nlp._summing`, as
+    nonzeros are summed into the global patterns by :class:`~.node_nlp.Assembly`, as
     :class:`~.node_nlp.NodeNLP` does for blocks without per-repetition parameters. Exact
     derivatives of the expanded NLP, built in ~0.1 s instead of the seconds CasADi spends
     differentiating the whole SX graph (4 s of a 12 s first plan at 400 grid points).
@@ -328,8 +328,7 @@ def _assemble(blocks, nx: int, n_p: int, ng: int):
     """
     x, p = ca.MX.sym("x", nx), ca.MX.sym("p", n_p)
     lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
-    f, g_parts, g_rows = 0, [], []
-    gf, gf_i, jv, jr, jc, hv, hr, hc = [], [], [], [], [], [], [], []
+    acc = Assembly(nx, ng)
     for b in blocks:
         R, nz = b.var.shape
         m = b.rows.shape[1]
@@ -349,29 +348,8 @@ def _assemble(blocks, nx: int, n_p: int, ng: int):
         F, G = d0.map(R)(Z, ZP)
         GF, JV = d1.map(R)(Z, ZP)
         HV = d2.map(R)(Z, ZP, lam_f, L)
-        f = f + ca.sum2(F)
-        g_parts.append(ca.vec(G))
-        g_rows.append(b.rows.ravel())
-        gf.append(ca.vec(GF))
-        gf_i.append(b.var.ravel())
-        r_, c_ = jac.sparsity().get_triplet()
-        jv.append(ca.vec(JV))
-        jr.append(b.rows[:, r_].ravel())
-        jc.append(b.var[:, c_].ravel())
-        r_, c_ = hess.sparsity().get_triplet()
-        hv.append(ca.vec(HV))
-        hr.append(b.var[:, r_].ravel())
-        hc.append(b.var[:, c_].ravel())
-    g = ca.vertcat(*g_parts)[np.argsort(np.concatenate(g_rows)).tolist()]
-    gi = np.concatenate(gf_i)
-    sp, A = _summing(gi, np.zeros_like(gi), nx, 1)
-    grad = ca.densify(ca.MX(sp, ca.mtimes(A, ca.vertcat(*gf))))
-    sp, A = _summing(np.concatenate(jr), np.concatenate(jc), ng, nx)
-    J = ca.MX(sp, ca.mtimes(A, ca.vertcat(*jv)))
-    hr, hc = np.concatenate(hr), np.concatenate(hc)
-    upper = hr <= hc                                 # the upper triangle in x's numbering
-    sp, A = _summing(hr[upper], hc[upper], nx, nx)
-    H = ca.MX(sp, ca.mtimes(A, ca.vertcat(*hv)[np.nonzero(upper)[0].tolist()]))
+        acc.add(b.var, b.rows, F, G, GF, JV, jac.sparsity(), HV, hess.sparsity())
+    f, g, grad, J, H = acc.assemble()
     nlp = {"x": x, "p": p, "f": f, "g": g}
     return nlp, {"grad_f": ca.Function("smooth_grad_f", [x, p], [f, grad]),
                  "jac_g": ca.Function("smooth_jac_g", [x, p], [g, J]),
