@@ -129,10 +129,10 @@ warm, warm_cpu = [], []
 for _ in range(5):
     c0, t0 = time.process_time(), time.perf_counter(); timing.plan(p2p, "collocation")
     warm.append(time.perf_counter() - t0); warm_cpu.append(time.process_time() - c0)
-for _ in range(3): timing.plan(ref, grid_points=100, max_retime=0)
+for _ in range(3): timing.plan(ref, "topp", grid_points=100, max_retime=0)
 fixed = []
 for _ in range(15):
-    t0 = time.perf_counter(); res = timing.plan(ref, grid_points=100, max_retime=0); total = time.perf_counter() - t0
+    t0 = time.perf_counter(); res = timing.plan(ref, "topp", grid_points=100, max_retime=0); total = time.perf_counter() - t0
     path = timing.problem_path(ref); s = timing.curvature_grid(path, 100); model = timing.model_for(ref)
     co = timing.coefficients(model, path, s); lim = timing.Limits.from_actuators(ref.actuators)
     t1 = time.perf_counter(); timing.reachability._toppra_solve(co, s, lim, ref.actuators)

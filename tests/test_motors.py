@@ -411,7 +411,8 @@ def test_local_threads_and_dask_cluster_agree(paper_problem, shipped):
         np.testing.assert_array_equal(local.checks[k], remote.checks[k], err_msg=k)
         np.testing.assert_array_equal(local.checks[k], remote_by_address.checks[k], err_msg=k)
         # other chunking, same sums: rounding of each check's own scale (N*m, V, degC, ...; measured: identical)
-        scale = np.abs(np.asarray(single.checks[k], float)).max(initial=0.0)
+        v = np.abs(np.asarray(single.checks[k], float))
+        scale = v[np.isfinite(v)].max(initial=0.0)        # inf / nan entries (no need) must match exactly
         np.testing.assert_allclose(local.checks[k], single.checks[k], rtol=1e-12, atol=1e-14 * scale, err_msg=k)
     for a, b in zip(local.rankings, remote.rankings):
         np.testing.assert_array_equal(a.order, b.order)
