@@ -14,8 +14,8 @@ timed in the same run. Printed:
 4. an independent check of the torque rate: the plan resampled at 10 kHz, the numpy inverse
    dynamics on the resample, np.diff / dt, max |dtau/dt| / limit;
 5. ruckig (full torque, jerk-limited) beside TOPP for the same path and limits: the default
-   (the time-optimal profile's via velocities), half of them (the old heuristic), and with the
-   profile's accelerations and segment times on 7 waypoints.
+   (the time-optimal profile's via velocities, accelerations and segment times on 7 waypoints),
+   the profile's velocities alone on 9 waypoints, and half of them (the old heuristic).
 
 Run: ``PYTHONPATH=. python3 benchmarks/bench_smooth.py [--out DIR]`` (default: a new temporary
 folder; the figure is a run's output, never committed).
@@ -91,10 +91,11 @@ def main(argv=None) -> None:
           f"{np.round(rate / 15.0, 5).tolist()}; max |tau| / (0.8 max_torque) = "
           f"{np.round(np.abs(smp.tau_ff).max(axis=0) / (HEADROOM * 0.3), 5).tolist()}")
     print(f"5. ruckig beside TOPP (full torque, same path and limits; TOPP {base.duration_s:.4f} s):")
-    for label, kw in (("via velocities = the profile's (default), 9 waypoints", {}),
-                      ("half the profile's velocities (the old heuristic)", {"via_speed": 0.5}),
-                      ("profile's velocities, accelerations and segment times, 7 waypoints",
-                       {"via_acceleration": True, "segment_timing": True, "waypoints": 7})):
+    exact_vel = {"via_acceleration": False, "segment_timing": False, "waypoints": 9}
+    for label, kw in (("the profile's velocities, accelerations and segment times, 7 waypoints (default)", {}),
+                      ("the profile's velocities alone, 9 waypoints", exact_vel),
+                      ("half the profile's velocities, 9 waypoints (the old heuristic)",
+                       {**exact_vel, "via_speed": 0.5})):
         r = timing.ruckig_plan(p, **kw)
         print(f"   {label}: {r.duration_s:.4f} s = {r.duration_s / base.duration_s:.3f} x TOPP "
               f"({r.details['topp_duration_s']:.4f} s), success {r.success}")
