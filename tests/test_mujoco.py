@@ -190,11 +190,13 @@ def test_energies_equal_the_model(case):
     _, mech, model, mj = case
     states = _states(model, n=12)
     pots = []
+    # m g z summed over the bodies: near a zero level the rounding is that of the terms, not of the sum
+    scale = max(abs(float(model.np.potential_energy(psi))) for psi, _, _ in states)
     for psi, dpsi, _ in states:
         _set(mj, model, psi, dpsi)
         potential, kinetic = mj.energies()
         assert kinetic == pytest.approx(model.np.kinetic_energy(psi, dpsi), rel=1e-12)
-        assert potential == pytest.approx(model.np.potential_energy(psi), rel=1e-12, abs=1e-15)
+        assert potential == pytest.approx(model.np.potential_energy(psi), rel=1e-12, abs=1e-12 * scale)
         pots.append(potential)
     # differences between postures (the reference level cancels)
     model_pots = [model.np.potential_energy(psi) for psi, _, _ in states]

@@ -125,7 +125,7 @@ def test_compiled_and_python_paths_agree(problem, model):
     a = simulate(model, ct, problem.motion, replace(s, method="compiled"))
     b = simulate(model, ct, problem.motion, replace(s, method="python"))
     assert a.method == "compiled" and b.method == "python"
-    np.testing.assert_allclose(a.psi, b.psi, rtol=0, atol=1e-12)     # rad, unit scale (measured: identical)
+    np.testing.assert_allclose(a.psi, b.psi, rtol=0, atol=1e-12 * max(1.0, np.abs(b.psi).max()))   # rad (measured: identical)
     np.testing.assert_allclose(a.tau, b.tau, rtol=0, atol=5e-12 * np.abs(b.tau).max())   # rounding, of |tau|
 
 
@@ -229,7 +229,8 @@ def test_divergence_is_a_failed_result_not_an_exception(model):
 def test_geodesic_angle():
     psi = np.array([[0.0, 0.0, 0.0], [0.3, -0.2, 0.1]])
     other = psi + np.array([[0.0, 0.0, 0.01], [0.0, 0.0, 0.0]])
-    np.testing.assert_allclose(geodesic_angle(psi, other), [0.01, 0.0], atol=1e-15)
+    # from entries of unit rotation matrices: rounding a few eps of 1 rad
+    np.testing.assert_allclose(geodesic_angle(psi, other), [0.01, 0.0], atol=16 * np.finfo(float).eps)
     # against scipy's rotations: R = Rz Ry Rx is the intrinsic "ZYX" sequence
     from scipy.spatial.transform import Rotation
     rng = np.random.default_rng(2)
