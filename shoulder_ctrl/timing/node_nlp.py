@@ -7,7 +7,7 @@ repeated piece is a :class:`Block`: one SX Function of its local variables z (a 
 the NLP's x) and the NLP's parameters p, returning its share of the objective and its
 constraint rows. Per block, three small Functions are derived in SX (values; gradient and
 Jacobian; the Hessian of sigma f + lambda^T g in z), compiled to C through
-:func:`~shoulder_ctrl.codegen.compiled` (cached on disk, keyed by their code), and ``map``-ped
+:func:`~shoulder_ctrl.codegen.compiled_many` (cached on disk, keyed by their code), and ``map``-ped
 over the block's repetitions. The NLP's f, g, grad f, Jacobian of g and the (upper triangle
 of the) Hessian of the Lagrangian are then thin MX Functions: gather z from x, call the maps,
 scatter (and, for the Hessian, sum) the nonzeros with constant sparse matrices. They are
@@ -23,7 +23,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sps
 
-from ..codegen import compiled
+from ..codegen import compiled_many
 
 
 @dataclass(frozen=True)
@@ -33,17 +33,22 @@ class Block:
     Attributes
     ----------
     fun : casadi.Function
-        SX Function (z (nz,), p (np,)) -> (f (1,), g (m,)): objective share and constraint rows.
+        SX Function (z (nz,), p (np,) or zp (npar,)) -> (f (1,), g (m,)): objective share and
+        constraint rows.
     var : ndarray of int, shape (R, nz)
         Indices into the NLP's x of z, per repetition (no index twice in one row).
     rows : ndarray of int, shape (R, m)
         Indices into the NLP's g of the block's rows, per repetition (every g row belongs to
         exactly one block repetition).
+    par : ndarray of int, shape (R, npar), optional
+        Indices into the NLP's p of the block's parameters zp, per repetition; None: every
+        repetition takes the whole p. Parameters are not differentiated.
     """
 
     fun: ca.Function
     var: np.ndarray
     rows: np.ndarray
+    par: np.ndarray | None = None
 
 
 _DERIVED: dict[str, tuple] = {}   # serialized block Function -> its derived Functions (this process)
@@ -70,7 +75,7 @@ def _derive(fun: ca.Function):
     hess, _ = ca.hessian(sigma * f + ca.dot(lam, g), z)
     second = ca.Function(f"{name}_d2", [z, p, sigma, lam], [hess])
     values = ca.Function(f"{name}_d0", [z, p], [f, g])
-    return compiled(values), compiled(first), compiled(second), first.sparsity_out(1), hess.sparsity()
+    return (*compiled_many([values, first, second]), first.sparsity_out(1), hess.sparsity())
 
 
 class NodeNLP:
@@ -99,10 +104,11 @@ class NodeNLP:
             m = blk.rows.shape[1]
             d0, d1, d2, sp_j, sp_h = _derived(blk.fun)
             Z = ca.reshape(x[blk.var.ravel().tolist()], nz, R)       # column r: z of repetition r
-            F0, G0 = d0.map(R)(Z, p)
-            GF, JG = d1.map(R)(Z, p)
+            P = p if blk.par is None else ca.reshape(p[blk.par.ravel().tolist()], blk.par.shape[1], R)
+            F0, G0 = d0.map(R)(Z, P)
+            GF, JG = d1.map(R)(Z, P)
             L = ca.reshape(lam_g[blk.rows.ravel().tolist()], m, R)
-            H = d2.map(R)(Z, p, lam_f, L)
+            H = d2.map(R)(Z, P, lam_f, L)
             acc.add(blk.var, blk.rows, F0, G0, GF, JG.nz[:], sp_j, H.nz[:], sp_h)
         f, g, grad, J, Hx = acc.assemble()
         self.nlp = {"x": x, "p": p, "f": f, "g": g}

@@ -52,20 +52,18 @@ tightened by :func:`~.check.tightened_scale` and the NLP re-solved (warm-started
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 from scipy.interpolate import PPoly
 
-from ..codegen import compiled_many
 from ..errors import InfeasibleError, InputError
 from ..paths import Path
 from ..trajectory import Trajectory
 from .check import check_trajectory, tightened_scale
 from .feasibility import _check_rest_ends, _diagnose, fixed_path_inputs
 from .limits import Limits
-from .node_nlp import Assembly
+from .node_nlp import Block, NodeNLP
 from .options import DEFAULTS
 from .path_dynamics import coefficients
 from .reachability import topp
@@ -174,10 +172,11 @@ class _Transcription:
         fun = ca.Function("smooth_interval", [ca.vertcat(s0, v0, w0, z, s1, v1, w1, T), ca.vertcat(pk0, pk1, sh)],
                           [reg * z**2 * dt, ca.vertcat(*g)])
         labels = [("dynamics", -1)] * 3 + [("speed", jj) for jj in range(3)] * 2
-        blocks.append(_Block(fun, np.array([[iS(k), iV(k), iW(k), iZ(k), iS(k + 1), iV(k + 1), iW(k + 1), iT]
-                                            for k in range(n)]),
-                             np.array([np.concatenate([ipar(k)[kcols], ipar(k + 1)[kcols], shared]) for k in range(n)]),
-                             np.array([rows(labels) for _ in range(n)])))
+        blocks.append(Block(fun, np.array([[iS(k), iV(k), iW(k), iZ(k), iS(k + 1), iV(k + 1), iW(k + 1), iT]
+                                           for k in range(n)]),
+                            rows=np.array([rows(labels) for _ in range(n)]),
+                            par=np.array([np.concatenate([ipar(k)[kcols], ipar(k + 1)[kcols], shared])
+                                          for k in range(n)])))
         # nodes: torque, speed, acceleration, envelope, torque rate and jerk (with the jerk on either
         # side; one interval's at the ends)
         s_, v_, w_, ul, ur = (ca.SX.sym(nm) for nm in ("s", "v", "w", "ul", "ur"))
@@ -187,17 +186,17 @@ class _Transcription:
         mid = ca.Function("smooth_node", [ca.vertcat(s_, v_, w_, ul, ur, T), ca.vertcat(par, sh)], [ca.SX(0), node_g])
         end = ca.Function("smooth_end_node", [ca.vertcat(s_, v_, w_, ul, T), ca.vertcat(par, sh)], [ca.SX(0), end_g])
         ks = np.arange(1, n)
-        blocks.append(_Block(mid, np.array([[iS(k), iV(k), iW(k), iZ(k - 1), iZ(k), iT] for k in ks]),
-                             np.array([np.concatenate([ipar(k), shared]) for k in ks]),
-                             np.array([rows(labels) for _ in ks])))
-        blocks.append(_Block(end, np.array([[iS(k), iV(k), iW(k), iZ(min(k, n - 1)), iT] for k in (0, n)]),
-                             np.array([np.concatenate([ipar(k), shared]) for k in (0, n)]),
-                             np.array([rows(labels) for _ in (0, n)])))
+        blocks.append(Block(mid, np.array([[iS(k), iV(k), iW(k), iZ(k - 1), iZ(k), iT] for k in ks]),
+                            rows=np.array([rows(labels) for _ in ks]),
+                            par=np.array([np.concatenate([ipar(k), shared]) for k in ks])))
+        blocks.append(Block(end, np.array([[iS(k), iV(k), iW(k), iZ(min(k, n - 1)), iT] for k in (0, n)]),
+                            rows=np.array([rows(labels) for _ in (0, n)]),
+                            par=np.array([np.concatenate([ipar(k), shared]) for k in (0, n)])))
         # objective T; sdot at both ends
         va, vb = ca.SX.sym("va"), ca.SX.sym("vb")
         fun = ca.Function("smooth_ends", [ca.vertcat(va, vb, T), sh], [T, ca.vertcat(va, vb) - T * ends])
-        blocks.append(_Block(fun, np.array([[iV(0), iV(n), iT]]), shared[None, :],
-                             rows([("dynamics", -1)] * 2)[None, :]))
+        blocks.append(Block(fun, np.array([[iV(0), iV(n), iT]]), rows=rows([("dynamics", -1)] * 2)[None, :],
+                            par=shared[None, :]))
         self.row_kind, self.row_joint = np.array(row_kind), np.array(row_joint)
         self.nlp, self.derivatives = _assemble(blocks, nv, n_p, len(row_kind))
         self.solver = None
@@ -289,33 +288,19 @@ class _Transcription:
         return _from_scaled(x, n), self.last_stats
 
 
-@dataclass(frozen=True)
-class _Block:
-    """One repeated piece of the NLP: ``fun`` (z (nz,), zp (nzp,)) -> (f (1,), g (m,)) in SX; per
-    repetition r, z = x[var[r]], zp = p[par[r]] and its rows are g[rows[r]] (shapes (R, nz),
-    (R, nzp), (R, m))."""
-
-    fun: ca.Function
-    var: np.ndarray
-    par: np.ndarray
-    rows: np.ndarray
-
-
 def _assemble(blocks, nx: int, n_p: int, ng: int):
     """The NLP {x, p, f, g} of ``blocks`` (MX) and nlpsol's derivative options.
 
-    Each block is differentiated once in SX, in its own few variables (gradient, Jacobian, and
-    the Hessian of sigma f + lambda^T g; its parameters zp are not differentiated); the three
-    Functions are compiled with :func:`~shoulder_ctrl.codegen.compiled_many` (cached on disk,
-    path-independent: the path enters through ``p``) and mapped over the repetitions; their
-    nonzeros are summed into the global patterns by :class:`~.node_nlp.Assembly`, as
-    :class:`~.node_nlp.NodeNLP` does for blocks without per-repetition parameters. Exact
-    derivatives of the expanded NLP, built in ~0.1 s instead of the seconds CasADi spends
-    differentiating the whole SX graph (4 s of a 12 s first plan at 400 grid points).
+    :class:`~.node_nlp.NodeNLP` differentiates each block once in SX, in its own few variables
+    (its per-repetition parameters zp, the path's values, are not differentiated), compiles the
+    derivatives once per cache and maps them over the repetitions: exact derivatives of the
+    expanded NLP, built in ~0.1 s instead of the seconds CasADi spends differentiating the whole
+    SX graph (4 s of a 12 s first plan at 400 grid points).
 
     Parameters
     ----------
-    blocks : list of _Block
+    blocks : list of Block
+        With ``par`` set (the path enters through ``p``, so the blocks are path-independent).
     nx, n_p, ng : int
         Sizes of x, p and g (every g row belongs to exactly one block repetition).
 
@@ -324,37 +309,11 @@ def _assemble(blocks, nx: int, n_p: int, ng: int):
     nlp : dict
         ``{"x", "p", "f", "g"}`` for ``nlpsol``.
     options : dict
-        ``grad_f``, ``jac_g``, ``hess_lag`` (upper triangle) Functions for ``nlpsol``.
+        ``grad_f``, ``jac_g``, ``hess_lag`` (upper triangle) Functions for ``nlpsol``; the bound
+        multipliers are computed (the warm start of the next solve reuses them).
     """
-    x, p = ca.MX.sym("x", nx), ca.MX.sym("p", n_p)
-    lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", ng)
-    acc = Assembly(nx, ng)
-    for b in blocks:
-        R, nz = b.var.shape
-        m = b.rows.shape[1]
-        z, zp = ca.SX.sym("z", nz), ca.SX.sym("zp", b.par.shape[1])
-        fz, gz = b.fun(z, zp)
-        sigma, lam = ca.SX.sym("sigma"), ca.SX.sym("lam", m)
-        jac = ca.jacobian(gz, z)
-        hess = ca.hessian(sigma * fz + ca.dot(lam, gz), z)[0]
-        name = b.fun.name()
-        d0 = ca.Function(f"{name}_d0", [z, zp], [fz, gz])
-        d1 = ca.Function(f"{name}_d1", [z, zp], [ca.densify(ca.gradient(fz, z)), jac.nz[:]])
-        d2 = ca.Function(f"{name}_d2", [z, zp, sigma, lam], [hess.nz[:]])
-        Z = ca.reshape(x[b.var.ravel().tolist()], nz, R)
-        ZP = ca.reshape(p[b.par.ravel().tolist()], b.par.shape[1], R)
-        L = ca.reshape(lam_g[b.rows.ravel().tolist()], m, R)
-        d0, d1, d2 = compiled_many([d0, d1, d2])
-        F, G = d0.map(R)(Z, ZP)
-        GF, JV = d1.map(R)(Z, ZP)
-        HV = d2.map(R)(Z, ZP, lam_f, L)
-        acc.add(b.var, b.rows, F, G, GF, JV, jac.sparsity(), HV, hess.sparsity())
-    f, g, grad, J, H = acc.assemble()
-    nlp = {"x": x, "p": p, "f": f, "g": g}
-    return nlp, {"grad_f": ca.Function("smooth_grad_f", [x, p], [f, grad]),
-                 "jac_g": ca.Function("smooth_jac_g", [x, p], [g, J]),
-                 "hess_lag": ca.Function("smooth_hess_l", [x, p, lam_f, lam_g], [H]),
-                 "calc_lam_p": False, "no_nlp_grad": True}
+    built = NodeNLP(blocks, nx, ng, n_p)
+    return built.nlp, {k: v for k, v in built.options.items() if k != "calc_lam_x"}
 
 
 #: expansion parameters per node: S0, then q(S0), q'(S0), q''(S0) of the 15 coefficient columns
