@@ -215,6 +215,8 @@ def test_ruckig_bad_options_are_named(ref):
     from shoulder_ctrl.errors import InputError
     with pytest.raises(InputError, match="via_speed"):
         timing.ruckig_plan(ref, via_speed=-1.0)
+    with pytest.raises(InputError, match=r"via_speed = 2\.0: must be in \[0, 1\]"):
+        timing.ruckig_plan(ref, via_speed=2.0)
     with pytest.raises(InputError, match="waypoints"):
         timing.ruckig_plan(ref, waypoints=1)
 

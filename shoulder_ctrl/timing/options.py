@@ -9,7 +9,7 @@ Drive limits in ``[timing]`` (imposed by ``method = "smooth"``, :mod:`.smooth`):
   acceleration at both ends (default false).
 
 Options of ``method = "ruckig"`` (:mod:`.ruckig_chain`): ``waypoints`` (int >= 2, samples of an
-expression path, default 7), ``via_speed`` (in (0, 1], the fraction of the TOPP profile's velocity
+expression path, default 7), ``via_speed`` (in [0, 1], the fraction of the TOPP profile's velocity
 at the waypoints, default 1), ``via_acceleration`` and ``segment_timing`` (bool, default true: the
 profile's accelerations and times between waypoints).
 """
@@ -64,7 +64,7 @@ def timing_options(problem) -> dict:
             out[key] = node.bool(key)
     for key, kw in (("check_rate", {"gt": 0, "le": 1e5}), ("tolerance", {"gt": 0, "lt": 0.1}),
                     ("torque_rate_weight", {"ge": 0}), ("ruckig_jerk_factor", {"gt": 0}),
-                    ("via_speed", {"gt": 0, "le": 1})):
+                    ("via_speed", {"ge": 0, "le": 1})):
         if node.has(key):
             out[key] = node.float(key, **kw)
     if node.has("torque_headroom"):

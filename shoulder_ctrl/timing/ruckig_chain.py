@@ -16,6 +16,7 @@ from .path_dynamics import model_for
 from .reachability import topp
 from .result import TimingResult
 
+
 def _ruckig_segment(start, v0, a0, goal, v1, a1, vmax, amax, jmax, min_duration=None):
     """One ruckig (Community, offline) segment from (start, v0, a0) to (goal, v1, a1) as PPoly pieces
     (lasting at least ``min_duration`` s when given)."""
@@ -114,7 +115,7 @@ def ruckig_plan(problem, path: Path | None = None, *, limits: Limits | None = No
     ruckig_jerk_factor : float
         Jerk limit over acceleration limit, 1/s.
     via_speed : float
-        Factor on the TOPP profile's velocity at the waypoints, >= 0 (0: stop at every waypoint).
+        Fraction of the TOPP profile's velocity at the waypoints, in [0, 1] (0: stop at every waypoint).
     via_acceleration : bool
         Pass the TOPP profile's acceleration at the waypoints (ruckig's target acceleration) too.
     segment_timing : bool
@@ -140,8 +141,8 @@ def ruckig_plan(problem, path: Path | None = None, *, limits: Limits | None = No
         For ``via_speed`` < 0 or ``waypoints`` < 2.
     """
     t0 = time.perf_counter()
-    if not via_speed >= 0:
-        raise InputError(f"via_speed = {via_speed!r}: must be >= 0 (a factor on the TOPP profile's velocity)")
+    if not 0 <= via_speed <= 1:
+        raise InputError(f"via_speed = {via_speed!r}: must be in [0, 1] (a fraction of the TOPP profile's velocity)")
     if int(waypoints) < 2:
         raise InputError(f"waypoints = {waypoints!r}: must be >= 2")
     model = model_for(problem)
