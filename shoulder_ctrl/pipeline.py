@@ -84,14 +84,16 @@ def _tune(problem: Problem, out_dir: Path, context: dict) -> StageReport:
     """Design and verify the gains (verified on ``context["trajectory"]`` when present); puts the gains in
     ``context["gains"]`` (``{"pd_feedforward": {"kp", "kd"}, "computed_torque": {...}, "rate_hz"}``) and the
     :class:`~shoulder_ctrl.tuning.TuningResult` in ``context["tuning"]``. Runs before ``_simulate``."""
-    from .report.tuning import tuning_report
+    from .report.tuning import figures, tuning_report
     from .tuning import DesignTarget, tune_and_verify
     sensing = problem.sensing            # the gains are designed for the loop the problem's drive runs
     target = DesignTarget(delay_ticks=sensing.delay_ticks, velocity_filter_hz=sensing.velocity_cutoff)
-    result = tune_and_verify(problem, target, trajectory=context.get("trajectory"))
+    drawn: list = []                     # the design's figures go to the figure worker before the verification
+    result = tune_and_verify(problem, target, trajectory=context.get("trajectory"),
+                             on_designed=lambda designed: drawn.extend(figures(designed, out_dir)))
     context["gains"] = result.gains()
     context["tuning"] = result
-    return tuning_report(result, out_dir)
+    return tuning_report(result, out_dir, design_figures=drawn)
 
 
 def _select_motors(problem: Problem, out_dir: Path, context: dict) -> StageReport:
@@ -170,7 +172,7 @@ def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[...
     RunResult
     """
     from .decision import decide
-    from .report.figures import figures_enabled
+    from .report.figures import background_figures, figures_enabled
     from .report.writers import StagedFolder, check_output_folder
     problem = load_problem(problem_path)
     final = check_output_folder(Path(out_dir), "--out", must_be_report=True)
@@ -179,15 +181,18 @@ def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[...
     context: dict = {"realistic_sensing": realistic_sensing}
     reports = []
     with StagedFolder(final) as tmp, figures_enabled(figures):
-        for k, (name, stage) in enumerate(STAGES):
-            if progress:
-                progress(k + 1, len(STAGES), name, None, None)
-            t0 = time.perf_counter()
-            rep = stage(problem, tmp, context)
-            reports.append(rep)
-            if progress:
-                progress(k + 1, len(STAGES), name, time.perf_counter() - t0, rep.status)
-        decision = decide(problem, context, [r.status for r in reports])
+        # each stage's figures are drawn by a worker process while the next stage computes; the
+        # block waits for all of them (the page lists the files on disk)
+        with background_figures():
+            for k, (name, stage) in enumerate(STAGES):
+                if progress:
+                    progress(k + 1, len(STAGES), name, None, None)
+                t0 = time.perf_counter()
+                rep = stage(problem, tmp, context)
+                reports.append(rep)
+                if progress:
+                    progress(k + 1, len(STAGES), name, time.perf_counter() - t0, rep.status)
+            decision = decide(problem, context, [r.status for r in reports])
         preamble = (f"Problem: `{problem.path}` ({problem.description or problem.name}). "
                     "All units SI, angles in rad. Machine-readable figures: [summary.json](summary.json) "
                     "(layout: docs/outputs.md).")

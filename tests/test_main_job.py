@@ -92,11 +92,22 @@ def test_interrupted_run_leaves_no_partial_files(tmp_path):
     (out / "index.md").write_text("earlier report")
     proc = subprocess.Popen([sys.executable, "-m", "shoulder_ctrl.cli", "run", str(PAPER_PROBLEM), "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(6.0)                                     # inside the stages (model compiled from the cache)
+    seen = []
+    for line in proc.stderr:               # inside the stages: the plan's figures are with the worker
+        seen.append(line)
+        if line.startswith("[2/5] plan:"):
+            break
+    assert seen and seen[-1].startswith("[2/5] plan:"), seen
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")       # Linux
+    workers = [int(p) for p in children.read_text().split()] if children.exists() else []
+    assert workers or not sys.platform.startswith("linux")    # the figure worker runs beside the stages
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode != 0
     assert "Traceback" not in err
+    for pid in workers:                                  # stopped with the run, not orphaned
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["report"], list(tmp_path.iterdir())
     assert (out / "index.md").read_text() == "earlier report"
     assert not list(out.rglob("*.part"))

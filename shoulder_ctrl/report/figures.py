@@ -1,5 +1,5 @@
 """Matplotlib figures: a fixed-layout figure factory, envelope decimation, and a renderer that
-draws figures from pure data in worker processes.
+draws figures from pure data in a worker process while the computation goes on.
 
 This module (and the other modules of :mod:`shoulder_ctrl.report`) is the only place in the
 package that imports matplotlib.
@@ -7,10 +7,13 @@ package that imports matplotlib.
 Rendering cost (issue 13): a figure is laid out once with fixed margins in inches
 (:func:`new_figure`, no constrained layout, which re-measures every tick label several times), its
 long series are cut to a min / max envelope of about :data:`MAX_POINTS` points (:func:`decimate`:
-peaks are kept, the figure cannot show more), and it is drawn by
-:func:`render_figure` from a module-level function of pure data (numpy arrays, numbers, strings),
-which runs in a small process pool (forked, :data:`WORKERS` processes) while the caller goes on;
-:func:`wait_figures` joins them (every stage renderer does before it returns its files).
+peaks are kept, the figure cannot show more), and it is drawn by :func:`render_figure` from a
+module-level function of pure data (numpy arrays, numbers, strings). Inside
+:func:`background_figures` (the main job, ``shoulder-ctrl run``) those drawings go to
+:data:`WORKERS` worker processes (started with ``spawn``: a fresh interpreter, so no thread of
+the caller's BLAS or CasADi is inherited), which draw one stage's figures while the caller
+computes the next stage; the block's end waits for every file. Elsewhere figures are drawn in
+the caller, and :func:`wait_figures` is a no-op.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from __future__ import annotations
 import atexit
 import os
 import sys
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future
 from contextlib import contextmanager
 from contextvars import ContextVar
 from pathlib import Path
@@ -37,12 +40,12 @@ DPI = 100
 PNG_COMPRESSION = 1
 #: points per line a figure keeps (:func:`decimate`): a min and a max per pixel column and more
 MAX_POINTS = 2000
-#: worker processes of :func:`render_figure` (``SHOULDER_CTRL_FIGURE_WORKERS``; 0 draws in the caller)
-#: default 0: forking a process that runs BLAS, CasADi and Dask threads can deadlock the child, and two
-#: workers were no faster than one process under load (benchmarks/bench_figures.py); opt in with the variable
+#: worker processes of :func:`background_figures` (``SHOULDER_CTRL_FIGURE_WORKERS``, default 1;
+#: 0 draws in the caller). One worker uses the second core of a two-core machine while the caller
+#: computes; more compete with the computation for the cores (benchmarks/bench_run.py)
 def _workers_from_env() -> int:
     """``SHOULDER_CTRL_FIGURE_WORKERS`` as a count; an unusable value draws in the caller, with one warning."""
-    raw = os.environ.get("SHOULDER_CTRL_FIGURE_WORKERS", "0").strip() or "0"
+    raw = os.environ.get("SHOULDER_CTRL_FIGURE_WORKERS", "1").strip() or "1"
     try:
         n = int(raw)
     except ValueError:
@@ -57,9 +60,12 @@ def _workers_from_env() -> int:
 
 WORKERS = _workers_from_env()
 
-_POOL: ProcessPoolExecutor | None = None
+_POOL = None
 _POOL_PID: int | None = None
-_PENDING: list[Future] = []
+#: figures submitted to the pool and not yet joined: (future, draw, data, path)
+_PENDING: list[tuple[Future, Callable, object, Path]] = []
+#: whether render_figure may hand drawings to the pool (inside background_figures)
+_BACKGROUND: ContextVar[bool] = ContextVar("shoulder_ctrl_background_figures", default=False)
 
 
 @contextmanager
@@ -186,66 +192,116 @@ def decimate_columns(x, y, n: int = MAX_POINTS) -> list[tuple[np.ndarray, np.nda
     return [decimate(x, y[:, k], n=n) for k in range(y.shape[1])]
 
 
-def _draw_and_save(draw: Callable, data, path: str) -> str:
-    """Worker side: ``draw(data) -> Figure``, saved as PNG at ``path``."""
-    return str(save_figure(draw(data), Path(path)))
+def _warm_worker() -> None:
+    """Worker initialiser: import matplotlib (Agg) and every stage renderer before the first figure."""
+    _pyplot()
+    import importlib
+    for name in ("analysis", "timing", "tuning", "simulation", "motors"):
+        importlib.import_module(f"{__package__}.{name}")
 
 
-def _pool() -> ProcessPoolExecutor | None:
+def _pool():
+    """The :class:`~shoulder_ctrl.report.worker.FigurePool` of this process (started on first use), or
+    None when figures are drawn in the caller (:data:`WORKERS` = 0)."""
     global _POOL, _POOL_PID
-    if WORKERS <= 0 or sys.platform == "win32":
+    if WORKERS <= 0:
         return None
     if _POOL is None or _POOL_PID != os.getpid():
-        import multiprocessing as mp
-        _pyplot()      # imported once here, inherited by the forked workers
+        from .worker import FigurePool
         try:
-            ctx = mp.get_context("fork")
-        except ValueError:
+            _POOL = FigurePool(WORKERS)
+        except OSError:            # no process can be started here: draw in the caller
             return None
-        _POOL, _POOL_PID = ProcessPoolExecutor(WORKERS, mp_context=ctx), os.getpid()
+        _POOL_PID = os.getpid()
         atexit.register(_shutdown)
     return _POOL
 
 
-def _shutdown():
+def _shutdown(cancel: bool = False):
+    """Stop the pool: after its queue is drawn, or (``cancel``) at once, killing a drawing in progress."""
     global _POOL
-    if _POOL is not None and _POOL_PID == os.getpid():
-        _POOL.shutdown(wait=True, cancel_futures=False)
-    _POOL = None
+    pool, _POOL = _POOL, None
+    if pool is not None and _POOL_PID == os.getpid():
+        pool.close(cancel=cancel)
+
+
+@contextmanager
+def background_figures():
+    """Within the block, :func:`render_figure` hands drawings to the worker processes and returns at
+    once; :func:`wait_figures` inside the block does not wait. Leaving the block normally waits
+    until every figure is on disk (re-raising a drawing error); leaving it by an exception (or
+    Ctrl-C) drops the queued drawings and stops the workers, so no file appears afterwards.
+    Without figures (:func:`figures_enabled`) or workers it changes nothing."""
+    if not _FIGURES.get() or _pool() is None:
+        yield
+        return
+    token = _BACKGROUND.set(True)
+    try:
+        yield
+    except BaseException:
+        _BACKGROUND.reset(token)
+        _PENDING.clear()
+        _shutdown(cancel=True)
+        raise
+    _BACKGROUND.reset(token)
+    _join()
 
 
 def render_figure(draw: Callable, data, path: Path) -> Path:
     """Draw ``draw(data)`` (a module-level function of pure, picklable data returning a Figure) into
     the PNG ``path``; nothing when figures are off (:func:`figures_enabled`).
 
-    In a worker process when :data:`WORKERS` > 0 (returns at once; :func:`wait_figures` joins),
+    Inside :func:`background_figures`, in a worker process (returns at once; the block's end joins),
     otherwise in the caller. Returns ``path``.
     """
     path = Path(path)
     if not _FIGURES.get():
         return path
-    pool = _pool()
+    pool = _pool() if _BACKGROUND.get() else None
     if pool is None:
         save_figure(draw(data), path)
         return path
     try:
-        _PENDING.append(pool.submit(_draw_and_save, draw, data, str(path)))
-    except RuntimeError:          # a broken or shut-down pool: draw here
+        fut = pool.submit(draw, data, path)
+    except RuntimeError:          # a closed pool: draw here
         save_figure(draw(data), path)
+        return path
+    _PENDING.append((fut, draw, data, path))
     return path
 
 
 def wait_figures() -> None:
-    """Wait until every figure submitted by :func:`render_figure` is on disk; re-raise a drawing error."""
-    global _POOL
+    """Outside :func:`background_figures`: wait until every submitted figure is on disk (a no-op when
+    figures are drawn in the caller). Inside the block: nothing (the block's end waits)."""
+    if not _BACKGROUND.get():
+        _join()
+
+
+def _join() -> None:
+    """Wait for every pending figure, drawing here (newest first) those no worker has started, so
+    the caller's core draws too once its computation is done; one whose worker died is drawn here;
+    re-raise a drawing error."""
+    from .worker import WorkerDied
     errors = []
+    pool = _POOL
     while _PENDING:
-        fut = _PENDING.pop(0)
+        item = pool.take_queued() if pool is not None else None
+        if item is not None:                  # not started by a worker: draw it here
+            fut, draw, data, path = item
+            del _PENDING[next(k for k, e in enumerate(_PENDING) if e[0] is fut)]
+        else:
+            fut, draw, data, path = _PENDING.pop(0)
+            try:
+                fut.result()
+                continue
+            except WorkerDied:
+                pass
+            except Exception as exc:      # every figure is waited for before the first error is raised
+                errors.append(exc)
+                continue
         try:
-            fut.result()
-        except Exception as exc:      # every figure is waited for before the first error is raised
+            save_figure(draw(data), path)
+        except Exception as exc:
             errors.append(exc)
     if errors:
-        if any(type(e).__name__ == "BrokenProcessPool" for e in errors):
-            _POOL = None
         raise errors[0]

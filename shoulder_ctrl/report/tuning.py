@@ -327,12 +327,15 @@ def verification_markdown(verification: dict, prefix: str = "tune_") -> str:
             + f"\n\n![verification]({prefix}verify.png)")
 
 
-def write_outputs(result: TuningResult, out_dir: Path, *, prefix: str = "tune_") -> list[Path]:
-    """Write the TOML fragment, the JSON summary, the report page and the figures into ``out_dir``."""
+def write_outputs(result: TuningResult, out_dir: Path, *, prefix: str = "tune_",
+                  design_figures: list[Path] | None = None) -> list[Path]:
+    """Write the TOML fragment, the JSON summary, the report page and the figures into ``out_dir``
+    (the design figures only when ``design_figures``, the paths :func:`figures` returned for the
+    same design, is None)."""
     out_dir = Path(out_dir)
     files = [write_text(out_dir / f"{prefix}gains.toml", result.to_toml()),
              write_json(out_dir / f"{prefix}summary.json", result.summary())]
-    files += figures(result, out_dir, prefix)
+    files += figures(result, out_dir, prefix) if design_figures is None else list(design_figures)
     files += verification_figure(result, out_dir, prefix)
     files.append(write_text(out_dir / f"{prefix}report.md",
                             f"# Gain tuning: {result.problem_name}\n\n{report_markdown(result, prefix)}\n"))
@@ -340,7 +343,8 @@ def write_outputs(result: TuningResult, out_dir: Path, *, prefix: str = "tune_")
     return files
 
 
-def tuning_report(result: TuningResult, out_dir: Path, *, prefix: str = "tune_") -> StageReport:
+def tuning_report(result: TuningResult, out_dir: Path, *, prefix: str = "tune_",
+                  design_figures: list[Path] | None = None) -> StageReport:
     """The main job's tuning section: write the outputs (:func:`write_outputs`) and summarise them.
 
     Parameters
@@ -349,13 +353,16 @@ def tuning_report(result: TuningResult, out_dir: Path, *, prefix: str = "tune_")
         Tuned (and verified) gains, e.g. from :func:`shoulder_ctrl.tuning.tune_and_verify`.
     out_dir : Path
         Folder for the files.
+    design_figures : list of Path, optional
+        What :func:`figures` returned when the design figures were already handed over (before
+        the verification); default: draw them here.
 
     Returns
     -------
     StageReport
         Stage "tune": the JSON summary without its "workspace" entry, the report section, the files.
     """
-    files = write_outputs(result, out_dir, prefix=prefix)
+    files = write_outputs(result, out_dir, prefix=prefix, design_figures=design_figures)
     s = result.summary()
     s.pop("workspace", None)
     return StageReport("tune", "Controller design and gain tuning", s, report_markdown(result, prefix), result.success,

@@ -334,7 +334,7 @@ def _verification_note(rows, cases, mm_what, counts, target) -> str:
 
 
 def tune_and_verify(problem, target: DesignTarget | None = None, *, trajectory=None,
-                    simulate: bool = True) -> TuningResult:
+                    simulate: bool = True, on_designed=None) -> TuningResult:
     """The main job's tuning: :func:`tune`, then :func:`verify` in simulation.
 
     Parameters
@@ -346,6 +346,9 @@ def tune_and_verify(problem, target: DesignTarget | None = None, *, trajectory=N
         The planned trajectory: its postures join the workspace survey and it is the verified cycle.
     simulate : bool
         Verify in simulation.
+    on_designed : callable(TuningResult), optional
+        Called with the designed, not yet verified result (the main job hands its design figures to
+        the figure worker there, while the verification runs).
 
     Returns
     -------
@@ -355,6 +358,8 @@ def tune_and_verify(problem, target: DesignTarget | None = None, *, trajectory=N
     """
     from dataclasses import replace
     result = tune(problem, target, trajectory=trajectory)
+    if on_designed is not None:
+        on_designed(result)
     if simulate:
         try:
             result = verify(result, problem, cycle=trajectory)
