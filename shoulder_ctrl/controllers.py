@@ -10,6 +10,10 @@ plain expressions also expose :attr:`Controller.law`, a ``casadi.Function``
 ``(psi, dpsi, theta, dtheta, psi_ref, dpsi_ref, ddpsi_ref) -> tau`` built symbolically from the
 controller's model, so the simulator can fold the law into one compiled Function per control
 tick; :meth:`torque` evaluates the same Function, so both paths compute the same law.
+:attr:`Controller.law_p` is the same law with the gains as an input instead of constants,
+``(psi, dpsi, theta, dtheta, psi_ref, dpsi_ref, ddpsi_ref, p) -> tau`` with
+``p = controller.params`` (the same operations on the same numbers, so the same torques bit
+for bit): the simulator compiles one tick per kind of law and model and feeds it the gains.
 
 ============================  ==================================================================
 :class:`PDFeedforward`        joint space, the law servo drives run:
@@ -108,6 +112,11 @@ class Controller:
     def __init__(self, model):
         self.model = model
         self._law_c = None
+        self._law_p = None
+
+    def _law(self, gains, **s):
+        """The law's torque (SX (3,)) with ``gains`` (DM constants or SX inputs, :attr:`params` order)."""
+        raise NotImplementedError
 
     def _build(self, expr_fn) -> ca.Function:
         s = {k: ca.SX.sym(k, 3) for k in _LAW_INPUTS}
@@ -115,8 +124,45 @@ class Controller:
         return ca.Function(f"law_{self.name}", [s[k] for k in _LAW_INPUTS], [tau], _LAW_INPUTS, ["tau"],
                            {"cse": True})
 
+    @property
+    def params(self) -> np.ndarray:
+        """The parameters :attr:`law_p` takes, shape (n_p,): (kp, kd) (6,) for the PD and
+        computed-torque laws (their units), (0,) for a law without any."""
+        return np.zeros(0)
+
+    @property
+    def law_p(self) -> ca.Function | None:
+        """:attr:`law` with :attr:`params` as its last input ``p`` instead of constants, or None.
+
+        ``law_p(psi, dpsi, theta, dtheta, psi_ref, dpsi_ref, ddpsi_ref, p) -> tau`` (each (3,),
+        p (n_p,)): the same expression as :attr:`law`, each gain multiplying where its constant
+        does, so ``law_p(..., params)`` equals ``law(...)`` bit for bit. It depends only on the
+        kind and the model (built once per controller), so one compiled loop serves every gain.
+        """
+        if self.law is None:
+            return None
+        if self._law_p is None:
+            s = {k: ca.SX.sym(k, 3) for k in _LAW_INPUTS}
+            p = ca.SX.sym("p", len(self.params))
+            tau = self._law(tuple(p[3 * i:3 * i + 3] for i in range(len(self.params) // 3)), **s)
+            self._law_p = ca.Function(f"law_p_{self.name}", [s[k] for k in _LAW_INPUTS] + [p], [tau],
+                                      _LAW_INPUTS + ["p"], ["tau"], {"cse": True})
+        return self._law_p
+
     def reset(self) -> None:
         """Forget any per-run state (warm starts, statistics)."""
+
+    def pending_compilations(self) -> list:
+        """What :meth:`torque` compiles on its first call, not compiled yet, so a caller can compile it
+        with other Functions at once: ``[(ident, build, install)]`` (``build()`` the casadi.Function,
+        ``install(compiled)`` keeps it; see :func:`shoulder_ctrl.simulation.plant.compile_pending`)."""
+        if self._law_c is not None or self.law is None:
+            return []
+
+        def install(fun):
+            if self._law_c is None:
+                self._law_c = FastCall(fun)
+        return [((id(self), "law"), lambda: self.law, install)]
 
     def torque(self, t: float, estimate: Estimate, reference: ReferencePoint) -> np.ndarray:
         """Joint torques, shape (3,), N*m, for the estimate and reference at time ``t`` (s)."""
@@ -137,7 +183,10 @@ class ZeroTorque(Controller):
 
     def __init__(self, model):
         super().__init__(model)
-        self.law = self._build(lambda **s: ca.SX.zeros(3))
+        self.law = self._build(lambda **s: self._law((), **s))
+
+    def _law(self, gains, **s):
+        return ca.SX.zeros(3)
 
 
 class PDFeedforward(Controller):
@@ -161,23 +210,28 @@ class PDFeedforward(Controller):
         super().__init__(model)
         self.kp = _gain("kp", kp, "N*m/rad")
         self.kd = _gain("kd", kd, "N*m*s/rad")
-        m = model
-        kp_, kd_ = ca.DM(self.kp), ca.DM(self.kd)
+        self.law = self._build(lambda **s: self._law((ca.DM(self.kp), ca.DM(self.kd)), **s))
 
-        def law(psi, dpsi, theta, dtheta, psi_ref, dpsi_ref, ddpsi_ref):
-            theta_ref = m.ik(psi_ref)
-            dtheta_ref = m.joint_rates(psi_ref, dpsi_ref)
-            tau_ff = m.inverse_dynamics(psi_ref, dpsi_ref, ddpsi_ref)
-            return tau_ff + kp_ * _wrap(theta_ref - theta) + kd_ * (dtheta_ref - dtheta)
+    def _law(self, gains, psi, dpsi, theta, dtheta, psi_ref, dpsi_ref, ddpsi_ref):
+        kp_, kd_ = gains
+        m = self.model
+        theta_ref = m.ik(psi_ref)
+        dtheta_ref = m.joint_rates(psi_ref, dpsi_ref)
+        tau_ff = m.inverse_dynamics(psi_ref, dpsi_ref, ddpsi_ref)
+        return tau_ff + kp_ * _wrap(theta_ref - theta) + kd_ * (dtheta_ref - dtheta)
 
-        self.law = self._build(law)
+    @property
+    def params(self) -> np.ndarray:
+        """(kp, kd), shape (6,): N*m/rad, N*m*s/rad."""
+        return np.concatenate([self.kp, self.kd])
 
     def describe(self) -> dict:
         return {"kind": self.name, "kp": self.kp.tolist(), "kd": self.kd.tolist()}
 
 
 def _ct_acceleration(kp, kd, psi, dpsi, psi_ref, dpsi_ref, ddpsi_ref):
-    return ddpsi_ref + ca.DM(kd) * (dpsi_ref - dpsi) + ca.DM(kp) * _wrap(psi_ref - psi)
+    # kp, kd: DM constants or SX inputs (3,)
+    return ddpsi_ref + kd * (dpsi_ref - dpsi) + kp * _wrap(psi_ref - psi)
 
 
 class ComputedTorque(Controller):
@@ -203,13 +257,16 @@ class ComputedTorque(Controller):
         super().__init__(model)
         self.kp = _gain("kp", kp, "1/s^2")
         self.kd = _gain("kd", kd, "1/s")
-        m = model
+        self.law = self._build(lambda **s: self._law((ca.DM(self.kp), ca.DM(self.kd)), **s))
 
-        def law(psi, dpsi, theta, dtheta, psi_ref, dpsi_ref, ddpsi_ref):
-            a = _ct_acceleration(self.kp, self.kd, psi, dpsi, psi_ref, dpsi_ref, ddpsi_ref)
-            return m.inverse_dynamics(psi, dpsi, a)
+    def _law(self, gains, psi, dpsi, theta, dtheta, psi_ref, dpsi_ref, ddpsi_ref):
+        a = _ct_acceleration(*gains, psi, dpsi, psi_ref, dpsi_ref, ddpsi_ref)
+        return self.model.inverse_dynamics(psi, dpsi, a)
 
-        self.law = self._build(law)
+    @property
+    def params(self) -> np.ndarray:
+        """(kp, kd), shape (6,): 1/s^2, 1/s."""
+        return np.concatenate([self.kp, self.kd])
 
     def describe(self) -> dict:
         return {"kind": self.name, "kp": self.kp.tolist(), "kd": self.kd.tolist()}
@@ -293,7 +350,7 @@ class QPComputedTorque(Controller):
         m = model
         s = {k: ca.SX.sym(k, 3) for k in ("psi", "dpsi", "psi_ref", "dpsi_ref", "ddpsi_ref")}
         a_sym = ca.SX.sym("a", 3)
-        a_ct = _ct_acceleration(self.kp, self.kd, s["psi"], s["dpsi"], s["psi_ref"], s["dpsi_ref"],
+        a_ct = _ct_acceleration(ca.DM(self.kp), ca.DM(self.kd), s["psi"], s["dpsi"], s["psi_ref"], s["dpsi_ref"],
                                 s["ddpsi_ref"])
         tau = m.inverse_dynamics(s["psi"], s["dpsi"], a_sym)
         A = ca.jacobian(tau, a_sym)                           # K^-T M (tau is affine in a)
@@ -327,6 +384,16 @@ class QPComputedTorque(Controller):
         if self._core is None or not all(hasattr(self._core, k) for k in ("update_data_vec", "update_data_mat",
                                                                          "solve", "info", "solution")):
             self._core = None
+
+    def pending_compilations(self) -> list:
+        """The QP data Function :meth:`torque` compiles on its first call (see :meth:`Controller.pending_compilations`)."""
+        if self._data_c is not None:
+            return []
+
+        def install(fun):
+            if self._data_c is None:
+                self._data_c = FastCall(fun)
+        return [((id(self), "qp_data"), lambda: self.qp_data, install)]
 
     def torque(self, t: float, estimate: Estimate, reference: ReferencePoint) -> np.ndarray:
         """Joint torques, shape (3,), N*m, within the limits (see the class docstring)."""

@@ -189,6 +189,114 @@ def test_qp_through_the_compiled_solver_equals_the_wrapper(model, paper_problem)
     assert a.qp["iterations_max"] == b.qp["iterations_max"] and a.qp["active_ticks"] > 0
 
 
+class _ConstantGainPD:
+    """A PD law whose law_p ignores p and runs the law with its gains as constants (the build
+    before the gains became inputs): the reference of the parametric chunk."""
+
+    @staticmethod
+    def make(model, kp, kd):
+        from shoulder_ctrl.controllers import PDFeedforward
+
+        class ConstantPD(PDFeedforward):
+            @property
+            def law_p(self):
+                if self._law_p is None:
+                    s = [ca.SX.sym(k, 3) for k in ("psi", "dpsi", "theta", "dtheta", "psi_ref", "dpsi_ref", "ddpsi_ref")]
+                    p = ca.SX.sym("p", 6)
+                    self._law_p = ca.Function("law_p_const", s + [p], [self.law(*s)])
+                return self._law_p
+        return ConstantPD(model, kp, kd)
+
+
+def test_law_p_with_params_is_the_law_bit_for_bit(model):
+    from shoulder_ctrl.codegen import compiled
+    from shoulder_ctrl.controllers import ComputedTorque, PDFeedforward, ZeroTorque
+    rng = np.random.default_rng(7)
+    args = [rng.uniform(-0.6, 0.6, (3, 64)) for _ in range(7)]
+    for ctrl in (PDFeedforward(model, [3.0, 1.0, 0.5], [0.1, 0.2, 1.0]), PDFeedforward(model, 0.0, 1.0),
+                 ComputedTorque(model, 900.0, 60.0), ComputedTorque(model, [1.0, 0.0, 2.5], [60.0, 1.0, 0.0]),
+                 ZeroTorque(model)):
+        p = np.tile(ctrl.params[:, None], (1, 64))
+        for law, law_p in ((ctrl.law, ctrl.law_p), (compiled(ctrl.law), compiled(ctrl.law_p))):
+            want = np.asarray(law.map(64)(*args))
+            got = np.asarray(law_p.map(64)(*args, p))
+            np.testing.assert_array_equal(got, want)
+
+
+def test_quantiser_with_the_resolution_as_input_is_exact():
+    """``_quantised``: res * floor(raw / res + 0.5) where res > 0, raw itself where res = 0, bit for bit
+    (signed zeros, infinities), compiled and in CasADi's virtual machine."""
+    from shoulder_ctrl.codegen import compiled
+    from shoulder_ctrl.simulation.sensors import _quantised
+    raw_s, res_s = ca.MX.sym("raw", 3), ca.MX.sym("res", 3)
+    fun = ca.Function("quantise_probe", [raw_s, res_s], [_quantised(raw_s, res_s)])
+    raws = np.array([0.0, -0.0, 1e-300, -1e-300, 0.3, -0.3, 2.5e-4, -7.77e-4, 3.0, -3.1, np.inf, -np.inf])
+    for res in (0.0, 1.5e-4, 2 * np.pi / (4096 * 100.0), 0.25):
+        want = res * np.floor(raws / res + 0.5) if res > 0 else raws
+        for f in (fun, compiled(fun)):
+            got = np.concatenate([np.asarray(f(raws[i:i + 3], np.full(3, res))).ravel()
+                                  for i in range(0, len(raws), 3)])
+            np.testing.assert_array_equal(got, want)
+            np.testing.assert_array_equal(np.signbit(got), np.signbit(want))
+
+
+def test_encoder_chunk_is_shared_by_gains_and_encoders_and_equals_the_constant_build(model, paper_problem):
+    """One compiled encoder chunk serves two PD controllers of different gains and two encoders
+    (quantised or not, filtered or not): the same cache entry, and every run equals, bit for bit, the
+    same run through a chunk built with the gains as constants."""
+    from shoulder_ctrl.controllers import PDFeedforward, default_gains
+    from shoulder_ctrl.simulation import SensorSettings
+    from shoulder_ctrl.simulation.sensors import _encoder_chunk
+    kp, kd = default_gains(model, "pd_feedforward")
+    gains = ((kp, kd), (0.5 * kp, 1.7 * kd))
+    encoders = (SensorSettings("encoders", counts_per_rev=4096, noise_std=2e-5, delay_ticks=1, velocity_cutoff=150.0,
+                               seed=5),
+                SensorSettings("encoders", counts_per_rev=0, delay_ticks=1))
+    tau_max = model.mechanism.actuators.max_torque
+    chunks = set()
+    for sensors in encoders:
+        s = SimulationSettings(duration=0.6, sensors=sensors, initial_offset=(0.05, -0.02, 0.03), method="compiled")
+        for g in gains:
+            pd, ref = PDFeedforward(model, *g), _ConstantGainPD.make(model, *g)
+            a = simulate(model, pd, paper_problem.motion, s)
+            b = simulate(model, ref, paper_problem.motion, s)
+            assert a.success and b.success and a.method == "compiled"
+            for name in ("psi", "dpsi", "psi_est", "dpsi_est", "tau_cmd", "tau"):
+                np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+            chunks.add(id(_encoder_chunk(model, model, pd, s, s.dt, tau_max, 500)))
+    assert len(chunks) == 1
+
+
+def test_laws_prepared_together_share_one_library_and_equal_their_own_chunks(paper_problem):
+    """``prepare`` compiles the encoder chunks of PD and computed torque on one plant as one library (a
+    switch over the laws); each run through it equals, bit for bit, the run through its own chunk."""
+    from shoulder_ctrl.controllers import PDFeedforward, default_gains
+    from shoulder_ctrl.simulation import SensorSettings
+    from shoulder_ctrl.simulation.loop import prepare
+    from shoulder_ctrl.simulation.plant import SwitchCase
+    from shoulder_ctrl.simulation.sensors import _encoder_chunk
+    s = SimulationSettings(duration=0.6, initial_offset=(0.05, -0.02, 0.03),
+                           sensors=SensorSettings("encoders", counts_per_rev=4096, delay_ticks=1, velocity_cutoff=150.0))
+    results = []
+    for together in (True, False):
+        m = build_model(paper_problem.mechanism).compile()      # a fresh model: nothing cached for it yet
+        pd, ct = PDFeedforward(m, *default_gains(m, "pd_feedforward")), ComputedTorque(m, 900.0, 60.0)
+        if together:
+            prepare(m, [(pd, s, None), (ct, s, None)])
+        tau_max = m.mechanism.actuators.max_torque
+        entries = [_encoder_chunk(m, m, c, s, s.dt, tau_max, 500) for c in (pd, ct)]
+        if together:
+            assert all(isinstance(e, SwitchCase) for e in entries) and entries[0].fun is entries[1].fun
+            assert [e.case for e in entries] == [0, 1]
+        results.append([simulate(m, c, paper_problem.motion, s) for c in (pd, ct)])
+        if not together:
+            assert not any(isinstance(e, SwitchCase) for e in entries)
+    for a, b in zip(*results):
+        assert a.success and b.success
+        for name in ("psi", "dpsi", "psi_est", "dpsi_est", "tau_cmd", "tau"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
 def test_cache_index_finds_the_library_code_generation_would(tmp_path, monkeypatch):
     """The serialization index names the same library as hashing the generated code; a garbled
     index is ignored (the code is generated and hashed, as without an index)."""

@@ -12,6 +12,9 @@
 then post-processes every tick in one pass of one compiled Function (:func:`post_function`:
 joint angles, reference joint angles, energy, singularity measures for the posture check) and
 packs the :class:`~shoulder_ctrl.simulation.result.SimulationResult`.
+
+:func:`prepare` compiles, together, what a set of runs would compile one after another on first
+use (the C compilers run concurrently).
 """
 
 from __future__ import annotations
@@ -28,10 +31,12 @@ from ..codegen import compiled
 from ..controllers import Controller, Estimate, ReferencePoint
 from ..errors import ConvergenceError, InputError, SingularPostureError
 from ..model import check_measures
-from .plant import _cached, _compiled_chunk, _zoh_tick, substep_function
+from .plant import (SwitchCase, _cached, _chunk_pending, _compiled_chunk, _pending, _substep_compiled,
+                    _substep_pending, _zoh_tick, compile_pending)
 from .qp_compiled import qp_loop_applies, run_qp_compiled
 from .result import SimulationResult
-from .sensors import _EncoderSensor, _encoder_chunk, _ExactSensor, _state_functions
+from .sensors import (_EncoderSensor, _encoder_chunk, _encoder_chunks_pending, _ExactSensor, _sensor_pending,
+                      _state_functions)
 from .settings import SimulationSettings
 
 #: ticks per compiled mapaccum call
@@ -199,9 +204,61 @@ def post_function(plant) -> ca.Function:
                        ["theta", "theta_ref", "energy", "serial", "A", "euler"], {"cse": True})
 
 
+def _post_mapped(plant) -> ca.Function:
+    return post_function(plant).map(f"sim_post_block{POST_BLOCK}", "serial", POST_BLOCK, [], [])
+
+
 def _post_block(plant) -> BlockMap:
-    return _cached(plant, ("post_block", POST_BLOCK), lambda: BlockMap(compiled(post_function(plant).map(
-        f"sim_post_block{POST_BLOCK}", "serial", POST_BLOCK, [], [])), POST_BLOCK))
+    return _cached(plant, ("post_block", POST_BLOCK), lambda: BlockMap(compiled(_post_mapped(plant)), POST_BLOCK))
+
+
+def prepare(model, runs, also=()) -> None:
+    """Compile, together, the Functions the runs ``simulate(model, controller, ..., settings, plant_model)``
+    compile on first use (the chunks first: the C compilers run concurrently, longest first).
+
+    Parameters
+    ----------
+    model : ShoulderModel
+        The controllers' (and estimators') model.
+    runs : iterable of (Controller, SimulationSettings or None, ShoulderModel or None)
+        Each run's controller, settings and plant (None: ``model``). Entries already compiled in this
+        process are skipped; the QP law's own loop (:mod:`.qp_compiled`) is left to its first run.
+    also : iterable of (ident, build, install)
+        More pending compilations (see :func:`~shoulder_ctrl.simulation.plant.compile_pending`),
+        compiled in the same batch after the chunks.
+    """
+    chunks, rest, encoder_laws = [], [], {}
+    for controller, settings, plant in runs:
+        settings = settings or SimulationSettings()
+        plant = plant or model
+        tau_max = np.asarray(plant.mechanism.actuators.max_torque, float)
+        encoders = not settings.sensors.is_exact
+        method = settings.method
+        if method == "auto":
+            method = "compiled" if controller.law is not None else "python"
+        if method == "compiled" and controller.law is not None:
+            if encoders:     # the laws on one plant and loop: one library (see _encoder_chunks_pending)
+                group = (id(plant), settings.dt, settings.substeps, settings.actuator_lag, settings.saturate,
+                         settings.sensors.delay_ticks)
+                encoder_laws.setdefault(group, (plant, settings, tau_max, []))[3].append(controller)
+            else:
+                chunks += _chunk_pending(plant, controller, settings.dt, settings.substeps, settings.actuator_lag,
+                                         tau_max, settings.saturate, settings.sampling, CHUNK)
+        elif method == "python" and not qp_loop_applies(plant, controller, settings, tau_max):
+            chunks += _substep_pending(plant)
+            if settings.sampling == "continuous" and controller.law is not None:
+                chunks += _chunk_pending(plant, controller, settings.dt, settings.substeps, 0.0, tau_max,
+                                         settings.saturate, "continuous", 1)
+            else:                         # the law through controller.torque
+                rest += controller.pending_compilations()
+        if settings.actuator_lag > 0:     # the first command, through controller.torque
+            rest += controller.pending_compilations()
+        rest += _sensor_pending(plant, model, encoders)
+        rest += _pending(plant, ("post_block", POST_BLOCK), lambda plant=plant: _post_mapped(plant),
+                         lambda fun: BlockMap(fun, POST_BLOCK))
+    first = [entry for plant, settings, tau_max, controllers in encoder_laws.values()
+             for entry in _encoder_chunks_pending(plant, model, controllers, settings, settings.dt, tau_max, CHUNK)]
+    compile_pending(first + chunks + list(also) + rest)
 
 
 def _settings_dict(settings: SimulationSettings, duration: float) -> dict:
@@ -217,7 +274,7 @@ def _first_command(plant, controller, psi, dpsi, pr, vr, ar, tau_max, saturate):
 
 
 def _run_python(plant, model, controller, settings, n, dt, x0, R, dist, tau_max, progress, t_setup):
-    sub = FastCall(_cached(plant, ("substep_c",), lambda: compiled(substep_function(plant))))
+    sub = FastCall(_substep_compiled(plant))
     lag, S = settings.actuator_lag, settings.substeps
 
     def step(x, tau_c, d):
@@ -300,7 +357,9 @@ def _run_compiled(plant, model, controller, settings, n, dt, x0, R, dist, tau_ma
         sensor = _EncoderSensor(plant, model, settings.sensors, dt, n)
         sensor.reset(x0[0:3], x0[3:6])
         z0 = np.concatenate([x0, sensor.estimator_state()])
-        fun = _encoder_chunk(plant, model, controller, settings, dt, tau_max, sensor, chunk)
+        # the parameters, the same every tick: one (chunk, n_p + 4) array for every chunk
+        P = np.tile(np.concatenate([controller.params, sensor.parameters()]), (chunk, 1))
+        fun = _encoder_chunk(plant, model, controller, settings, dt, tau_max, chunk)
     else:
         z0 = x0
         fun = _compiled_chunk(plant, controller, dt, settings.substeps, settings.actuator_lag, tau_max,
@@ -316,6 +375,10 @@ def _run_compiled(plant, model, controller, settings, n, dt, x0, R, dist, tau_ma
     Z = np.empty((n_chunks * chunk + 1, nz))
     Y = np.empty((n_chunks * chunk, ny))
     Z[0] = z0
+    case = None                   # a switch of several laws: its first input selects this run's
+    if isinstance(fun, SwitchCase):
+        fun, case = fun.fun, np.array([float(fun.case)])
+    first = 0 if case is None else 1
     buf, evaluate = fun.buffer()
     failure = ""
     t0 = time.perf_counter()
@@ -323,8 +386,10 @@ def _run_compiled(plant, model, controller, settings, n, dt, x0, R, dist, tau_ma
     for c in range(n_chunks):
         sl = slice(c * chunk, (c + 1) * chunk)
         Zc, Yc = Z[c * chunk + 1:(c + 1) * chunk + 1], Y[sl]
-        for i, a in enumerate((Z[c * chunk], R[sl], D[sl]) + ((W[sl],) if encoders else ())):
-            buf.set_arg(i, memoryview(a))
+        if case is not None:
+            buf.set_arg(0, memoryview(case))
+        for i, a in enumerate((Z[c * chunk], R[sl], D[sl]) + ((W[sl], P) if encoders else ())):
+            buf.set_arg(i + first, memoryview(a))
         buf.set_res(0, memoryview(Zc))
         buf.set_res(1, memoryview(Yc))
         evaluate()

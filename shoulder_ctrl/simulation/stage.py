@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..controllers import default_gains, make_controller
-from .loop import simulate
+from .loop import prepare, simulate
 from .result import SimulationResult
 from .settings import SensorSettings, SimulationSettings
 
@@ -150,16 +150,18 @@ def simulate_controllers(problem, trajectory=None, gains: dict | None = None, *,
     model = problem.model
     settings = SimulationSettings(duration=float(reference.duration) + extra_time, control_rate=rate,
                                   **({"sensors": sensors} if sensors is not None else {}))
-    origins, results = [], []
+    origins, controllers = [], []
     for kind in kinds:
         g = gains.get("computed_torque" if kind == "qp_computed_torque" else kind)
         if g is not None:
             kp, kd, origin = g["kp"], g["kd"], "tuned"
         else:
             (kp, kd), origin = default_gains(model, kind), "default (30 rad/s, critically damped)"
-        controller = make_controller(kind, model, kp, kd)
-        results.append(simulate(model, controller, reference, settings, name=f"sim_{kind}"))
+        controllers.append(make_controller(kind, model, kp, kd))
         origins.append(origin)
+    prepare(model, [(controller, settings, None) for controller in controllers])   # compiled at once
+    results = [simulate(model, controller, reference, settings, name=f"sim_{kind}")
+               for kind, controller in zip(kinds, controllers)]
     return StageSimulations(source=source, reference_duration=float(reference.duration), extra_time=extra_time,
                             rate_hz=rate, kinds=tuple(kinds), gain_origins=tuple(origins),
                             results=tuple(results), sensing=describe_sensing(sensors))

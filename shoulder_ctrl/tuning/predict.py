@@ -35,17 +35,30 @@ def linearisation_function(model):
                        ["psi", "dpsi", "ddpsi"], ["JF", "JPhi"])
 
 
+_LINEARISATION = "_tuning_linearisation"
+
+
+def linearisation_pending(model) -> list:
+    """:func:`joint_linearisation`'s compiled Function for ``model``, still to compile: ``[(ident, build,
+    install)]`` as :func:`shoulder_ctrl.simulation.plant.compile_pending` takes it, or [] when compiled."""
+    if _LINEARISATION in model.__dict__:
+        return []
+
+    def install(fun):
+        model.__dict__.setdefault(_LINEARISATION, (fun, {}))
+    return [((id(model), _LINEARISATION), lambda: linearisation_function(model), install)]
+
+
 def joint_linearisation(model, psi, dpsi, ddpsi):
     """A_theta, A_omega, M_theta, each (N, 3, 3): tau ~ tau* + A_theta de + A_omega de' + M_theta de''.
 
     The inverse dynamics linearised about a reference (psi, dpsi, ddpsi), each (N, 3), in the
     joint coordinates the controller acts on (e = theta - theta_ref).
     """
-    key = "_tuning_linearisation"
-    entry = model.__dict__.get(key)
+    entry = model.__dict__.get(_LINEARISATION)
     if entry is None:
         from ..codegen import compiled
-        entry = model.__dict__[key] = (compiled(linearisation_function(model)), {})
+        entry = model.__dict__[_LINEARISATION] = (compiled(linearisation_function(model)), {})
     fun, maps = entry
     n = len(psi)
     if n not in maps:

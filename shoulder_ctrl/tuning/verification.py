@@ -14,7 +14,7 @@ import numpy as np
 
 from ..trajectory import HoldReference, quintic_move
 from .loop import pole_frequency
-from .predict import LoopSettings, bandwidth_from_step, predict_response, step_metrics
+from .predict import LoopSettings, bandwidth_from_step, linearisation_pending, predict_response, step_metrics
 from .result import TuningResult, tune
 from .target import _CASES, DesignTarget
 from .verdicts import judged
@@ -101,6 +101,7 @@ def verify(result: TuningResult, problem, *, offset_deg: float = 1.0, counts_per
 
     from ..controllers import make_controller
     from ..simulation import SimulationSettings, simulate
+    from ..simulation.loop import prepare
     t = result.target
     model = problem.model
     tmax = np.asarray(problem.actuators.max_torque, float)
@@ -135,12 +136,19 @@ def verify(result: TuningResult, problem, *, offset_deg: float = 1.0, counts_per
     horizon = max(0.3, 8 * max(f.settling_time for c in _CASES for f in result.robustness[c]))
     rows, cases, traces = [], {}, []
 
+    def sim_settings(sens, duration=None, offset=(0.0, 0.0, 0.0)):
+        return SimulationSettings(duration=duration, control_rate=t.rate_hz, sensors=sens,
+                                  actuator_lag=t.actuator_lag, initial_offset=tuple(offset))
+
     def run(name, plant, sens, ctrl, ref, duration, offset):
-        settings = SimulationSettings(duration=duration, control_rate=t.rate_hz, sensors=sens,
-                                      actuator_lag=t.actuator_lag, initial_offset=tuple(offset))
         if progress:
             progress(name)
-        return simulate(model, ctrl, ref, settings, plant_model=plant, name=name)
+        return simulate(model, ctrl, ref, sim_settings(sens, duration, offset), plant_model=plant, name=name)
+
+    # every compiled loop and linearisation the cases below use, compiled at once (concurrently)
+    prepare(model, [(pd, sim_settings(sens), plant) for plant, sens, _ in conditions.values()]
+            + [(ct, sim_settings(sens0), model)],
+            also=[entry for m in (model, plant_mm) for entry in linearisation_pending(m)])
 
     for sname, (psi0, off, joints, case) in steps.items():
         ref = HoldReference(tuple(psi0), horizon)
