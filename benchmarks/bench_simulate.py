@@ -50,6 +50,11 @@ RATE = 1000.0
 BASELINE_REF = "dcf8a6f"
 
 
+def _us(seconds) -> str:
+    """A time in microseconds, or "-" when there is none (no tick was solved)."""
+    return "-" if seconds is None else f"{seconds * 1e6:.1f} us"
+
+
 def whole_calls(repeats: int) -> dict:
     """Median wall and CPU time (s) of whole ``simulate()`` calls, 10 s at 1 kHz, after one warm-up call each.
 
@@ -245,10 +250,24 @@ def main():
         s = rq.qp
         print(f"qp_computed_torque ({label}, {rq.method}): loop {wq:.3f} s "
               f"for {SIM_TIME:g} s ({SIM_TIME / wq:.1f}x real time, {wq / (SIM_TIME * RATE) * 1e6:.1f} us per tick); "
-              f"OSQP solve per tick: median {s['solve_time_median_s'] * 1e6:.1f} us, p99 "
-              f"{s['solve_time_p99_s'] * 1e6:.1f} us, max {s['solve_time_max_s'] * 1e6:.0f} us; iterations median "
-              f"{s['iterations_median']:.0f}, max {s['iterations_max']}; {s['active_ticks']} ticks with limits active, "
+              f"OSQP solved {s.get('solved_ticks', s['ticks'])} of {s['ticks']} ticks (the others: the computed "
+              f"torque within the limits is the optimum): median {_us(s['solve_time_median_s'])}, p99 "
+              f"{_us(s['solve_time_p99_s'])}, max {_us(s['solve_time_max_s'])}; iterations median "
+              f"{s['iterations_median']}, max {s['iterations_max']}; {s['active_ticks']} ticks with limits active, "
               f"{s['failures']} failures")
+    # where the limits bind: the time-optimal cycle (sims/topp_cycle_qp.toml), tracked in the C loop
+    from shoulder_ctrl.scenario import build_controller, build_reference, load_scenario
+    sc = load_scenario(ROOT / "sims" / "topp_cycle_qp.toml")
+    ref = build_reference(sc)
+    ctrl = build_controller(sc.controller["kind"], model, sc.controller)
+    cyc = replace(sc.settings, duration=float(ref.duration) + sc.extra_time)
+    wy, ry = median_wall(lambda: simulate(model, ctrl, ref, cyc), args.repeats)
+    s = ry.qp
+    sim_t = len(ry.t) / cyc.control_rate
+    print(f"qp_computed_torque on the time-optimal cycle ({ry.method}, limits binding): {wy * 1e3:.1f} ms for "
+          f"{sim_t:g} s ({sim_t / wy:.0f}x real time); OSQP solved {s['solved_ticks']} of {s['ticks']} ticks "
+          f"({s['active_ticks']} with limits active), median {_us(s['solve_time_median_s'])}, iterations median "
+          f"{s['iterations_median']}")
     (wc, rc), (wp, rp) = runs["C loop"], runs["python loop"]
     print(f"qp_computed_torque: C loop {wp / wc:.1f}x faster than the Python loop; max |tau_C - tau_python| "
           f"{np.abs(rc.tau_cmd - rp.tau_cmd).max():.2e} N*m")

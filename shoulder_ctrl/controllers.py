@@ -277,17 +277,19 @@ class QPStats:
     """Per-run statistics of :class:`QPComputedTorque` (times in s)."""
 
     solve_times: list = field(default_factory=list)     # wall time of each osqp solve()
-    iterations: list = field(default_factory=list)
+    iterations: list = field(default_factory=list)      # OSQP iterations of each solve
     active: int = 0              # ticks where the unconstrained command was infeasible
     failures: int = 0            # ticks where OSQP did not report "solved"
     max_clip: float = 0.0        # largest torque-limit excess of the QP solution before clipping, N*m
+    skipped: int = 0             # ticks without a solve: the computed torque was within the limits
 
     def summary(self) -> dict:
         st = np.asarray(self.solve_times, float)
         it = np.asarray(self.iterations, float)
         n = len(st)
         return {
-            "ticks": n,
+            "ticks": n + int(self.skipped),
+            "solved_ticks": n,
             "solve_time_median_s": float(np.median(st)) if n else None,
             "solve_time_p99_s": float(np.percentile(st, 99)) if n else None,
             "solve_time_max_s": float(st.max()) if n else None,
@@ -312,8 +314,9 @@ class QPComputedTorque(Controller):
     identity (``weight="identity"``, rad/s^2) or the task inertia M (``weight="mass"``). It
     returns tau = A a* + b, clipped to the limits (the clip only removes OSQP's tolerance, its
     size is recorded in :attr:`stats`). When the unconstrained command is feasible the QP's
-    answer is the computed torque itself. The solver is set up once and warm-started from the
-    previous tick; every solve's wall time is recorded. With exact state, ``simulate`` runs this
+    answer is the computed torque itself (W is positive definite), so it is returned without a
+    solve (``stats.skipped`` counts those ticks). The solver is set up at the first tick that
+    needs it and warm-started from the previous solve; every solve's wall time is recorded. With exact state, ``simulate`` runs this
     law in C with OSQP's generated solver (:mod:`shoulder_ctrl.simulation.qp_compiled`: the same
     updates and solves, the same torques to rounding; ``method="python"`` keeps this class's loop).
 
@@ -403,6 +406,12 @@ class QPComputedTorque(Controller):
         a_ct, Ax, b, Wx = (v.copy() for v in self._data_c(
             estimate.psi, estimate.dpsi, reference.psi, reference.dpsi, reference.ddpsi))
         A, W = Ax.reshape(3, 3, order="F"), Wx.reshape(3, 3, order="F")   # Ax, Wx: column-major
+        tau_ct = A @ a_ct + b
+        active = bool(np.any(np.abs(tau_ct) > self.tau_max))
+        if not active and np.all(np.isfinite(tau_ct)):
+            # within the limits, the computed torque is the QP's optimum (W is positive definite)
+            self.stats.skipped += 1
+            return np.clip(tau_ct, -self.tau_max, self.tau_max)
         # the upper triangle in CSC order: (0,0), (0,1), (1,1), (0,2), (1,2), (2,2)
         P_upper = Wx[[0, 3, 4, 6, 7, 8]]
         qv = -W @ a_ct
@@ -414,8 +423,7 @@ class QPComputedTorque(Controller):
             self._core.update_data_mat(P_x=P_upper, P_i=None, A_x=Ax, A_i=None)
         else:
             self._solver.update(q=qv, l=lo, u=hi, Px=P_upper, Ax=Ax)
-        tau_ct = A @ a_ct + b
-        if np.any(np.abs(tau_ct) > self.tau_max):
+        if active:
             self.stats.active += 1
         t0 = time.perf_counter()
         if self._core is not None:

@@ -76,7 +76,7 @@ typedef struct {
     int primed;            /* 0: the next ${P}_step takes its reading as the previous one */
     int qp_fresh;          /* 1: the next QP starts cold (as after OSQP's setup) */
     int status;            /* status of the last step */
-    int qp_iterations;     /* OSQP iterations of the last step (QP law) */
+    int qp_iterations;     /* OSQP iterations of the last step (QP law; 0: no solve, the computed torque was within the limits) */
     long long ticks;       /* steps since reset */
     long long faults;      /* steps since reset with a fault bit */
     long long qp_failures; /* steps since reset where OSQP did not solve */
@@ -314,8 +314,9 @@ _LAW_CALL = Template(r'''    c->res[0] = tau;
 _QP_CALL = Template(r'''    (void)theta; (void)dtheta;
     status |= qp_command(c, psi, dpsi, tau);''')
 
-_QP_CODE = Template(r'''/* the QP of QPComputedTorque: data from ${P}_cg_qp_pre, solved by OSQP's generated solver
- * (warm-started from the previous tick; cold after reset, as after OSQP's setup) */
+_QP_CODE = Template(r'''/* the QP of QPComputedTorque: data from ${P}_cg_qp_pre; the computed torque when it is within
+ * the limits, else solved by OSQP's generated solver (warm-started from the previous solve; the
+ * first solve after reset is cold, as after OSQP's setup) */
 static int qp_command(${P}_ctx *c, const double *psi, const double *dpsi, double tau[3]) {
     double Px[6], q[3], l[3], u[3], Ax[9], A[9], b[3], tau_ct[3];
     const OSQPFloat *x;
@@ -324,6 +325,14 @@ static int qp_command(${P}_ctx *c, const double *psi, const double *dpsi, double
     c->res[0] = Px; c->res[1] = q; c->res[2] = l; c->res[3] = u; c->res[4] = Ax; c->res[5] = A;
     c->res[6] = b; c->res[7] = tau_ct;
     CALL(${P}_cg_qp_pre, c);
+    /* the computed torque within the limits is the QP's optimum (W > 0): no solve */
+    for (i = 0, j = 1; i < 3; i++)
+        if (!(fabs(tau_ct[i]) <= TAU_MAX[i])) j = 0;
+    if (j) {
+        c->qp_iterations = 0;
+        for (i = 0; i < 3; i++) tau[i] = fmin(fmax(tau_ct[i], -TAU_MAX[i]), TAU_MAX[i]);
+        return 0;
+    }
     osqp_update_data_vec(&${P}_solver, q, l, u);
     osqp_update_data_mat(&${P}_solver, Px, OSQP_NULL, 6, Ax, OSQP_NULL, 9);
     if (c->qp_fresh) {
