@@ -5,7 +5,7 @@ Each stage is a function ``stage(problem, out_dir, context) -> StageReport`` reg
 ``context`` for later stages, and hands the result to its renderer in :mod:`shoulder_ctrl.report`,
 which writes the stage's files into ``out_dir`` and returns the :class:`StageReport`. A stage that
 does not apply to the problem returns a ``skipped`` report with the reason. Data flows one way:
-problem -> model -> timing -> tuning -> simulation -> motors -> report.
+problem -> model -> timing -> motors, and timing -> tuning -> simulation; all -> report.
 
 :func:`run` checks ``out_dir`` before any work, builds the report in a hidden folder beside it and
 replaces ``out_dir`` whole at the end (a failed or interrupted run leaves no mixture of old and new
@@ -118,9 +118,10 @@ def _select_motors(problem: Problem, out_dir: Path, context: dict) -> StageRepor
 STAGES: list[tuple[str, Callable[[Problem, Path, dict], StageReport]]] = [
     ("analysis", _analysis),
     ("plan", _plan),
+    # motors need only the plan: sized before the tuning, their figures are drawn while it computes
+    ("select-motors", _select_motors),
     ("tune", _tune),
     ("simulate", _simulate),
-    ("select-motors", _select_motors),
 ]
 
 

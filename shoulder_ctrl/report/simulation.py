@@ -55,9 +55,11 @@ def draw_tracking(d: dict):
 
 def draw_error(d: dict):
     """Figure: geodesic orientation error (deg, log scale) and joint-angle errors (deg) against time (s)."""
+    from matplotlib.ticker import LogLocator
     fig, ax = new_figure(2, 1, sharex=True)
     t, e = d["error"]
     ax[0, 0].semilogy(t, e, lw=1)
+    ax[0, 0].yaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))     # half the ticks of 2..9 to draw
     ax[0, 0].set(ylabel="orientation error (deg)")
     ax[0, 0].set_title(f"{d['name']} ({d['kind']}): tracking error, orientation (geodesic) and per joint",
                        fontsize=10)
