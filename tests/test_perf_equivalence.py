@@ -332,3 +332,47 @@ def test_toppra_without_pyplot_at_import_still_plots():
             "print('ok')\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
+
+
+def test_control_without_scipy_stats_at_import_still_works():
+    # python-control imported with scipy.stats deferred: its functions work, scipy.stats is not
+    # loaded by the import, and SciPy's peak finder (which keeps a deferred scipy.stats function)
+    # gives the real module's answer when called
+    import subprocess
+    import sys
+    code = ("import sys\n"
+            "import numpy as np\n"
+            "from shoulder_ctrl.imports import python_control\n"
+            "control = python_control()\n"
+            "assert 'scipy.stats' not in sys.modules, 'scipy.stats loaded'\n"
+            "P = control.c2d(control.tf([1.0], [1e-3, 0.1, 0.0]), 1e-3, method='zoh')\n"
+            "gm, pm, wg, wp = control.margin(10.0 * P)\n"
+            "assert np.isfinite(pm)\n"
+            "import scipy.signal as sg\n"
+            "x = np.sin(np.linspace(0, 20, 200))\n"
+            "peaks = sg.find_peaks_cwt(x, [5])\n"
+            "import scipy.stats\n"
+            "assert scipy.stats.scoreatpercentile([1, 2, 3, 4], 50) == 2.5\n"
+            "print(list(peaks))\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    plain = subprocess.run([sys.executable, "-c", "import numpy as np, scipy.signal as sg\n"
+                            "print(list(sg.find_peaks_cwt(np.sin(np.linspace(0, 20, 200)), [5])))"],
+                           capture_output=True, text=True, timeout=120)
+    assert res.stdout.strip().splitlines()[-1] == plain.stdout.strip()
+
+
+def test_a_dependency_needing_more_of_a_stand_in_is_imported_plainly(tmp_path):
+    import subprocess
+    import sys
+    (tmp_path / "needs_stats_now.py").write_text("import scipy.stats as st\nPDF0 = st.norm.pdf(0.0)\n")
+    code = ("import sys\n"
+            f"sys.path.insert(0, {str(tmp_path)!r})\n"
+            "from shoulder_ctrl.imports import LazyFunctions, import_deferring\n"
+            "assert 'scipy.stats' not in sys.modules\n"
+            "mod = import_deferring('needs_stats_now', {'scipy.stats': LazyFunctions})\n"
+            "assert abs(mod.PDF0 - 0.3989422804014327) < 1e-15, mod.PDF0\n"
+            "assert not isinstance(sys.modules['scipy.stats'], LazyFunctions)\n"
+            "print('ok')\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]

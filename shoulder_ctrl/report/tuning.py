@@ -14,6 +14,7 @@ import numpy as np
 
 from ..tuning import DesignTarget, LQRComparison, TuningResult, dominant_pole_stats
 from ..tuning.target import _CASES
+from ..imports import python_control
 from .figures import decimate, figures_on, new_figure, render_figure, wait_figures
 from .index import StageReport
 from .markdown import markdown_table
@@ -26,7 +27,7 @@ _STYLE = {"min": ("tab:blue", "--"), "nominal": ("k", "-"), "max": ("tab:red", "
 def figure_data(result: TuningResult) -> dict:
     """The pure data of :func:`figures`: frequency responses (Hz, dB, deg), step responses (s, 1),
     closed-loop poles (complex, 1), surveyed inertias (kg*m^2); the responses from python-control."""
-    import control
+    control = python_control()
     t = result.target
     nyq = math.pi / t.sample_time
     omega = np.geomspace(2 * math.pi * 0.1, nyq * 0.999, 600)

@@ -40,44 +40,14 @@ logging.getLogger("toppra").setLevel(logging.ERROR)
 
 
 def _toppra():
-    """``import toppra`` without the ``matplotlib.pyplot`` toppra imports for its plots (about 1 s).
-
-    While toppra is first imported (and ``matplotlib.pyplot`` is not loaded yet), stand-in
-    modules serve its ``import matplotlib.pyplot``; they leave ``sys.modules`` afterwards, and
-    the first attribute access of one (toppra's ``plt``) imports the real module.
-    """
+    """``import toppra`` without the ``matplotlib.pyplot`` toppra imports for its plots (about 1 s;
+    :func:`shoulder_ctrl.imports.import_deferring`: the real module loads at toppra's first plot)."""
     import sys
     if "toppra" in sys.modules or "matplotlib.pyplot" in sys.modules:
         import toppra
         return toppra
-    import importlib
-    import types
-
-    class _OnUse(types.ModuleType):
-        def __getattr__(self, attr):
-            for name, stub in stubs.items():     # used while toppra imports: the real modules now
-                if sys.modules.get(name) is stub:
-                    del sys.modules[name]
-            return getattr(importlib.import_module(self.__name__), attr)
-
-    stubs = {"matplotlib.pyplot": _OnUse("matplotlib.pyplot")}
-    if "matplotlib" not in sys.modules:
-        stubs["matplotlib"] = _OnUse("matplotlib")
-        stubs["matplotlib"].pyplot = stubs["matplotlib.pyplot"]
-    sys.modules.update(stubs)
-    try:
-        import toppra
-    except Exception:        # noqa: BLE001  (a toppra that needs more of matplotlib at import: import it plainly)
-        for name in [m for m in sys.modules if m == "toppra" or m.startswith("toppra.")]:
-            del sys.modules[name]
-        toppra = None
-    finally:
-        for name, stub in stubs.items():
-            if sys.modules.get(name) is stub:
-                del sys.modules[name]
-    if toppra is None:
-        import toppra
-    return toppra
+    from ..imports import OnUse, import_deferring
+    return import_deferring("toppra", {"matplotlib": OnUse, "matplotlib.pyplot": OnUse})
 
 
 class _CoefficientConstraint:

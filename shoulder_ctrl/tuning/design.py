@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..imports import python_control
 from .loop import LoopFigures, SampledLoop, _margins
 from .plant import JointPlant
 from .target import DesignTarget
@@ -178,7 +179,7 @@ def _bandwidth_of(law, plant, wn, zeta, velocity, alpha) -> float:
 
 def _settling_of(law, plant, wn, zeta, velocity, alpha, horizon: float) -> float:
     """2 % settling time (s) of the step response, simulated over ``horizon`` s (inf if unstable)."""
-    import control
+    control = python_control()
     kp, kd = _gains(law, plant, wn, zeta, velocity, alpha)
     loop = SampledLoop(plant, kp, kd, velocity, alpha)
     if loop.spectral_radius() >= 1:

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import InputError
+from ..imports import python_control
 from .plant import JointPlant, _discrete_matrices
 
 
@@ -164,7 +165,7 @@ def _clean_tf(sys):
     zero; they raise the polynomial degree that ``stability_margins`` works on and move its
     crossovers (by 0.06 deg of phase margin on the default design). They are dropped here.
     """
-    import control
+    control = python_control()
     tf = control.ss2tf(sys) if not isinstance(sys, control.TransferFunction) else sys
     num = np.atleast_1d(np.asarray(tf.num[0][0], float))
     den = np.atleast_1d(np.asarray(tf.den[0][0], float))
@@ -190,7 +191,7 @@ def _margins(sys):
     """
     import warnings
 
-    import control
+    control = python_control()
     from scipy.optimize import newton
     tf = _clean_tf(sys)
     with warnings.catch_warnings():
@@ -311,25 +312,25 @@ class SampledLoop:
     # --- python-control views -------------------------------------------------------
     def loop_system(self):
         """L(z) as a discrete ``control.StateSpace`` (loop broken at the plant input)."""
-        import control
+        control = python_control()
         ol = self._ol
         return control.ss(ol["A"], ol["B"], ol["C"], np.zeros((1, 1)), self.ts)
 
     def step_system(self):
         """theta / theta_ref of the closed loop as a discrete ``control.StateSpace``."""
-        import control
+        control = python_control()
         cl = self._cl
         return control.ss(cl["A"], cl["Br"], cl["Cth"], np.zeros((1, 1)), self.ts)
 
     def disturbance_system(self):
         """theta / w (torque disturbance at the joint) of the closed loop, rad/(N*m)."""
-        import control
+        control = python_control()
         cl = self._cl
         return control.ss(cl["A"], cl["Bw"], cl["Cth"], np.zeros((1, 1)), self.ts)
 
     def figures(self) -> LoopFigures:
         """Margins (``control.stability_margins``), step figures (``control.step_info``), bandwidth, poles."""
-        import control
+        control = python_control()
         poles = self.poles()
         rho = float(np.abs(poles).max())
         gm, pm, wpc, wgc = _margins(self.loop_system())

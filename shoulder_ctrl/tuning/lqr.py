@@ -16,6 +16,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..trajectory import HoldReference
+from ..imports import python_control
 from .plant import _continuous_plant, _zoh
 from .predict import LoopSettings, predict_response, step_metrics
 from .survey import InertiaSurvey, coupled_closed_loop, dominant_pole_stats
@@ -146,7 +147,7 @@ class LQRDesign:
 
 
 def _dlqr(A, B, Q, R):
-    import control
+    control = python_control()
     K, S, E = control.dlqr(A, B, Q, R)
     return np.asarray(K, float), np.asarray(S, float), np.asarray(E, complex)
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InputError
+from ..imports import python_control
 from .target import DEFAULT_RATE_HZ
 
 
@@ -114,13 +115,13 @@ class JointPlant:
 
     def transfer_function(self):
         """The continuous plant theta / tau_cmd as a ``control.TransferFunction`` (no delay)."""
-        import control
+        control = python_control()
         den = np.polymul([self.actuator_lag, 1.0], [self.inertia, self.viscous_friction, 0.0])
         return control.tf([1.0], np.trim_zeros(den, "f"))
 
     def state_space(self):
         """The continuous plant as ``control.StateSpace``: inputs (tau_cmd, w), outputs (theta, omega)."""
-        import control
+        control = python_control()
         Ac, Bc = _continuous_plant([[self.inertia]], [[self.viscous_friction]], [[0.0]], self.actuator_lag)
         nx = Ac.shape[0]
         C = np.zeros((2, nx))
@@ -129,7 +130,7 @@ class JointPlant:
 
     def discrete(self):
         """The plant sampled by ``control.c2d(..., method="zoh")`` (no delay): a discrete StateSpace."""
-        import control
+        control = python_control()
         return control.c2d(self.state_space(), self.sample_time, method="zoh")
 
     def with_inertia(self, inertia: float) -> "JointPlant":
