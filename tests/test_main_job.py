@@ -98,9 +98,9 @@ def test_interrupted_run_leaves_no_partial_files(tmp_path):
         if line.startswith("[2/5] plan:"):
             break
     assert seen and seen[-1].startswith("[2/5] plan:"), seen
-    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")       # Linux
+    children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")       # Linux (CONFIG_PROC_CHILDREN)
     workers = [int(p) for p in children.read_text().split()] if children.exists() else []
-    assert workers or not sys.platform.startswith("linux")    # the figure worker runs beside the stages
+    assert workers or not children.exists()             # the figure worker runs beside the stages
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode != 0
