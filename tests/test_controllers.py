@@ -54,7 +54,10 @@ def test_pd_feedforward_wraps_the_joint_error(model):
     ref = ReferencePoint(psi, np.zeros(3), np.zeros(3))
     est = _estimate(model, psi, np.zeros(3))
     shifted = Estimate(est.psi, est.dpsi, est.theta + 2 * np.pi, est.dtheta)
-    np.testing.assert_allclose(ctrl.torque(0, shifted, ref), ctrl.torque(0, est, ref), atol=1e-12)
+    tau = ctrl.torque(0, est, ref)
+    # the 2 pi shift is wrapped away: what is left is rounding of kp * 2 pi and of the torque itself
+    scale = np.abs(tau).max() + 1.0 * 2 * np.pi
+    np.testing.assert_allclose(ctrl.torque(0, shifted, ref), tau, atol=64 * np.finfo(float).eps * scale)
 
 
 def test_computed_torque_matches_the_task_space_formula(model):

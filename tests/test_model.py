@@ -67,7 +67,8 @@ def test_joint_rates_and_accelerations_against_finite_differences(paper_problem,
 
 
 def test_ik_home_and_working_mode(paper_model):
-    assert np.allclose(paper_model.np.ik(np.zeros(3)), 0.0, atol=1e-15)
+    # joint angles (scale pi rad) at the symmetric home posture: zero up to a few eps of that scale
+    assert np.allclose(paper_model.np.ik(np.zeros(3)), 0.0, rtol=0, atol=4 * np.finfo(float).eps * np.pi)
     # the home posture of the orthogonal design is perfectly conditioned
     serial, parallel, euler = paper_model.np.singularity_measures(np.zeros(3))
     assert np.allclose(serial, 1.0) and np.isclose(parallel[0], 1.0) and np.isclose(euler[0], 1.0)

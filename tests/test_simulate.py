@@ -236,7 +236,9 @@ def test_geodesic_angle():
     rng = np.random.default_rng(2)
     a, b = rng.uniform(-3, 3, (50, 3)), rng.uniform(-3, 3, (50, 3))
     expected = (Rotation.from_euler("ZYX", a).inv() * Rotation.from_euler("ZYX", b)).magnitude()
-    np.testing.assert_allclose(geodesic_angle(a, b), expected, atol=1e-12)
+    # angles up to pi rad; the two paths (rotation matrices here, quaternions in scipy) round apart by a
+    # few eps of that scale (measured 4.4e-16 rad)
+    np.testing.assert_allclose(geodesic_angle(a, b), expected, atol=64 * np.finfo(float).eps * np.pi)
 
 
 def test_outputs(problem, model, tmp_path):
