@@ -118,3 +118,17 @@ def test_unguarded_user_script_is_not_rerun_by_the_worker(tmp_path):
     assert res.returncode == 0, res.stderr
     assert "Traceback" not in res.stderr
     assert marker.read_text() == "run\n" and (tmp_path / "f.png").is_file()
+
+
+@pytest.mark.parametrize("raw, n", [("0", 0), ("2", 2), ("", 1), (" 1 ", 1)])
+def test_worker_count_from_the_environment(monkeypatch, raw, n):
+    monkeypatch.setenv("SHOULDER_CTRL_FIGURE_WORKERS", raw)
+    assert F._workers_from_env() == n
+
+
+@pytest.mark.parametrize("raw", ["two", "-1", "65", "1.5"])
+def test_unusable_worker_count_warns_once_and_draws_in_the_caller(monkeypatch, raw):
+    monkeypatch.setenv("SHOULDER_CTRL_FIGURE_WORKERS", raw)
+    with pytest.warns(RuntimeWarning, match=r"SHOULDER_CTRL_FIGURE_WORKERS = .*must be an integer in \[0, 64\]") as rec:
+        assert F._workers_from_env() == 0
+    assert len(rec) == 1 and repr(raw) in str(rec[0].message)
