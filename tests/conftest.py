@@ -9,6 +9,10 @@ ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"
 PAPER_PROBLEM = PROBLEMS / "zhang2015_shoulder.toml"
 
+#: seconds after which a wait gives up: only so that a broken test fails instead of hanging the suite,
+#: never a measure of speed (tests synchronise on events: a pipe, a file, a process's exit)
+HANG_S = 900.0
+
 
 @pytest.fixture(scope="session")
 def paper_problem():

@@ -3,18 +3,21 @@ drawn in the caller, errors raised at the block's end, a dead worker's figures d
 caller, nothing written after an interrupted block, and the caller's ``__main__`` never re-run."""
 
 import os
+import signal
 import subprocess
 import sys
 import textwrap
-import time
+from collections import deque
+from concurrent import futures
 
 import numpy as np
 import pytest
 
 from shoulder_ctrl.report import figures as F
 from shoulder_ctrl.report.analysis import draw_lines
+from shoulder_ctrl.report.worker import DrawingError
 
-from conftest import ROOT
+from conftest import HANG_S, ROOT
 
 
 def _data(k: int) -> dict:
@@ -31,6 +34,13 @@ def workers(monkeypatch):
     F._shutdown(cancel=True)
 
 
+def _drawn_by_the_worker():
+    """Inside the block: wait until the worker has answered every pending drawing (the caller draws
+    none of them itself before the block's end); HANG_S only stops a hang."""
+    _, not_done = futures.wait([e[0] for e in F._PENDING], timeout=HANG_S)
+    assert not not_done
+
+
 def test_worker_png_bytes_equal_the_callers(tmp_path, workers):
     here = tmp_path / "here"
     here.mkdir()
@@ -38,25 +48,61 @@ def test_worker_png_bytes_equal_the_callers(tmp_path, workers):
         F.render_figure(draw_lines, _data(k), here / f"f{k}.png")        # outside the block: in the caller
     there = tmp_path / "there"
     there.mkdir()
-    t0 = time.perf_counter()
     with F.background_figures():
-        for k in range(3):
-            F.render_figure(draw_lines, _data(k), there / f"f{k}.png")
-        submitted = time.perf_counter() - t0
-        F.wait_figures()                          # inside the block: does not wait
+        (proc,) = F._pool()._procs
+        os.kill(proc.pid, signal.SIGSTOP)         # the worker cannot draw: what is on disk was drawn here
+        try:
+            for k in range(3):
+                F.render_figure(draw_lines, _data(k), there / f"f{k}.png")
+            F.wait_figures()                      # inside the block: does not wait
+            assert not list(there.iterdir())      # handed over, not drawn in the caller
+            assert len(F._PENDING) == 3 and not any(e[0].done() for e in F._PENDING)
+        finally:
+            os.kill(proc.pid, signal.SIGCONT)
+        _drawn_by_the_worker()
     for k in range(3):
         assert (there / f"f{k}.png").read_bytes() == (here / f"f{k}.png").read_bytes()
-    assert submitted < 1.0                        # handed over, not drawn (one figure takes ~0.1 s)
     assert F._PENDING == []
 
 
-def test_drawing_error_is_raised_at_the_blocks_end(tmp_path, workers):
-    bad = {"series": "not a list of pairs", "ylabel": "y", "title": "t"}
-    with pytest.raises(Exception, match="drawing bad.png failed in the figure worker"):
+BAD = {"series": "not a list of pairs", "ylabel": "y", "title": "t"}
+UNPACK = r"ValueError: not enough values to unpack"
+
+
+def test_drawing_error_in_the_worker_is_raised_at_the_blocks_end(tmp_path, workers):
+    with pytest.raises(DrawingError, match=rf"^drawing bad\.png failed in the figure worker: {UNPACK}"):
         with F.background_figures():
             F.render_figure(draw_lines, _data(0), tmp_path / "good.png")
-            F.render_figure(draw_lines, bad, tmp_path / "bad.png")
-            time.sleep(3.0)            # let the worker take both (the caller would draw queued ones itself)
+            F.render_figure(draw_lines, BAD, tmp_path / "bad.png")
+            _drawn_by_the_worker()
+    assert (tmp_path / "good.png").is_file() and not (tmp_path / "bad.png").exists()
+
+
+def test_drawing_error_in_the_caller_names_the_figure_too(tmp_path, workers):
+    """With the worker gone every drawing is the caller's: its error has the worker's form."""
+    with pytest.raises(DrawingError, match=rf"^drawing bad\.png failed in the caller: {UNPACK}") as info:
+        with F.background_figures():
+            for p in F._pool()._procs:
+                p.kill()
+                p.wait()
+            F.render_figure(draw_lines, _data(0), tmp_path / "good.png")
+            F.render_figure(draw_lines, BAD, tmp_path / "bad.png")
+    assert isinstance(info.value.__cause__, ValueError)
+    assert (tmp_path / "good.png").is_file() and not (tmp_path / "bad.png").exists()
+
+
+def test_drawing_error_of_a_slow_worker_names_the_figure(tmp_path, workers):
+    """The failure seen on a loaded machine: the worker still busy when the block ends, so the caller
+    draws the queued (bad) figure; the message must not depend on who drew it."""
+    with pytest.raises(DrawingError, match=rf"^drawing bad\.png failed in (the figure worker|the caller): {UNPACK}"):
+        with F.background_figures():
+            (proc,) = F._pool()._procs
+            os.kill(proc.pid, signal.SIGSTOP)
+            try:
+                F.render_figure(draw_lines, _data(0), tmp_path / "good.png")
+                F.render_figure(draw_lines, BAD, tmp_path / "bad.png")
+            finally:
+                os.kill(proc.pid, signal.SIGCONT)
     assert (tmp_path / "good.png").is_file() and not (tmp_path / "bad.png").exists()
 
 
@@ -74,15 +120,19 @@ def test_dead_worker_figures_are_drawn_in_the_caller(tmp_path, workers):
 def test_interrupted_block_writes_nothing_afterwards(tmp_path, workers):
     with pytest.raises(KeyboardInterrupt):
         with F.background_figures():
-            procs = list(F._pool()._procs)
-            for k in range(8):
+            pool = F._pool()
+            F.render_figure(draw_lines, _data(0), tmp_path / "f0.png")
+            _drawn_by_the_worker()
+            os.kill(pool._procs[0].pid, signal.SIGSTOP)       # f1 is handed to it (in progress), the rest queued
+            for k in range(1, 8):
                 F.render_figure(draw_lines, _data(k), tmp_path / f"f{k}.png")
             raise KeyboardInterrupt
-    assert all(p.poll() is not None for p in procs)          # the workers were stopped
-    before = sorted(p.name for p in tmp_path.iterdir())
-    time.sleep(1.0)
-    assert sorted(p.name for p in tmp_path.iterdir()) == before
-    assert len(before) < 8 and not [n for n in before if not n.endswith(".png")]
+    assert all(p.poll() is not None for p in pool._procs)     # the workers were killed and reaped
+    for t in pool._threads:                                    # and their feeders ended: no writer is left
+        t.join(HANG_S)
+        assert not t.is_alive()
+    assert F._PENDING == [] and pool._queue == deque()          # and the caller draws nothing later
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f0.png"]
 
 
 def test_figures_off_or_no_workers_start_no_process(tmp_path, monkeypatch):
@@ -114,7 +164,7 @@ def test_unguarded_user_script_is_not_rerun_by_the_worker(tmp_path):
                             Path({str(tmp_path)!r}) / "f.png")
     """))
     env = dict(os.environ, SHOULDER_CTRL_FIGURE_WORKERS="1", PYTHONPATH=str(ROOT))
-    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120, env=env)
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=HANG_S, env=env)
     assert res.returncode == 0, res.stderr
     assert "Traceback" not in res.stderr
     assert marker.read_text() == "run\n" and (tmp_path / "f.png").is_file()

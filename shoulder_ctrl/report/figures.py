@@ -280,8 +280,8 @@ def wait_figures() -> None:
 def _join() -> None:
     """Wait for every pending figure, drawing here (newest first) those no worker has started, so
     the caller's core draws too once its computation is done; one whose worker died is drawn here;
-    re-raise a drawing error."""
-    from .worker import WorkerDied
+    re-raise a drawing error (a :class:`~.worker.DrawingError` naming the figure, wherever it was drawn)."""
+    from .worker import DrawingError, WorkerDied
     errors = []
     pool = _POOL
     while _PENDING:
@@ -302,6 +302,7 @@ def _join() -> None:
         try:
             save_figure(draw(data), path)
         except Exception as exc:
-            errors.append(exc)
+            errors.append(DrawingError(path, exc, "the caller"))
+            errors[-1].__cause__ = exc
     if errors:
         raise errors[0]

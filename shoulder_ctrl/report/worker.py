@@ -23,9 +23,24 @@ from concurrent.futures import Future
 from pathlib import Path
 from typing import Callable
 
+from .. import interrupts
+
 
 class WorkerDied(RuntimeError):
     """A figure worker process exited before it answered (its figure is drawn in the caller)."""
+
+
+class DrawingError(RuntimeError):
+    """A figure's drawing raised: ``drawing NAME.png failed in WHERE: Type: message``.
+
+    Raised in this form whichever process drew the figure: which one does depends on timing (a
+    worker still importing matplotlib leaves the queued drawings to the caller). ``error`` is the
+    worker's answer (``Type: message``) or the caller's exception.
+    """
+
+    def __init__(self, path, error, where: str = "the figure worker"):
+        text = error if isinstance(error, str) else f"{type(error).__name__}: {error}"
+        super().__init__(f"drawing {Path(path).name} failed in {where}: {text}")
 
 
 class FigurePool:
@@ -41,7 +56,16 @@ class FigurePool:
         self._queue: deque = deque()
         self._lock = threading.Condition()
         self._closed = False
-        self._procs = [self._start() for _ in range(n)]
+        self._procs: list[subprocess.Popen] = []
+        try:
+            for _ in range(n):
+                self._procs.append(self._start())
+                interrupts.point("figures")
+        except BaseException:            # interrupted while starting: no worker outlives the caller
+            for p in self._procs:
+                p.kill()
+                p.wait()
+            raise
         self._threads = [threading.Thread(target=self._feed, args=(p,), daemon=True,
                                           name=f"shoulder_ctrl-figures-{k}") for k, p in enumerate(self._procs)]
         for t in self._threads:
@@ -52,7 +76,10 @@ class FigurePool:
         env = dict(os.environ, MPLBACKEND="Agg")
         root = str(Path(__file__).resolve().parents[2])      # the folder holding this shoulder_ctrl/
         boot = f"import sys; sys.path.insert(0, {root!r}); from shoulder_ctrl.report.worker import _serve; _serve()"
-        return subprocess.Popen([sys.executable, "-c", boot], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
+        # a process group of its own: a terminal's Ctrl-C reaches the caller only (even while the
+        # worker is still starting), which stops and reaps the worker (close(cancel=True))
+        return subprocess.Popen([sys.executable, "-c", boot], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
+                                process_group=0)
 
     def submit(self, draw: Callable, data, path: Path) -> Future:
         """Queue ``draw(data)`` into the PNG ``path``; the Future's result is ``path``."""
@@ -96,7 +123,7 @@ class FigurePool:
             if error is None:
                 fut.set_result(path)
             else:
-                fut.set_exception(RuntimeError(f"drawing {path.name} failed in the figure worker: {error}"))
+                fut.set_exception(DrawingError(path, error))
 
     def _fail_rest(self) -> None:
         """With no worker left, hand every queued drawing back as failed (the caller redraws them)."""
