@@ -138,6 +138,16 @@ class Actuators:
         Optional no-load speed referred to the joint, rad/s (np.inf: none for that joint). If
         given, the speed-torque envelope |tau_i| <= max_torque_i (1 - |dtheta_i| / no_load_speed_i)
         of a voltage-limited DC motor applies too (peak torque falling with speed).
+    efficiency : ndarray or None, shape (3,)
+        Gear efficiency per joint (None: 1, lossless). The simulated plant delivers the command
+        while the motor drives the load and command / efficiency^2 while the load back-drives
+        the gear (:func:`shoulder_ctrl.drives.delivered_torque`); the model's Functions ignore it.
+    encoder_gear_ratio : ndarray or None, shape (3,)
+        Encoder revolutions per joint revolution (None: ``gear_ratio``, an encoder on the motor;
+        1 for an encoder on the joint).
+    envelope_torque : ndarray or None, shape (3,)
+        Torque at rest of the speed-torque envelope, N*m (None: ``max_torque``); the envelope is
+        then ``min(max_torque, envelope_torque (1 - |dtheta| / no_load_speed))``.
     """
 
     max_torque: np.ndarray
@@ -149,6 +159,27 @@ class Actuators:
     coulomb_smoothing: float = 0.01
     max_acceleration: np.ndarray | None = None
     no_load_speed: np.ndarray | None = None
+    efficiency: np.ndarray | None = None
+    encoder_gear_ratio: np.ndarray | None = None
+    envelope_torque: np.ndarray | None = None
+
+    @property
+    def encoder_ratio(self) -> np.ndarray:
+        """Encoder revolutions per joint revolution, shape (3,)."""
+        ratio = self.gear_ratio if self.encoder_gear_ratio is None else self.encoder_gear_ratio
+        return np.broadcast_to(np.asarray(ratio, float), (3,))
+
+    def encoder_resolution(self, counts_per_rev) -> np.ndarray:
+        """One encoder count at the joint, rad, shape (3,): 2 pi / (counts_per_rev * encoder_ratio), 0 for
+        ``counts_per_rev`` = 0 (unquantised)."""
+        cpr = np.broadcast_to(np.asarray(counts_per_rev, float), (3,))
+        with np.errstate(divide="ignore"):
+            return np.where(cpr > 0, 2 * np.pi / (cpr * self.encoder_ratio), 0.0)
+
+    @property
+    def has_losses(self) -> bool:
+        """True if a gear efficiency below 1 is set on some joint."""
+        return self.efficiency is not None and bool(np.any(np.asarray(self.efficiency) != 1.0))
 
     @property
     def reflected_inertia(self) -> np.ndarray:
@@ -214,6 +245,8 @@ class Mechanism:
         a = self.actuators
         arrays += [a.rotor_inertia, a.gear_ratio, a.viscous_friction, a.coulomb_friction,
                    np.array([a.coulomb_smoothing])]
+        if a.has_losses:            # the simulated plant's losses (a lossless drive keeps its old fingerprint)
+            arrays += [np.array([-1.0]), a.efficiency]
         for arr in arrays:
             h.update(np.ascontiguousarray(np.asarray(arr, float)).tobytes())
         return h.hexdigest()[:16]

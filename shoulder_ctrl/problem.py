@@ -44,6 +44,24 @@ Schema (SI units, angles in rad)::
     no_load_speed = 8                 # optional, rad/s at the joint, > max_speed: adds the motor's
                                       # speed-torque envelope |tau| <= max_torque (1 - |dtheta| / no_load_speed)
 
+    [drives]                          # optional: the drive of every joint (or [[drives]], 3 tables, one per
+                                      # joint); replaces [actuators] (which may then hold only max_acceleration
+                                      # and coulomb_smoothing). See shoulder_ctrl/drives.py. Either by catalogue id:
+    motor = "maxon-EC45flat-50W-18V-651606"   # a [[motor]] id of the catalogue
+    gearhead = "maxon-GP32C-166936"   # a [[gearhead]] id, or "direct" (the default: no gearhead)
+    catalog = "my_catalog.toml"       # optional, relative to this file (default: the shipped catalogue)
+    # ... or by numbers (SI; motor side unless "gear_*"/joint): motor_peak_torque (required), motor_max_speed
+    #   (required), ratio = 1, efficiency = 1, rotor_inertia = 0, gear_inertia = 0, motor_continuous_torque,
+    #   gear_peak_torque, gear_continuous_torque, gear_max_input_speed, torque_constant, resistance,
+    #   nominal_voltage, backlash = 0 (rad at the output).
+    # Either way: viscous_friction, coulomb_friction (gear friction at the joint, default 0),
+    encoder = "motor"                 # or "joint": where the encoder sits
+    counts_per_rev = 4096             # counts per revolution of the encoder's shaft (else [sensors]' counts)
+    voltage_envelope = false          # true: the speed-torque line at the motor's nominal voltage ...
+    # supply_voltage = 24             # ... or at this supply voltage, V
+    # The joint limits follow: max_torque = min(N eta motor_peak_torque, gear_peak_torque), max_speed =
+    # min(motor_max_speed, gear_max_input_speed) / N, rotor inertia N^2 (J_rotor + J_gear) in the dynamics.
+
     [motion]
     kind = "expression"               # or "table"
     alpha = "pi/6*sin(6*t)"
@@ -54,6 +72,8 @@ Schema (SI units, angles in rad)::
 
     [sensors]                         # optional: the drive's sensing, as the main job simulates and tunes it
     counts_per_rev = 4096             # encoder counts per motor revolution (joint: x gear_ratio); one or 3; 0 = ideal
+                                      # (with [drives]: per revolution of the encoder's shaft; not with
+                                      # [drives] counts_per_rev)
     delay_ticks = 1                   # control ticks between measurement and torque
     velocity_cutoff = 150.0           # Hz, low-pass on the differenced velocity (omit: raw differences)
 """
@@ -139,6 +159,10 @@ class Problem:
     criteria: dict = field(default_factory=dict)
     #: the ``[sensors]`` table (defaults when absent)
     sensing: Sensing = field(default_factory=Sensing)
+    #: the drive of each joint (:class:`shoulder_ctrl.drives.Drive`): from ``[drives]``, else the direct
+    #: drives ``[actuators]`` describes; ``drives_given`` tells which
+    drives: tuple = ()
+    drives_given: bool = False
 
     @cached_property
     def model(self):
@@ -173,7 +197,7 @@ def load_problem(path: str | Path) -> Problem:
         raise ProblemFileError(f"{path}: this is a scenario file, not a problem: a problem has [mechanism], "
                                "[mass_model] and [actuators] (see problems/*.toml)")
     root.allow("name", "description", "gravity", "mechanism", "mass_model", "payload", "actuators",
-               "motion", "criteria", "sensors", *EXTENSION_TABLES)
+               "motion", "criteria", "sensors", "drives", *EXTENSION_TABLES)
     name = root.name("name", Path(path).stem)
     description = root.str("description", "", allow_empty=True)
     gravity = root.vector("gravity", 3, np.array([0.0, 0.0, -9.81]), ge=-100, le=100)   # m/s^2
@@ -198,7 +222,13 @@ def load_problem(path: str | Path) -> Problem:
         pay = root.table("payload")
         payload = _rigid_body(pay, "payload")
         pay.finish()
-    actuators = _actuators(root.table("actuators"))
+    from .drives import drives_from_actuators, parse_drives, problem_actuators
+    if root.has("drives"):
+        drives = parse_drives(root, Path(path))
+        actuators = problem_actuators(drives, root.table("actuators") if root.has("actuators") else None)
+    else:
+        actuators = _actuators(root.table("actuators"))
+        drives = drives_from_actuators(actuators)
     motion = _motion(root.table("motion"), Path(path)) if root.has("motion") else None
     criteria = {}
     if root.has("criteria"):
@@ -208,10 +238,18 @@ def load_problem(path: str | Path) -> Problem:
         crit.ignore(*crit.data)
         crit.finish()
     sensing = _sensing(root.table("sensors")) if root.has("sensors") else Sensing()
+    if any(d.counts_per_rev is not None for d in drives):
+        if root.has("sensors") and "counts_per_rev" in root.data["sensors"]:
+            raise ProblemFileError(f"{path}: sensors.counts_per_rev = {root.data['sensors']['counts_per_rev']!r}: "
+                                   "[drives] gives counts_per_rev too: give the encoder's counts in one place")
+        counts = tuple(float(sensing.counts_per_rev[j] if d.counts_per_rev is None else d.counts_per_rev)
+                       for j, d in enumerate(drives))
+        sensing = Sensing(counts, sensing.delay_ticks, sensing.velocity_cutoff)
     root.ignore(*EXTENSION_TABLES)
     root.finish()
     mech = Mechanism(U, V0, mode, frames, conns, platform, payload, gravity, actuators, name)
-    problem = Problem(name, Path(path), mech, motion, root.data, description, criteria, sensing)
+    problem = Problem(name, Path(path), mech, motion, root.data, description, criteria, sensing, drives,
+                      root.has("drives"))
     _validate_extensions(problem)
     return problem
 

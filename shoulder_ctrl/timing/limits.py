@@ -54,7 +54,9 @@ class Limits:
         acc = np.full(3, np.inf) if act.max_acceleration is None else np.asarray(act.max_acceleration, float)
         w0 = getattr(act, "no_load_speed", None)
         w0 = np.full(3, np.inf) if w0 is None else np.asarray(w0, float)
-        return cls(np.asarray(act.max_torque, float), np.asarray(act.max_speed, float), acc, w0)
+        peak = getattr(act, "envelope_torque", None)      # a drive's stall torque at the joint (drives.py)
+        peak = None if peak is None else np.asarray(peak, float)
+        return cls(np.asarray(act.max_torque, float), np.asarray(act.max_speed, float), acc, w0, peak)
 
     @property
     def has_envelope(self) -> bool:

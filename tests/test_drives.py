@@ -1,0 +1,250 @@
+"""Drives (issue 20): the drive model, [drives] in problem files, and the drive in the plan, the tuning
+plant and the simulated plant; the direct drive reproduces the problem's [actuators] exactly."""
+
+import dataclasses
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shoulder_ctrl.drives import (Drive, delivered_torque, drive_from_catalog, drives_actuators,
+                                  drives_from_actuators)
+from shoulder_ctrl.errors import InputError, ProblemFileError
+from shoulder_ctrl.mechanism import Actuators
+from shoulder_ctrl.motors.catalog import load_catalog
+from shoulder_ctrl.problem import load_problem
+from conftest import PAPER_PROBLEM
+
+MOTOR = "maxon-EC45flat-50W-18V-651606"
+GEAR = "maxon-GP32C-166936"
+
+
+def problem_text(drives: str, *, gravity: bool = True, actuators: bool = False, timing: bool = True,
+                 counts: bool = True) -> str:
+    """The paper's problem file with its [actuators] replaced by ``drives`` (a [drives] text); without
+    ``counts`` its [sensors] counts_per_rev is dropped."""
+    text = PAPER_PROBLEM.read_text()
+    if not counts:
+        text = re.sub(r"(?m)^counts_per_rev = .*$", "", text)
+    sections = re.split(r"(?m)^(?=\[)", text)
+    keep = [s for s in sections if not (s.startswith("[actuators]") and not actuators)
+            and not (s.startswith("[timing]") and not timing)]
+    text = "".join(keep)
+    if not gravity:
+        text = re.sub(r"(?m)^gravity = .*$", "gravity = [0.0, 0.0, 0.0]", text)
+    return text + "\n" + drives + "\n"
+
+
+def write(tmp_path: Path, text: str, name: str = "p.toml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.fixture(scope="module")
+def catalog():
+    return load_catalog()
+
+
+# ------------------------------------------------------------------------------------- the model
+def test_direct_drive_is_the_actuators_exactly():
+    d = Drive.direct(0.3, 6.0)
+    assert (d.ratio, d.efficiency, d.reflected_inertia, d.backlash) == (1.0, 1.0, 0.0, 0.0)
+    act = drives_actuators([d] * 3)
+    ref = Actuators(np.full(3, 0.3), np.full(3, 6.0))
+    for f in dataclasses.fields(Actuators):
+        a, b = getattr(act, f.name), getattr(ref, f.name)
+        assert (a is None and b is None) or np.array_equal(a, b), f.name
+
+
+def test_a_problem_without_drives_keeps_its_actuators_and_its_fingerprint(tmp_path):
+    paper = load_problem(PAPER_PROBLEM)
+    assert not paper.drives_given
+    act = paper.actuators
+    assert act.efficiency is None and act.encoder_gear_ratio is None and act.envelope_torque is None
+    # the fingerprint of the same mechanism with a plain Actuators (as before drives existed)
+    plain = Actuators(np.full(3, 0.3), np.full(3, 6.0))
+    assert paper.mechanism.fingerprint() == paper.mechanism.with_actuators(plain).fingerprint()
+    assert [d.joint_peak_torque for d in paper.drives] == [0.3] * 3
+    assert [d.joint_max_speed for d in paper.drives] == [6.0] * 3
+    # the same problem given as three direct drives by numbers plans, tunes and simulates the same plant
+    same = load_problem(write(tmp_path, problem_text("[drives]\nmotor_peak_torque = 0.3\nmotor_max_speed = 6.0")))
+    assert same.drives_given
+    assert same.mechanism.fingerprint() == paper.mechanism.fingerprint()
+    for f in dataclasses.fields(Actuators):
+        a, b = getattr(same.actuators, f.name), getattr(act, f.name)
+        assert (a is None and b is None) or np.array_equal(a, b), f.name
+
+
+def test_drives_from_actuators_reproduce_geared_actuators():
+    act = Actuators(np.array([0.5, 1.0, 2.0]), np.array([3.0, 4.0, 5.0]), rotor_inertia=np.array([1e-5, 0, 2e-5]),
+                    gear_ratio=np.array([1.0, 10.0, 50.0]), viscous_friction=np.array([0.01, 0.0, 0.02]))
+    back = drives_actuators(drives_from_actuators(act))
+    np.testing.assert_allclose(back.max_torque, act.max_torque, rtol=1e-15)
+    np.testing.assert_allclose(back.max_speed, act.max_speed, rtol=1e-15)
+    np.testing.assert_allclose(back.reflected_inertia, act.reflected_inertia, rtol=1e-15)
+    assert np.array_equal(back.viscous_friction, act.viscous_friction)
+
+
+def test_catalogue_drive_numbers(catalog):
+    """The joint limits and reflected inertia of the issue's pick, from the rows' own values."""
+    m, g = catalog.motor(MOTOR), catalog.gearhead(GEAR)
+    d = drive_from_catalog(catalog, MOTOR, GEAR)
+    N, eta = g.get("ratio"), g.get("efficiency")
+    assert (d.ratio, d.efficiency, d.backlash) == (N, eta, g.get("backlash_rad"))
+    # the motor row has no peak torque: its stall torque is the peak (as the sizing checks take it)
+    assert math.isnan(m.get("peak_torque_Nm")) and any("stall" in n for n in d.notes)
+    assert d.joint_peak_torque == min(N * eta * m.get("stall_torque_Nm"), g.get("max_intermittent_torque_Nm"))
+    assert d.joint_peak_torque == 3.75                                      # the gear's rating binds
+    assert d.joint_continuous_torque == min(N * eta * m.get("nominal_torque_Nm"), g.get("max_continuous_torque_Nm"))
+    assert d.joint_max_speed == min(m.get("max_speed_rad_s"), g.get("max_input_speed_rad_s")) / N
+    assert d.reflected_inertia == pytest.approx(N**2 * (m.get("rotor_inertia_kgm2") + g.get("inertia_kgm2")), rel=1e-15)
+    assert d.reflected_inertia == pytest.approx(0.0072, rel=0.01)           # the issue's figure
+    assert d.encoder_ratio == N and d.joint_counts_per_rev(4096) == 4096 * N
+    direct = drive_from_catalog(catalog, MOTOR, "direct")
+    assert (direct.ratio, direct.efficiency, direct.gear_inertia) == (1.0, 1.0, 0.0)
+    assert direct.joint_peak_torque == m.get("stall_torque_Nm")
+
+
+def test_voltage_line(catalog):
+    """tau_max(w) = N eta k_t (U - k_t N w) / R: at rest the stall torque, zero at the no-load speed."""
+    m = catalog.motor(MOTOR)
+    d = drive_from_catalog(catalog, MOTOR, GEAR, supply_voltage=12.0)
+    kt, R, N, eta = m.get("torque_constant_Nm_A"), m.get("terminal_resistance_ohm"), d.ratio, d.efficiency
+    w = np.array([0.0, 1.0, 5.0])
+    np.testing.assert_allclose(d.voltage_torque(w), N * eta * kt * (12.0 - kt * N * w) / R, rtol=1e-14)
+    assert d.voltage_torque(d.joint_no_load_speed) == pytest.approx(0.0, abs=1e-12 * d.joint_stall_torque)
+    act = drives_actuators([d] * 3)
+    assert np.all(act.max_speed < act.no_load_speed)
+    from shoulder_ctrl.timing.limits import Limits
+    lim = Limits.from_actuators(act)
+    np.testing.assert_allclose(lim.available_torque(np.full((1, 3), 5.0))[0],
+                               np.minimum(act.max_torque, d.voltage_torque(5.0)), rtol=1e-14)
+    nominal = drive_from_catalog(catalog, MOTOR, GEAR, supply_voltage="nominal")
+    assert nominal.supply_voltage == m.get("nominal_voltage_V")
+
+
+def test_drive_validation_messages():
+    with pytest.raises(InputError, match=r"efficiency = 1.5: must lie in \(0, 1\]"):
+        Drive(1.0, 100.0, efficiency=1.5)
+    with pytest.raises(InputError, match="encoder = 'shaft': must be 'motor' or 'joint'"):
+        Drive(1.0, 100.0, encoder="shaft")
+    with pytest.raises(InputError, match="needs torque_constant and resistance"):
+        Drive(1.0, 100.0, supply_voltage=24.0)
+
+
+def test_catalogue_row_lacking_a_needed_value(catalog):
+    with pytest.raises(InputError, match=r"gearhead 'harmonicdrive-CSF-17-50-2UH'.*efficiency: not given"):
+        drive_from_catalog(catalog, MOTOR, "harmonicdrive-CSF-17-50-2UH")
+    with pytest.raises(InputError, match=r"did you mean 'maxon-GP32C-166936'"):
+        drive_from_catalog(catalog, MOTOR, "maxon-GP32C-16693")
+
+
+# ------------------------------------------------------------------------------------- [drives]
+def test_drives_table_by_ids_and_per_joint(tmp_path, catalog):
+    p = load_problem(write(tmp_path, problem_text(f'[drives]\nmotor = "{MOTOR}"\ngearhead = "{GEAR}"\n'
+                                                  'encoder = "joint"\ncounts_per_rev = 16384', timing=False,
+                                                  counts=False)))
+    d = drive_from_catalog(catalog, MOTOR, GEAR, encoder="joint", counts_per_rev=16384.0)
+    assert p.drives == (d,) * 3
+    np.testing.assert_array_equal(p.actuators.max_torque, [3.75] * 3)
+    np.testing.assert_array_equal(p.actuators.reflected_inertia, [d.reflected_inertia] * 3)
+    np.testing.assert_array_equal(p.actuators.efficiency, [0.75] * 3)
+    np.testing.assert_array_equal(p.actuators.encoder_ratio, [1.0] * 3)       # the encoder is on the joint
+    assert p.sensing.counts_per_rev == (16384.0,) * 3
+    np.testing.assert_allclose(p.actuators.encoder_resolution(16384), 2 * np.pi / 16384, rtol=1e-15)
+    rows = "\n".join(f"[[drives]]\nmotor_peak_torque = {t}\nmotor_max_speed = 100\nratio = {n}\nefficiency = 0.9"
+                     for t, n in ((0.1, 10), (0.2, 20), (0.3, 1)))
+    q = load_problem(write(tmp_path, problem_text(rows), "q.toml"))
+    np.testing.assert_allclose(q.actuators.max_torque, [0.9, 3.6, 0.27], rtol=1e-15)
+    np.testing.assert_allclose(q.actuators.max_speed, [10.0, 5.0, 100.0], rtol=1e-15)
+    np.testing.assert_allclose(q.actuators.encoder_ratio, [10, 20, 1])          # encoders on the motors
+
+
+@pytest.mark.parametrize("drives, match", [
+    ('[drives]\nmotor = "maxon-EC45flat-50W-18V-65160"',
+     r"drives\.motor = 'maxon-EC45flat-50W-18V-65160': not in the catalogue .*did you mean 'maxon-EC45flat-50W-18V-651606'"),
+    (f'[drives]\nmotor = "{MOTOR}"\ngearhead = "maxon-GP32C"', r"drives\.gearhead = 'maxon-GP32C': not in the catalogue"),
+    (f'[drives]\nmotor = "{MOTOR}"\nratio = 10', r"drives\.ratio = 10: the catalogue's motor and gearhead give it"),
+    ('[drives]\nmotor_max_speed = 10', r"drives\.motor_peak_torque: required key is missing"),
+    ('[drives]\nmotor_peak_torque = 1\nmotor_max_speed = 10\nefficiency = 1.2', r"drives\.efficiency = 1\.2: must be <= 1"),
+    ('[drives]\nmotor_peak_torque = 1\nmotor_max_speed = 10\nencoder = "shaft"', r"drives\.encoder = 'shaft': must be one of"),
+    ('[drives]\nmotor_peak_torque = 1\nmotor_max_speed = 10\nsupply_voltage = 24',
+     r"drives\.supply_voltage = 24(\.0)?: the voltage envelope needs torque_constant"),
+    ('[drives]\nmotor_peak_torque = 1\nmotor_max_speed = 10\ngearhead = "x"', r"drives\.gearhead = 'x': needs motor ="),
+    ('[drives]\nmotor_peak_torque = 1\nmotor_max_speed = 10\nratoi = 3', r"drives\.ratoi: unknown key"),
+    ('[[drives]]\nmotor_peak_torque = 1\nmotor_max_speed = 10', r"drives: 1 \[\[drives\]\] tables: must be one \[drives\] table"),
+])
+def test_drives_table_errors(tmp_path, drives, match):
+    with pytest.raises(ProblemFileError, match=match) as err:
+        load_problem(write(tmp_path, problem_text(drives)))
+    assert "\n" not in str(err.value)
+
+
+def test_drives_and_actuators_and_sensors_do_not_overlap(tmp_path):
+    d = "[drives]\nmotor_peak_torque = 1\nmotor_max_speed = 10"
+    with pytest.raises(ProblemFileError, match=r"actuators\.max_torque = 0\.3: the \[drives\] table gives it"):
+        load_problem(write(tmp_path, problem_text(d, actuators=True)))
+    with pytest.raises(ProblemFileError, match=r"sensors\.counts_per_rev = 16384: \[drives\] gives counts_per_rev too"):
+        load_problem(write(tmp_path, problem_text(d + "\ncounts_per_rev = 4096")))
+    ok = load_problem(write(tmp_path, problem_text(d + "\n[actuators]\nmax_acceleration = 50")))
+    np.testing.assert_array_equal(ok.actuators.max_acceleration, [50.0] * 3)
+
+
+# ------------------------------------------------------------------------------------- the dynamics
+def test_joint_inertia_is_link_inertia_plus_reflected_inertia(tmp_path, catalog):
+    """M_theta(drive) - M_theta(links only) = diag(N^2 (J_m + J_g)), the task-space M by K^T diag K."""
+    link = load_problem(PAPER_PROBLEM).model
+    text = "\n".join(f'[[drives]]\nmotor = "{MOTOR}"\ngearhead = "{g}"' for g in (GEAR, "maxon-GP32A-166167", "direct"))
+    drive = load_problem(write(tmp_path, problem_text(text, timing=False)))
+    J = np.array([d.reflected_inertia for d in drive.drives])
+    assert len(set(J)) == 3 and J.min() > 0
+    psi = np.random.default_rng(3).uniform(-0.5, 0.5, (40, 3))
+    Mt_d, Mt_l = drive.model.np.joint_inertia(psi), link.np.joint_inertia(psi)
+    diff = Mt_d - Mt_l
+    scale = np.abs(Mt_d).max()
+    np.testing.assert_allclose(diff, np.broadcast_to(np.diag(J), diff.shape), rtol=0, atol=1e-13 * scale)
+    # the link inertia alone is what the issue quotes (the reflected inertia is 3-6x of it for the pick)
+    assert 1e-3 < np.diagonal(Mt_l, axis1=1, axis2=2).max() < 3e-3
+    K = link.np.velocity_map(psi)
+    np.testing.assert_allclose(drive.model.np.mass_matrix(psi) - link.np.mass_matrix(psi),
+                               np.einsum("nji,j,njk->nik", K, J, K), rtol=0,
+                               atol=1e-13 * np.abs(drive.model.np.mass_matrix(psi)).max())
+
+
+# ------------------------------------------------------------------------------------- the plan
+def _plan(problem):
+    from shoulder_ctrl import timing
+    res = timing.plan(problem, "topp")
+    assert res.success, res.message
+    return res.duration_s
+
+
+def test_plan_scales_as_the_drive_limits_predict(tmp_path):
+    """Without gravity, torque-limited: 4x the motor torque halves the cycle (t -> t/2 scales the torques
+    by 4); a larger reflected inertia slows it. Speed-limited: halving the gear's input speed limit
+    doubles it."""
+    def duration(drive, name):
+        return _plan(load_problem(write(tmp_path, problem_text("[drives]\n" + drive, gravity=False, timing=False),
+                                        name)))
+    base = "ratio = 10\nefficiency = 0.8\nmotor_max_speed = 1e5\n"
+    t1 = duration(base + "motor_peak_torque = 0.01", "a.toml")
+    t4 = duration(base + "motor_peak_torque = 0.04", "b.toml")
+    assert t4 / t1 == pytest.approx(0.5, rel=2e-3)
+    heavy = duration(base + "motor_peak_torque = 0.01\nrotor_inertia = 2e-5", "c.toml")   # N^2 J = 0.002 kg*m^2
+    assert heavy > 1.2 * t1
+    fast = duration("ratio = 10\nmotor_peak_torque = 100\nmotor_max_speed = 1e5\ngear_max_input_speed = 60", "d.toml")
+    slow = duration("ratio = 10\nmotor_peak_torque = 100\nmotor_max_speed = 1e5\ngear_max_input_speed = 30", "e.toml")
+    assert slow / fast == pytest.approx(2.0, rel=5e-3)
+
+
+def test_delivered_torque_by_quadrant():
+    eta = np.array([0.75, 0.5, 1.0])
+    tau = np.array([0.2, -0.3, 0.4])
+    # driving (tau dtheta > 0, far outside the smoothing band): the command itself
+    np.testing.assert_allclose(delivered_torque(tau, np.array([1.0, -1.0, 1.0]), eta, 0.01), tau, rtol=1e-15)
+    # back-driven: command / eta^2 (the amplifier's 1/eta and the gear's backdriving 1/eta)
+    np.testing.assert_allclose(delivered_torque(tau, np.array([-1.0, 1.0, -1.0]), eta, 0.01),
+                               [0.2 / 0.5625, -0.3 / 0.25, 0.4], rtol=1e-14)
