@@ -395,6 +395,18 @@ def test_ranking_by_mass_and_by_margin():
     assert r.min_margin[0] == pytest.approx(-0.3)
 
 
+def test_unpublished_mass_of_every_winner_is_said_in_the_message(paper_problem, shipped):
+    # the shipped maxon EC 45 flat rows list mass_kg as unpublished: among them alone no winner has a
+    # known mass, so the study ranks by margin and says so instead of claiming "best by mass"
+    cand = mo.candidates(shipped)
+    maxon = np.array([i for i, m in enumerate(cand.motor_ids) if m.startswith("maxon-EC45flat")])
+    assert all("mass_kg" in shipped.motor(cand.motor_ids[i]).unpublished for i in maxon)
+    r = mo.select(paper_problem, shipped, ["motion"], dt=1e-2, cand=cand.take(maxon))
+    assert all(rk.best is not None and not np.isfinite(r.candidates.mass[rk.best]) for rk in r.rankings)
+    assert "best by mass" not in r.message and "best by margin (mass unknown for every feasible candidate)" in r.message
+    assert all(e["mass_kg"] is None for e in r.decision())
+
+
 def test_local_threads_and_dask_cluster_agree(paper_problem, shipped):
     distributed = pytest.importorskip("distributed")
     opt = mo.SizingOptions(chunk_size=48)            # several blocks

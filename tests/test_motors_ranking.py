@@ -30,9 +30,10 @@ def test_missing_mass_is_said_once_and_known_masses_rank_first(paper_selection):
             "ranked by mass where known, then by margin")
     assert r.notes[0] == line and sum("mass unknown" in n for n in r.notes) == 1
     assert r.summary()["objective_note"] == line
-    # the winners' masses are unknown: the message must not claim "best by mass"
-    assert all(not np.isfinite(r.candidates.mass[rk.best]) for rk in r.rankings)
-    assert "best by mass" not in r.message and "best by margin (mass unknown" in r.message
+    # every winner's mass is known (the shipped catalogue's lightest feasible drives publish it): "best by
+    # mass"; the other wording is tested in test_motors.py on maxon rows, whose mass is unpublished
+    assert all(np.isfinite(r.candidates.mass[rk.best]) for rk in r.rankings)
+    assert "best by mass" in r.message and "mass unknown" not in r.message
     for rk in r.rankings:
         for verdict in (mo.FEASIBLE, mo.UNVERIFIED):
             cs = [int(c) for c in rk.order if rk.verdict[c] == verdict]
@@ -73,7 +74,10 @@ def test_voltage_variants_are_grouped_with_the_others_listed(paper_selection):
     assert len(set(map(str, pairs))) == len(pairs)                       # no two rows of one group
     top = feasible[0]
     assert top[1] == r.candidates.motor_ids[r.rankings[0].best]
-    assert top[-1].startswith("also: ") and "36 V (651608)" in top[-1] and "24 V" not in top[-1]
+    best = r.rankings[0].best
+    others = [g.label[c] for c in range(len(ids)) if g.group[c] == g.group[best] and c != best]
+    assert others and top[-1].startswith("also: ") and g.label[best] not in top[-1]
+    assert all(label in top[-1] for label in others)
     assert [row[0] for row in feasible] == [1, 2, 3, 4, 5]
     full_header, full_rows = r.table(0, top=5, include_rejected=False)
     assert full_header[-1] == "variants" and full_rows[0][-1] == top[-1]
@@ -94,10 +98,12 @@ def test_verdicts_pass_on_the_paper_problem_and_decision_keys(paper_selection):
         assert set(e) == {"joint", "motor_id", "motor_name", "gearhead_id", "gearhead_name", "ratio", "mass_kg",
                           "cost", "cost_currency", "margins", "status"}
         assert e["status"] == "pass" and e["motor_id"] == r.best(j)["motor"] and e["ratio"] == r.best(j)["ratio"]
-        assert e["mass_kg"] is None and e["cost"] is None                  # unknown, not NaN, not 0
+        assert e["mass_kg"] == pytest.approx(r.best(j)["mass_kg"]) and e["mass_kg"] > 0
+        assert e["cost"] is None                                          # unpublished: None, not NaN, not 0
         assert list(e["margins"]) == MARGIN_NAMES
         assert e["margins"]["rms_margin"] == pytest.approx(r.verdicts[j][1].value)
-        assert e["motor_name"].startswith("maxon EC 45 flat")
+        row = r.catalog.motor(e["motor_id"])
+        assert e["motor_name"] == f"{row.manufacturer} {row.series}"
     s = r.summary()
     assert s["decision"] == d
     assert [v["name"] for v in s["joints"][0]["verdicts"]] == MARGIN_NAMES
@@ -220,12 +226,12 @@ def test_progress_reports_counts_and_elapsed_time_per_step(paper_problem, capsys
     steps = {}
     for description, done, total, elapsed in calls:
         steps.setdefault(description, []).append((done, total, elapsed))
-    assert list(steps) == ["duty cycles and joint loads (motion)", "sizing 260 candidates x 1 cycle(s)"]
-    sizing = steps["sizing 260 candidates x 1 cycle(s)"]
+    assert list(steps) == ["duty cycles and joint loads (motion)", "sizing 204 candidates x 1 cycle(s)"]
+    sizing = steps["sizing 204 candidates x 1 cycle(s)"]
     assert [d for d, _, _ in sizing] == [1, 2, 3] and all(t == 3 for _, t, _ in sizing)
     assert all(e >= 0 for _, _, e in sizing) and sizing == sorted(sizing, key=lambda x: x[2])
     # progress=True with stderr not a terminal (pytest captures it): one line per step
-    mo.select(paper_problem, mo.load_catalog(), ["motion"], dt=2e-2, progress=True)
+    mo.select(paper_problem, mo.load_catalog(), ["motion"], mo.SizingOptions(chunk_size=128), dt=2e-2, progress=True)
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and err[0].startswith("duty cycles and joint loads (motion): 1/1 in ")
-    assert err[1].startswith("sizing 260 candidates x 1 cycle(s): 2/2 in ") and err[1].endswith(" s")
+    assert err[1].startswith("sizing 204 candidates x 1 cycle(s): 2/2 in ") and err[1].endswith(" s")

@@ -3,14 +3,15 @@
 :func:`load_catalog` reads a TOML catalogue (``[[motor]]`` and ``[[gearhead]]`` rows with the
 datasheet numbers in SI units, each naming its source) and validates every key, bound and
 relation; :func:`candidates` pairs every motor with every gearhead (and with none, a direct
-drive) as parameter arrays of shape (C,), NaN where the catalogue gives no value.
+drive) as parameter arrays of shape (C,): the datasheet value, else the row's stated assumption for
+an unpublished key, else NaN.
 """
 
 from __future__ import annotations
 
 import difflib
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
@@ -18,6 +19,7 @@ import numpy as np
 
 from ..config import Node, read_toml
 from ..errors import InputError, ProblemFileError
+from .options import COPPER_COEFFICIENT, REFERENCE_TEMPERATURE_C
 
 #: the catalogue shipped with the package
 DEFAULT_CATALOG = Path(__file__).resolve().parents[1] / "data" / "catalog.toml"
@@ -35,7 +37,7 @@ MOTOR_NUMBERS: dict[str, dict] = {
     "peak_torque_Nm": _POS, "max_continuous_torque_Rth2_reduced_Nm": _POS,
     "max_continuous_current_Rth2_reduced_A": _POS,
     "terminal_resistance_ohm": _POS, "terminal_inductance_H": _POS, "torque_constant_Nm_A": _POS,
-    "rotor_inertia_kgm2": _POS,
+    "speed_constant_rad_s_V": _POS, "no_load_current_A": _POS, "rotor_inertia_kgm2": _POS,
     "thermal_resistance_winding_housing_K_W": _POS, "thermal_resistance_housing_ambient_K_W": _POS,
     "thermal_time_constant_winding_s": _POS, "thermal_time_constant_motor_s": _POS,
     "max_winding_temperature_C": {"gt": 25.0, "le": 400.0},   # above room temperature, below any insulation class
@@ -48,6 +50,36 @@ GEAR_NUMBERS: dict[str, dict] = {
     "momentary_peak_torque_Nm": _POS, "nominal_input_speed_rad_s": _POS,
     "max_input_speed_rad_s": _POS, "inertia_kgm2": _POS, "mass_kg": _POS,
     "backlash_rad": {"ge": 0.0}, "stages": {"gt": 0.0}, "cost": {"ge": 0.0},
+    "starting_torque_input_Nm": _POS,
+}
+#: what a complete row must give (or list in ``unpublished`` with an assumption): the inputs of the
+#: sizing checks and of the drive model, mass and cost
+MOTOR_REQUIRED = ("nominal_voltage_V", "no_load_speed_rad_s", "nominal_torque_Nm", "stall_torque_Nm",
+                  "peak_torque_Nm", "max_speed_rad_s", "terminal_resistance_ohm", "torque_constant_Nm_A",
+                  "speed_constant_rad_s_V", "rotor_inertia_kgm2", "thermal_resistance_winding_housing_K_W",
+                  "thermal_resistance_housing_ambient_K_W", "thermal_time_constant_winding_s",
+                  "thermal_time_constant_motor_s", "max_winding_temperature_C", "mass_kg", "cost")
+GEAR_REQUIRED = ("ratio", "efficiency", "max_continuous_torque_Nm", "max_intermittent_torque_Nm",
+                 "max_input_speed_rad_s", "inertia_kgm2", "backlash_rad", "mass_kg", "cost")
+#: assumption rules a row may state for an unpublished key: key -> {rule: (keys it needs, what it does)};
+#: any numeric key may instead state ``value = <number>`` (checked against the key's bounds)
+ASSUMPTION_RULES: dict[str, dict[str, tuple[tuple[str, ...], str]]] = {
+    "peak_torque_Nm": {"stall_torque": (("stall_torque_Nm",),
+                                        "the peak torque is checked against the stall torque at the winding temperature "
+                                        "(the end of the speed-torque line); how long an overload may last is left to "
+                                        "the thermal model")},
+    "nominal_torque_Nm": {"thermal_limit": (
+        ("torque_constant_Nm_A", "terminal_resistance_ohm", "thermal_resistance_winding_housing_K_W",
+         "thermal_resistance_housing_ambient_K_W", "max_winding_temperature_C"),
+        "the continuous torque is k_t sqrt((T_max - 25 degC) / ((R_th1 + R_th2) R(T_max))), the copper-loss current "
+        "that holds the winding at its limit at 25 degC ambient (iron and friction losses neglected)")},
+    "max_speed_rad_s": {
+        "max_recommended_speed": (("max_recommended_speed_rad_s",),
+                                  "the motor speed is checked against the recommended maximum speed"),
+        "no_load_speed": (("no_load_speed_rad_s",),
+                          "the motor speed is checked against the no-load speed at the nominal voltage")},
+    "mass_kg": {"unknown": ((), "the mass is unknown: ranked after candidates of known mass, shown as unpublished")},
+    "cost": {"unknown": ((), "the cost is unknown: ranked after candidates of known cost, shown as unpublished")},
 }
 _REQUIRED_TEXT = ("id", "manufacturer", "source")
 _OPTIONAL_TEXT = ("series", "order_number", "type", "source_values", "notes", "cost_currency")
@@ -67,6 +99,11 @@ class CatalogRow:
     notes : str
     cost_currency : str
         Currency of the ``cost`` value (e.g. ``"EUR"``), '' when not given.
+    unpublished : tuple of str
+        Keys no public source gives a value for (see ``assumed``).
+    assumed : dict
+        For each unpublished key, the assumption the checks make: ``{"value": x, "why": ...}`` or
+        ``{"rule": name, "why": ...}`` (rules in :data:`ASSUMPTION_RULES`).
     """
 
     id: str
@@ -78,10 +115,23 @@ class CatalogRow:
     type: str = ""
     notes: str = ""
     cost_currency: str = ""
+    unpublished: tuple = ()
+    assumed: dict = field(default_factory=dict)
 
     def get(self, key: str) -> float:
         """The value of ``key``, or NaN when the datasheet gives none."""
         return float(self.values.get(key, math.nan))
+
+    def value_or_assumed(self, key: str) -> float:
+        """The datasheet value of ``key``, else the assumed value (a rule: derived), else NaN."""
+        if key in self.values:
+            return float(self.values[key])
+        a = self.assumed.get(key)
+        if a is None:
+            return math.nan
+        if "value" in a:
+            return float(a["value"])
+        return _apply_rule(self, key, a["rule"])
 
 
 class MotorSpec(CatalogRow):
@@ -102,12 +152,18 @@ class Catalog:
     gearheads : tuple of GearheadSpec
     path : str
         The file it was read from.
+    name : str
+    complete : bool
+        The catalogue declares ``complete = true``: every row gives each value of
+        :data:`MOTOR_REQUIRED` / :data:`GEAR_REQUIRED` or lists it in ``unpublished`` with an
+        assumption (validated at load).
     """
 
     motors: tuple
     gearheads: tuple
     path: str = ""
     name: str = ""
+    complete: bool = False
 
     def motor(self, motor_id: str) -> MotorSpec:
         for m in self.motors:
@@ -130,8 +186,80 @@ def _check_known(node: Node, allowed: Sequence[str], what: str) -> None:
             raise ProblemFileError(f"{node.file}: {node.key_path(key)}: unknown {what} key{hint}")
 
 
-def _row(node: Node, numbers: dict[str, dict], kind: str, cls):
-    allowed = [*_REQUIRED_TEXT, *_OPTIONAL_TEXT, *numbers, *(_GEAR_BOOLS if kind == "gearhead" else ())]
+def _apply_rule(row: "CatalogRow", key: str, rule: str) -> float:
+    """The value an assumption rule gives ``key`` of ``row`` (NaN: the check's own fallback applies)."""
+    v = {**{k: a["value"] for k, a in row.assumed.items() if "value" in a}, **row.values}
+    if rule == "thermal_limit":
+        T = v["max_winding_temperature_C"]
+        R_T = v["terminal_resistance_ohm"] * (1.0 + COPPER_COEFFICIENT * (T - REFERENCE_TEMPERATURE_C))
+        R_th = v["thermal_resistance_winding_housing_K_W"] + v["thermal_resistance_housing_ambient_K_W"]
+        return v["torque_constant_Nm_A"] * math.sqrt((T - REFERENCE_TEMPERATURE_C) / (R_th * R_T))
+    if rule == "max_recommended_speed":
+        return float(v["max_recommended_speed_rad_s"])
+    if rule == "no_load_speed":
+        return float(v["no_load_speed_rad_s"])
+    return math.nan          # "stall_torque" (the check falls back to the stall torque), "unknown"
+
+
+def _assumptions(node: Node, numbers: dict[str, dict], required: Sequence[str], values: dict,
+                 complete: bool) -> tuple[tuple, dict]:
+    """``unpublished`` and ``assumed`` of a row, validated; with ``complete``, every required key is
+    either given or unpublished with an assumption."""
+    unpublished = node.strings("unpublished", default=[])
+    assumed_node = node.table("assumed", None)
+    for i, key in enumerate(unpublished):
+        where = f"unpublished[{i}]"
+        if key not in numbers:
+            close = difflib.get_close_matches(key, list(numbers), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise node.error(where, key, f"must name a numeric key of the row{hint}")
+        if key in values:
+            raise node.error(where, key, f"is given a value in the same row ({key} = {values[key]:g}): "
+                                         "a key is either published or unpublished")
+        if unpublished.count(key) > 1:
+            raise node.error(where, key, "is listed twice")
+    assumed: dict = {}
+    if assumed_node is not None:
+        for key in assumed_node.keys():
+            if key not in unpublished:
+                raise assumed_node.error(key, assumed_node.data[key],
+                                         f"an assumption is only for a key listed in unpublished {unpublished}")
+            a = assumed_node.table(key)
+            a.allow("value", "rule", "why")
+            why = a.str("why")
+            if not why.strip():
+                raise a.error("why", why, "must say why the value is assumed and where it comes from")
+            if a.has("value") == a.has("rule"):
+                raise a.missing("value", "give exactly one of value = <number> or rule = <name>")
+            if a.has("value"):
+                assumed[key] = {"value": a.float("value", **numbers[key]), "why": why}
+            else:
+                rules = ASSUMPTION_RULES.get(key, {})
+                if not rules:
+                    raise a.error("rule", a.data["rule"], f"{key} has no assumption rules: give value = <number>")
+                rule = a.str("rule", choices=tuple(rules))
+                for need in rules[rule][0]:
+                    given = assumed_node.data.get(need)
+                    if need not in values and not (isinstance(given, dict) and "value" in given):
+                        raise a.error("rule", rule, f"needs {need} in the row (a value or an assumed value)")
+                assumed[key] = {"rule": rule, "why": why}
+            a.finish()
+        assumed_node.finish()
+    for i, key in enumerate(unpublished):
+        if key not in assumed:
+            raise node.error(f"unpublished[{i}]", key, f"needs an assumption: assumed.{key} = "
+                             "{ value = <number>, why = \"...\" } or { rule = <name>, why = \"...\" }")
+    if complete:
+        for key in required:
+            if key not in values and key not in unpublished:
+                raise node.missing(key, "a complete catalogue row gives every value the checks and the drive model "
+                                   "need, or lists it in unpublished with an assumption")
+    return tuple(unpublished), assumed
+
+
+def _row(node: Node, numbers: dict[str, dict], kind: str, cls, complete: bool = False):
+    allowed = [*_REQUIRED_TEXT, *_OPTIONAL_TEXT, *numbers, *(_GEAR_BOOLS if kind == "gearhead" else ()),
+               "unpublished", "assumed"]
     _check_known(node, allowed, kind)
     text = {}
     for key in _REQUIRED_TEXT:
@@ -149,11 +277,13 @@ def _row(node: Node, numbers: dict[str, dict], kind: str, cls):
     if kind == "gearhead":
         for key in _GEAR_BOOLS:
             node.bool(key, False)
+    unpublished, assumed = _assumptions(node, numbers, MOTOR_REQUIRED if kind == "motor" else GEAR_REQUIRED,
+                                        values, complete)
     node.finish()
-    _consistency(node, values, kind)
+    _consistency(node, {**{k: a["value"] for k, a in assumed.items() if "value" in a}, **values}, kind)
     return cls(id=text["id"], manufacturer=text["manufacturer"], source=text["source"], values=values,
                series=text["series"], order_number=text["order_number"], type=text["type"],
-               notes=text["notes"], cost_currency=text["cost_currency"])
+               notes=text["notes"], cost_currency=text["cost_currency"], unpublished=unpublished, assumed=assumed)
 
 
 def _consistency(node: Node, v: dict, kind: str) -> None:
@@ -190,31 +320,36 @@ def load_catalog(path: str | Path | None = None) -> Catalog:
 
     Notes
     -----
-    Schema: optional top-level ``name`` and ``description``; ``[[motor]]`` rows (at least one)
-    with the keys of :data:`MOTOR_NUMBERS` and ``[[gearhead]]`` rows with those of
+    Schema: optional top-level ``name``, ``description`` and ``complete``; ``[[motor]]`` rows (at
+    least one) with the keys of :data:`MOTOR_NUMBERS` and ``[[gearhead]]`` rows with those of
     :data:`GEAR_NUMBERS`, each with ``id``, ``manufacturer`` and ``source`` (required) and
     ``series``, ``order_number``, ``type``, ``source_values``, ``notes`` (optional text).
-    Every number is optional: a missing one skips the checks that need it.
+    A key no public source gives is listed in ``unpublished = ["key", ...]`` with its assumption
+    ``assumed.key = { value = <number>, why = "..." }`` or ``{ rule = "<name>", why = "..." }``
+    (:data:`ASSUMPTION_RULES`); the checks use the assumption and say so. With ``complete = true``
+    every key of :data:`MOTOR_REQUIRED` / :data:`GEAR_REQUIRED` must be given or unpublished;
+    otherwise a missing number skips the checks that need it (the candidate is "unverified").
     """
     path = Path(path) if path is not None else DEFAULT_CATALOG
     root = read_toml(path)
-    _check_known(root, ["name", "description", "motor", "gearhead"], "catalogue")
+    _check_known(root, ["name", "description", "complete", "motor", "gearhead"], "catalogue")
     name = root.str("name", "", allow_empty=True)
     root.str("description", "", allow_empty=True)
+    complete = root.bool("complete", False)
     motor_nodes = root.tables("motor", [])
     gear_nodes = root.tables("gearhead", [])
     root.finish()
     if not motor_nodes:
         raise ProblemFileError(f"{path}: motor: at least one [[motor]] row is required")
-    motors = tuple(_row(n, MOTOR_NUMBERS, "motor", MotorSpec) for n in motor_nodes)
-    gears = tuple(_row(n, GEAR_NUMBERS, "gearhead", GearheadSpec) for n in gear_nodes)
+    motors = tuple(_row(n, MOTOR_NUMBERS, "motor", MotorSpec, complete) for n in motor_nodes)
+    gears = tuple(_row(n, GEAR_NUMBERS, "gearhead", GearheadSpec, complete) for n in gear_nodes)
     for rows, nodes, kind in ((motors, motor_nodes, "motor"), (gears, gear_nodes, "gearhead")):
         seen: dict[str, int] = {}
         for i, r in enumerate(rows):
             if r.id in seen:
                 raise nodes[i].error("id", r.id, f"must be unique among the {kind}s (also {kind}[{seen[r.id]}])")
             seen[r.id] = i
-    return Catalog(motors, gears, str(path), name)
+    return Catalog(motors, gears, str(path), name, complete)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -243,7 +378,8 @@ DIRECT_DRIVE = "direct"
 
 @dataclass(frozen=True)
 class CandidateSet:
-    """Motor x gearhead combinations as parameter arrays (NaN where the catalogue has no value).
+    """Motor x gearhead combinations as parameter arrays (a row's assumed value where it states one
+    for an unpublished key, NaN where the catalogue has no value).
 
     Attributes
     ----------
@@ -308,10 +444,11 @@ def candidates(catalog: Catalog, *, direct_drive: bool = True) -> CandidateSet:
     params = {}
     for name, (src, key) in _PARAMS.items():
         if src == "m":
-            params[name] = np.array([catalog.motors[i].get(key) for i in m_idx])
+            params[name] = np.array([catalog.motors[i].value_or_assumed(key) for i in m_idx])
         else:
             params[name] = np.array([_DIRECT[name] if g < 0 and name in _DIRECT else
-                                     (math.nan if g < 0 else catalog.gearheads[g].get(key)) for g in g_idx])
+                                     (math.nan if g < 0 else catalog.gearheads[g].value_or_assumed(key))
+                                     for g in g_idx])
     motor_ids = tuple(catalog.motors[i].id for i in m_idx)
     gear_ids = tuple(DIRECT_DRIVE if g < 0 else catalog.gearheads[g].id for g in g_idx)
     return CandidateSet(m_idx, g_idx, params, motor_ids, gear_ids)

@@ -34,9 +34,13 @@ torque), ``rms_torque`` (motor RMS current vs the nominal current, as torques), 
 ``inertia_ratio`` (load inertia reflected to the motor / rotor inertia), ``gear_peak_torque``,
 ``gear_rms_torque`` (output torque vs the intermittent and continuous ratings) and
 ``gear_input_speed``. Each has a value, a limit and a margin (the fraction of the limit left;
-negative when it fails). A check whose input is missing from the catalogue row is skipped with a
-note naming the key (nothing is estimated); a candidate with a skipped check is "unverified"
-and is never recommended ahead of a fully checked one.
+negative when it fails). A key the row lists as ``unpublished`` enters with the assumption the row
+states (:data:`~.catalog.ASSUMPTION_RULES`: e.g. the peak torque checked against the stall torque,
+the continuous torque from the thermal data, a value with its reason); :func:`assumptions` names
+the ones a check rests on and :func:`assumption_notes` summarises them for the study. A check
+whose input is missing without such a statement (a user catalogue that is not ``complete``) is
+skipped with a note naming the key (nothing is estimated); a candidate with a skipped check is
+"unverified" and is never recommended ahead of a fully checked one.
 """
 
 from __future__ import annotations
@@ -45,7 +49,7 @@ import math
 
 import numpy as np
 
-from .catalog import _PARAMS, CandidateSet
+from .catalog import _PARAMS, ASSUMPTION_RULES, CandidateSet, Catalog
 from .loads import JointLoad
 from .options import REFERENCE_TEMPERATURE_C, SizingOptions
 from .thermal import periodic_thermal
@@ -140,6 +144,56 @@ def missing_keys(params: dict, c: int, check: str) -> list[str]:
         if not any(np.isfinite(params[n][c]) for n in names):
             out.append(" or ".join(("gearhead." if _PARAMS[n][0] == "g" else "motor.") + _PARAMS[n][1] for n in names))
     return out
+
+
+def _row_of(catalog: Catalog, cand: CandidateSet, c: int, src: str):
+    if src == "m":
+        return catalog.motors[cand.motor_index[c]]
+    g = cand.gear_index[c]
+    return None if g < 0 else catalog.gearheads[g]
+
+
+def _describe(key: str, a: dict) -> str:
+    if "value" in a:
+        return f"{key} = {a['value']:g} assumed ({a['why']})"
+    return f"{key}: {ASSUMPTION_RULES[key][a['rule']][1]} ({a['why']})"
+
+
+def assumptions(catalog: Catalog, cand: CandidateSet, c: int, check: str) -> list[str]:
+    """The stated assumptions ``check`` of candidate ``c`` rests on, one line each.
+
+    Each line is ``"motor.<key>: <what the check does> (<the row's reason>)"`` or
+    ``"gearhead.<key> = <value> assumed (<reason>)"``; empty when every input is published.
+    """
+    out = []
+    for need in _NEEDS[check]:
+        names = need if isinstance(need, tuple) else (need,)
+        for n in names:
+            src, key = _PARAMS[n]
+            row = _row_of(catalog, cand, c, src)
+            if row is not None and key in row.assumed:
+                out.append(("gearhead." if src == "g" else "motor.") + _describe(key, row.assumed[key]))
+            if row is not None and key in row.values:
+                break                      # the first published alternative is used (e.g. tau_peak, tau_stall)
+    return list(dict.fromkeys(out))
+
+
+def assumption_notes(catalog: Catalog) -> list[str]:
+    """One line per unpublished key and assumption of the catalogue: how many rows state it and what
+    the checks do with it (e.g. ``"8 motors do not publish peak_torque_Nm: the peak torque is checked
+    against the stall torque ..."``)."""
+    groups: dict[tuple, list[str]] = {}
+    for kind, rows in (("motor", catalog.motors), ("gearhead", catalog.gearheads)):
+        for r in rows:
+            for key, a in r.assumed.items():
+                what = f"{key} = {a['value']:g} is assumed" if "value" in a else ASSUMPTION_RULES[key][a["rule"]][1]
+                groups.setdefault((kind, key, what), []).append(r.id)
+    notes = []
+    for (kind, key, what), ids in groups.items():
+        n = len(ids)
+        notes.append(f"{n} {kind}{'s' if n != 1 else ''} do{'' if n != 1 else 'es'} not publish {key}: {what} "
+                     "(each row states why)")
+    return notes
 
 
 def evaluate_chunk(features: dict, params: dict, options: SizingOptions) -> dict:

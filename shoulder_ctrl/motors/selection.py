@@ -19,7 +19,7 @@ from ..criteria import criteria_for, worst
 from ..errors import InputError
 from .catalog import Catalog, CandidateSet, candidates, load_catalog
 from .checks import (CHECKS, FAIL, FEASIBLE, NA, REJECTED, SKIP, UNVERIFIED, VERDICTS, _load_features,
-                     missing_keys)
+                     assumption_notes, missing_keys)
 from .decision import VariantGroups, decision_entry, joint_verdicts, objective_note, variant_groups
 from .loads import DutyCycle, JointLoad, duty_cycle, joint_loads, load_model
 from .options import OBJECTIVES, SizingOptions
@@ -386,6 +386,7 @@ def _study_notes(catalog: Catalog, cand: CandidateSet, checks: dict, options: Si
         n = int((~np.isfinite(p["tau_peak"])).sum())
         if n:
             notes.append(f"{n} candidates have no peak_torque_Nm: their peak torque is checked against the stall torque")
+    notes.extend(assumption_notes(catalog))
     if len(catalog.gearheads):
         notes.append("gearhead inertia_kgm2 is taken as seen at the gearhead input (motor side); the datasheet "
                      "efficiency is used at every load and in both directions (back-driving: tau_m = tau_L eta / N); "
