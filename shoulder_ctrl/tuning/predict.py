@@ -172,7 +172,10 @@ def predict_response(plant_model, controller_model, reference, kp, kd, loop: Loo
     s_fric = float(getattr(act, "coulomb_smoothing", 1.0))
     coulomb = bool(np.any(c_fric > 0))
     if coulomb:
-        slope = c_fric / s_fric / np.cosh(dtheta_r[:-1] / s_fric) ** 2          # (n, 3)
+        # d/dx tanh(x) = sech(x)^2 = 4 z / (1 + z)^2 with z = exp(-2 |x|): no overflow where the reference
+        # rate is many smoothing widths from rest (cosh(x)^2 overflows beyond |x| ~ 355), z just underflows to 0
+        z = np.exp(-2.0 * np.abs(dtheta_r[:-1] / s_fric))
+        slope = c_fric / s_fric * (4.0 * z / (1.0 + z) ** 2)                    # (n, 3)
         A_om = A_om - slope[:, :, None] * np.eye(3)
     lag = loop.actuator_lag
     Ac, Bc = _continuous_plant(M, A_om, A_th, lag)
