@@ -248,3 +248,121 @@ def test_delivered_torque_by_quadrant():
     # back-driven: command / eta^2 (the amplifier's 1/eta and the gear's backdriving 1/eta)
     np.testing.assert_allclose(delivered_torque(tau, np.array([-1.0, 1.0, -1.0]), eta, 0.01),
                                [0.2 / 0.5625, -0.3 / 0.25, 0.4], rtol=1e-14)
+
+
+# ------------------------------------------------------------------------------------- tuning and simulation
+GEARED = ("[drives]\nratio = 10\nefficiency = 0.7\nrotor_inertia = 5e-5\nmotor_peak_torque = 0.5\n"
+          "motor_max_speed = 1000\n")
+
+
+@pytest.fixture(scope="module")
+def geared(tmp_path_factory):
+    path = tmp_path_factory.mktemp("geared") / "geared.toml"
+    path.write_text(problem_text(GEARED + 'encoder = "joint"', timing=False))
+    return load_problem(path)
+
+
+def test_tuning_plant_sees_the_reflected_inertia(geared):
+    """The workspace survey the gains are designed on: link inertia + N^2 J per joint, min/nominal/max."""
+    from shoulder_ctrl.tuning.survey import workspace_inertia
+    link = load_problem(PAPER_PROBLEM).model
+    a = workspace_inertia(geared.model, grid=3, n_random=20)
+    b = workspace_inertia(link, grid=3, n_random=20)
+    J = 10**2 * 5e-5
+    np.testing.assert_array_equal(a.psi, b.psi)
+    scale = np.abs(a.M_theta).max()
+    np.testing.assert_allclose(a.M_theta - b.M_theta, np.broadcast_to(np.eye(3) * J, a.M_theta.shape), rtol=0,
+                               atol=1e-13 * scale)
+    for which in ("min", "nominal", "max"):
+        np.testing.assert_allclose(a.effective(which) - b.effective(which), J, rtol=0, atol=1e-13 * scale)
+
+
+def test_lossless_drive_keeps_the_plant_functions(geared):
+    """efficiency 1 leaves the simulated plant's Function as it was (the map is not built)."""
+    from shoulder_ctrl.model import build_model
+    from shoulder_ctrl.simulation.plant import substep_function
+    act = geared.actuators
+    plain = build_model(geared.mechanism.with_actuators(dataclasses.replace(act, efficiency=None)))
+    ones = build_model(geared.mechanism.with_actuators(dataclasses.replace(act, efficiency=np.ones(3))))
+    assert substep_function(plain).serialize() == substep_function(ones).serialize()
+    assert substep_function(plain).serialize() != substep_function(geared.model).serialize()
+
+
+def test_simulated_plant_delivers_the_drive_torque(geared):
+    """One RK4 substep of the simulated plant against numpy RK4 on the model's forward dynamics with the
+    torque delivered by quadrant, written out here (command, or command / eta^2 when back-driven)."""
+    from shoulder_ctrl.simulation.plant import substep_function
+    m = geared.model
+    eta, eps = 0.7, geared.actuators.coulomb_smoothing
+    sub = substep_function(m)
+    rng = np.random.default_rng(5)
+
+    def delivered(tau, psi, dpsi):
+        dth = m.np.joint_rates(psi, dpsi)
+        back = 0.5 * (1 - np.sign(tau) * np.tanh(dth / eps))
+        return tau * (1 - back) + tau / eta**2 * back
+
+    for _ in range(5):
+        psi, dpsi = rng.uniform(-0.4, 0.4, 3), rng.uniform(-2, 2, 3)
+        tau, dist, h = rng.uniform(-1, 1, 3), rng.uniform(-0.1, 0.1, 3), 1e-3
+
+        def f(p, v):
+            return v, m.np.forward_dynamics(p, v, delivered(tau, p, v) + dist)
+        k1 = f(psi, dpsi)
+        k2 = f(psi + h / 2 * k1[0], dpsi + h / 2 * k1[1])
+        k3 = f(psi + h / 2 * k2[0], dpsi + h / 2 * k2[1])
+        k4 = f(psi + h * k3[0], dpsi + h * k3[1])
+        want = np.concatenate([psi + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0]),
+                               dpsi + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])])
+        got = np.asarray(sub(np.concatenate([psi, dpsi]), tau, tau, dist, 0.0, h, 0.0)).ravel()
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(want).max())
+
+
+def test_holding_against_gravity_with_gear_losses(geared):
+    """At rest the smoothed map delivers (1 + (1/eta^2 - 1) / 2) x the command, so PD + feedforward settles
+    where that share of its command balances gravity (the lossless plant would hold the reference exactly)."""
+    from shoulder_ctrl.controllers import PDFeedforward
+    from shoulder_ctrl.simulation import SimulationSettings, simulate
+    m = geared.model
+    psi_r = np.array([0.3, 0.2, -0.25])
+    kp, kd = np.full(3, 20.0), np.full(3, 1.0)
+    r = simulate(m, PDFeedforward(m, kp, kd), _Hold(psi_r, 4.0), SimulationSettings(duration=4.0))
+    assert r.success, r.message
+    psi = r.final_psi
+    assert np.abs(r.final_dpsi).max() < 1e-6
+    share = 1 + (1 / 0.7**2 - 1) / 2
+    theta, theta_r = m.np.ik(psi), m.np.ik(psi_r)
+    command = m.np.inverse_dynamics(psi_r, np.zeros(3), np.zeros(3)) + kp * (theta_r - theta)
+    gravity = m.np.inverse_dynamics(psi, np.zeros(3), np.zeros(3))
+    assert np.abs(theta_r - theta).max() > 1e-3                       # the losses move the posture ...
+    np.testing.assert_allclose(share * command, gravity, rtol=0, atol=1e-6 * np.abs(gravity).max())   # ... as predicted
+
+
+@pytest.mark.parametrize("side, per_joint", [("joint", 4096), ("motor", 4096 * 10)])
+def test_encoder_counts_where_the_encoder_sits(tmp_path, side, per_joint):
+    """Readings come in whole counts of 2 pi / (counts x N) on the motor, 2 pi / counts on the joint."""
+    from shoulder_ctrl.controllers import PDFeedforward
+    from shoulder_ctrl.simulation import SensorSettings, SimulationSettings, simulate
+    p = load_problem(write(tmp_path, problem_text(GEARED + f'encoder = "{side}"\ncounts_per_rev = 4096', timing=False,
+                                                  counts=False)))
+    assert p.sensing.counts_per_rev == (4096.0,) * 3
+    m = p.model
+    sensors = SensorSettings("encoders", counts_per_rev=p.sensing.counts_per_rev, delay_ticks=1)
+    r = simulate(m, PDFeedforward(m, np.full(3, 20.0), np.full(3, 1.0)), p.motion,
+                 SimulationSettings(duration=0.2, sensors=sensors))
+    assert r.success, r.message
+    counts = m.np.ik(r.psi_est[1:]) / (2 * np.pi / per_joint)          # FK then IK recovers the readings
+    np.testing.assert_allclose(counts, np.round(counts), rtol=0, atol=1e-6)
+    coarse = m.np.ik(r.psi_est[1:]) / (2 * np.pi / 4096)
+    assert (side == "joint") == bool(np.allclose(coarse, np.round(coarse), rtol=0, atol=1e-6))
+
+
+class _Hold:
+    """A reference holding one posture at rest."""
+
+    def __init__(self, psi, duration):
+        self.psi, self.duration = np.asarray(psi, float), duration
+
+    def sample(self, t):
+        n = len(t)
+        return np.tile(self.psi, (n, 1)), np.zeros((n, 3)), np.zeros((n, 3))

@@ -145,6 +145,20 @@ def _rk4_tick(plant, dt: float, substeps: int, psi, dpsi, torque_at):
     return psi, dpsi
 
 
+def _delivered(plant, psi, dpsi, tau):
+    """The joint torque the plant's drives deliver for the command ``tau`` (symbolic).
+
+    ``tau`` itself for lossless drives (the Functions stay as they were); with a gear efficiency
+    below 1 (``actuators.efficiency``) the map of :func:`shoulder_ctrl.drives.delivered_torque`:
+    the command while the motor drives the load, command / eta^2 while the load back-drives it.
+    """
+    act = plant.mechanism.actuators
+    if not act.has_losses:
+        return tau
+    from ..drives import delivered_torque
+    return delivered_torque(tau, plant.joint_rates(psi, dpsi), act.efficiency, act.coulomb_smoothing)
+
+
 def _saturate(tau, tau_max, saturate: bool):
     if not saturate:
         return tau
@@ -156,17 +170,18 @@ def substep_function(plant) -> ca.Function:
     """One RK4 step of the plant under the zero-order-hold torque of a tick (SX, cached per plant).
 
     ``rk4_substep(x, tau0, tau_sat, dist, s0, h, rate) -> x_next`` with x = (psi, dpsi) (6,);
-    the delivered torque at time s into the tick is tau_sat + (tau0 - tau_sat) exp(-rate s)
+    the drive's torque at time s into the tick is tau_sat + (tau0 - tau_sat) exp(-rate s)
     (the exact response of a first-order torque loop of time constant 1 / rate to the held
-    command tau_sat; without lag pass tau0 = tau_sat), plus the disturbance ``dist``; the step
+    command tau_sat; without lag pass tau0 = tau_sat), through the gear's losses where the plant
+    has them (:func:`_delivered`), plus the disturbance ``dist``; the step
     runs from s0 to s0 + h. Step size, lag and limits are inputs, so one compiled body serves
     every configuration.
     """
     def build():
         x, tau0, tau_sat, dist = (ca.SX.sym(n, k) for n, k in (("x", 6), ("tau0", 3), ("tau_sat", 3), ("dist", 3)))
         s0, h, rate = ca.SX.sym("s0"), ca.SX.sym("h"), ca.SX.sym("rate")
-        psi_n, dpsi_n = _rk4_tick(plant, h, 1, x[0:3], x[3:6], lambda s, j, st, p, v:
-                                  tau_sat + (tau0 - tau_sat) * ca.exp(-rate * (s0 + s)) + dist)
+        psi_n, dpsi_n = _rk4_tick(plant, h, 1, x[0:3], x[3:6], lambda s, j, st, p, v: _delivered(
+            plant, p, v, tau_sat + (tau0 - tau_sat) * ca.exp(-rate * (s0 + s))) + dist)
         return ca.Function("rk4_substep", [x, tau0, tau_sat, dist, s0, h, rate], [ca.vertcat(psi_n, dpsi_n)],
                            ["x", "tau0", "tau_sat", "dist", "s0", "h", "rate"], ["x_next"], {"cse": True})
     return _cached(plant, ("substep",), build)
@@ -231,7 +246,7 @@ def tick_function(plant, controller: Controller, dt: float, substeps: int, lag: 
     if sampling == "continuous":
         def torque_at(s, j, stage, p, v):
             k = 2 * j + stage
-            return _saturate(command(p, v, r[9 * k:9 * k + 9]), tau_max, saturate) + d
+            return _delivered(plant, p, v, _saturate(command(p, v, r[9 * k:9 * k + 9]), tau_max, saturate)) + d
         psi_n, dpsi_n = _rk4_tick(plant, dt, substeps, psi, dpsi, torque_at)
         xs, tau_end = ca.vertcat(psi_n, dpsi_n), tau_sat
     else:

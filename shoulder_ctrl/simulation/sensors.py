@@ -68,10 +68,9 @@ class _EncoderSensor:
     def __init__(self, plant, model, s: SensorSettings, dt: float, n_ticks: int):
         self._plant_state = FastCall(_state_functions(plant))
         self._model = model
-        gear = np.asarray(plant.mechanism.actuators.gear_ratio, float)
-        cpr = np.broadcast_to(np.asarray(s.counts_per_rev, float), (3,))
-        with np.errstate(divide="ignore"):
-            self.resolution = np.where(cpr > 0, 2 * np.pi / (cpr * gear), 0.0)   # rad at the joint
+        # rad at the joint: counts per encoder revolution x encoder revolutions per joint revolution
+        # (N with the encoder on the motor, 1 on the joint)
+        self.resolution = plant.mechanism.actuators.encoder_resolution(s.counts_per_rev)
         std = np.broadcast_to(np.asarray(s.noise_std, float), (3,))
         rng = np.random.default_rng(s.seed)
         self._noise = rng.standard_normal((n_ticks + 1, 3)) * std

@@ -91,7 +91,8 @@ class JointPlant:
     Parameters
     ----------
     inertia : float
-        Effective inertia J at the joint (rotor inertia included), kg*m^2.
+        Effective inertia J at the joint, kg*m^2: the model's joint-space inertia, so a drive's
+        reflected inertia N^2 (J_rotor + J_gear) is included (:mod:`shoulder_ctrl.drives`).
     viscous_friction : float
         b, N*m*s/rad.
     actuator_lag : float

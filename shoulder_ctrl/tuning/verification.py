@@ -108,7 +108,7 @@ def verify(result: TuningResult, problem, *, offset_deg: float = 1.0, counts_per
     sens0, _ = _sim_loop(t)
     loop0 = LoopSettings(t.rate_hz, t.delay_ticks, sens0.is_exact, (0.0, 0.0, 0.0), t.velocity_filter_hz,
                          t.actuator_lag)
-    gear = np.asarray(problem.actuators.gear_ratio, float)
+    gear = problem.actuators.encoder_ratio          # encoder revolutions per joint revolution
     counts = np.broadcast_to(np.asarray(problem.sensing.counts_per_rev if counts_per_rev is None else counts_per_rev,
                                         float), (3,))
     plant_mm, mm_what = mismatched_plant(problem, mismatch)
