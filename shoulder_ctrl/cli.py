@@ -338,7 +338,7 @@ def select_motors(problem: Path = typer.Argument(..., help="problem file (TOML)"
                   catalog: Optional[Path] = typer.Option(None, help="catalogue (TOML, same schema as the shipped one)"),
                   cycle: Optional[list[str]] = typer.Option(
                       None, help="duty cycle: motion | plan:METHOD (e.g. plan:topp) | FILE.csv (t, alpha, beta, gamma); "
-                                 "repeatable; default: plan:topp (the [path]) and motion"),
+                                 "repeatable; default: plan:METHOD (the [path] timed by its [timing] method) and motion"),
                   objective: Optional[str] = typer.Option(None, help="mass | margin | cost (default mass)"),
                   scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address (default: local threads)"),
                   out: Path = typer.Option(Path("out/motors"), help="folder for CSV, JSON and figures"),

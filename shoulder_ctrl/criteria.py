@@ -71,6 +71,8 @@ class Verdict:
         The rule in words, e.g. ``">= 30 deg (worst over min/nominal/max inertia)"``.
     detail : str
         Why, when it is not a plain comparison (NaN, skipped, what binds).
+    stage : str
+        The main job's stage that judged it (``"tune"``, ...; empty outside the main job).
     """
 
     name: str
@@ -79,18 +81,21 @@ class Verdict:
     threshold: float
     rule: str
     detail: str = ""
+    stage: str = ""
 
     def line(self) -> str:
-        """One line for a terminal: ``pass  phase_margin_deg = 48.5 (>= 30 deg)``."""
+        """One line for a terminal: ``pass  phase_margin_deg = 48.5 (>= 30 deg)`` (``fail  tune: ...``
+        when judged by a stage of the main job)."""
         value = "n/a" if not math.isfinite(self.value) else f"{self.value:.4g}"
-        text = f"{self.status:<5} {self.name} = {value} ({self.rule})"
+        text = f"{self.status:<5} {self.stage + ': ' if self.stage else ''}{self.name} = {value} ({self.rule})"
         return f"{text}: {self.detail}" if self.detail else text
 
     def to_dict(self) -> dict:
         """JSON-able form (NaN becomes None)."""
         return {"name": self.name, "status": self.status,
                 "value": self.value if math.isfinite(self.value) else None,
-                "threshold": self.threshold, "rule": self.rule, "detail": self.detail}
+                "threshold": self.threshold if math.isfinite(self.threshold) else None,
+                "rule": self.rule, "detail": self.detail, "stage": self.stage}
 
 
 def judge(name: str, value: float, threshold: float, *, higher_is_better: bool | None = None,
@@ -132,6 +137,20 @@ def judge(name: str, value: float, threshold: float, *, higher_is_better: bool |
 def skipped(name: str, reason: str, threshold: float = math.nan, rule: str = "") -> Verdict:
     """A criterion that does not apply here, with the reason."""
     return Verdict(name, "skipped", math.nan, threshold, rule or "not applicable", reason)
+
+
+def incomplete(status: str, reason: str) -> Verdict:
+    """The verdict of a stage whose computation did not complete (a solver failure, an infeasible plan,
+    a run that stopped): criterion ``stage_completed``, no number, ``reason`` in ``detail``."""
+    return Verdict("stage_completed", status, math.nan, math.nan,
+                   "the stage's computation completes (solver converged, plan feasible, runs finished)",
+                   reason or "failed")
+
+
+def ordered(verdicts: Iterable[Verdict]) -> tuple[Verdict, ...]:
+    """``verdicts`` worst first: every fail, then every warn, pass, skipped (stable within a status)."""
+    rank = {s: k for k, s in enumerate(("fail", "warn", "pass", "skipped"))}
+    return tuple(sorted(verdicts, key=lambda v: rank.get(v.status, len(rank))))
 
 
 def worst(verdicts: Iterable[Verdict]) -> str:

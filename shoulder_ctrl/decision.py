@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .criteria import Verdict, criteria_for, judge, skipped
+from .criteria import Verdict, criteria_for, judge, ordered, skipped
 
 
 def _f(x) -> float | None:
@@ -31,9 +31,11 @@ class Decision:
     status : str
         Worst status over the stages (``pass``, ``warn``, ``fail``).
     cycle : dict or None
-        The planned motion: ``duration_s``, ``method``, per joint ``peak_torque_Nm``, ``max_torque_Nm``,
-        ``torque_headroom`` (fraction of max_torque left for feedback), ``peak_speed_rad_s``, and
-        ``binding``: what limits the cycle (joint, ``torque`` or ``speed``, ``at_t_s``, ``at_s``).
+        The planned motion: ``duration_s``, ``method``, ``plan`` (the method and the limits it obeyed, in
+        words), per joint ``peak_torque_Nm``, ``max_torque_Nm`` (the problem's limit),
+        ``torque_budget_Nm`` (the part of it the plan was allowed to use), ``torque_headroom`` (fraction
+        of max_torque left for feedback), ``peak_speed_rad_s``, and ``binding``: what limits the cycle
+        (joint, ``torque`` or ``speed``, ``at_t_s``, ``at_s``).
     gains : dict or None
         PD + feedforward ``kp_Nm_rad``, ``kd_Nms_rad`` per joint, computed torque ``kp_1_s2``, ``kd_1_s``,
         and the worst margins ``gain_margin_db``, ``phase_margin_deg``.
@@ -43,10 +45,11 @@ class Decision:
     drives : list of dict or None
         Per joint: the recommended motor and gearhead (see ``SelectionResult.decision``).
     verdicts : tuple of Verdict
-        The decision's own criteria (torque headroom, tracking error, saturation).
+        Every criterion the stages judged, each with its ``stage``, worst first (every fail, then every
+        warn, pass, skipped): the list the decision opens with.
     before : dict or None
-        When the plan used drive limits (torque headroom, torque rate, jerk): the torque-only plan's
-        ``cycle`` and ``tracking`` (PD + feedforward, same sensing) for comparison.
+        When the plan used drive limits (torque budget, torque rate, jerk): the ``cycle`` of TOPP under
+        the problem's torque limit alone, and its ``tracking`` (PD + feedforward, same sensing).
     """
 
     status: str
@@ -63,6 +66,37 @@ class Decision:
                 "drives": self.drives, "verdicts": [v.to_dict() for v in self.verdicts], "before": self.before}
 
 
+def plan_label(timing, actuators=None) -> str:
+    """The plan named by its method and the limits it obeyed, in words.
+
+    E.g. ``"smooth: torque budget 0.24 N*m (0.8 x max_torque), max_torque_rate 15 N*m/s, zero end
+    acceleration"`` or ``"topp: torque limit max_torque 0.3 N*m"``.
+    """
+    lim = timing.limits
+    d = timing.details or {}
+    budget = np.asarray(lim.max_torque, float)
+    limit = np.asarray(actuators.max_torque if actuators is not None else budget, float)
+
+    def num(v, unit):
+        v = np.asarray(v, float)
+        return f"{v[0]:.4g} {unit}" if np.all(v == v[0]) else "[" + ", ".join(f"{x:.4g}" for x in v) + f"] {unit}"
+
+    fraction = d.get("torque_headroom")
+    if fraction is not None and float(fraction) < 1.0:
+        parts = [f"torque budget {num(budget, 'N*m')} ({float(fraction):g} x max_torque)"]
+    elif np.allclose(budget, limit, rtol=1e-12):
+        parts = [f"torque limit max_torque {num(limit, 'N*m')}"]
+    else:
+        parts = [f"torque budget {num(budget, 'N*m')} (max_torque {num(limit, 'N*m')})"]
+    for name, unit in (("max_torque_rate", "N*m/s"), ("max_jerk", "rad/s^3")):
+        v = np.asarray(getattr(lim, name, np.full(3, np.inf)), float)
+        if np.isfinite(v).any():
+            parts.append(f"{name} {num(v, unit)}")
+    if d.get("zero_end_acceleration"):
+        parts.append("zero end acceleration")
+    return f"{timing.method}: " + ", ".join(parts)
+
+
 def cycle_figures(timing, model, rate: float = 1000.0, actuators=None) -> dict:
     """Duration, peak torque and speed per joint, torque headroom and what binds the planned cycle.
 
@@ -76,7 +110,7 @@ def cycle_figures(timing, model, rate: float = 1000.0, actuators=None) -> dict:
         Sampling rate of the evaluation, Hz.
     actuators : Actuators, optional
         The motors' ratings (``max_torque``, ``max_speed``): the headroom is measured against these,
-        not against the planner's tightened limits (e.g. 80 % of max_torque). Default: the plan's limits.
+        not against the planner's torque budget (e.g. 80 % of max_torque). Default: the plan's limits.
     """
     traj = timing.trajectory
     smp = traj.evaluate(model, rate=rate)
@@ -96,14 +130,50 @@ def cycle_figures(timing, model, rate: float = 1000.0, actuators=None) -> dict:
     return {
         "duration_s": float(timing.duration_s),
         "method": timing.method,
+        "plan": plan_label(timing, actuators),
         "peak_torque_Nm": [float(v) for v in peak_tau],
         "max_torque_Nm": [float(v) for v in tau_max],
+        "torque_budget_Nm": [float(v) for v in np.broadcast_to(np.asarray(timing.limits.max_torque, float), (3,))],
         "torque_headroom": [float(v) for v in 1.0 - use_tau],
         "peak_speed_rad_s": [float(v) for v in peak_w],
         "max_speed_rad_s": [float(v) for v in w_max],
         "binding": {"joint": joint + 1, "limit": kind, "use_of_limit": float(max(use_tau[j_tau], use_w[j_w])),
                     "at_t_s": at_t, "at_s": at_s},
     }
+
+
+def plan_verdicts(problem, timing) -> tuple[Verdict, ...]:
+    """The plan stage's criterion: ``feedback_torque_headroom``, the least fraction of the problem's
+    max_torque the planned feedforward leaves for feedback (skipped without a successful plan)."""
+    crit = criteria_for(problem)
+    if timing is None or not timing.success or timing.trajectory is None:
+        return (skipped("feedback_torque_headroom", "no planned cycle"),)
+    cycle = cycle_figures(timing, problem.model, actuators=problem.actuators)
+    head = cycle["torque_headroom"]
+    j = int(np.argmin(head))
+    return (judge("feedback_torque_headroom", head[j], crit["feedback_torque_headroom"],
+                  rule=f">= {crit['feedback_torque_headroom']:g} of max_torque left by the feedforward",
+                  detail=f"joint {j + 1}: peak feedforward {cycle['peak_torque_Nm'][j]:.4g} N*m of "
+                         f"max_torque {cycle['max_torque_Nm'][j]:.4g} N*m"),)
+
+
+def tracking_verdicts(problem, runs) -> tuple[Verdict, ...]:
+    """The simulate stage's criteria on the PD + feedforward run: ``max_tracking_error_deg`` and
+    ``saturated_fraction`` (the worst joint), under the runs' sensing."""
+    crit = criteria_for(problem)
+    if runs is None or runs.skipped:
+        return (skipped("max_tracking_error_deg", "no closed-loop run"),)
+    kinds = list(runs.kinds)
+    k = kinds.index("pd_feedforward") if "pd_feedforward" in kinds else 0
+    s = runs.results[k].summary()
+    err = s["max_error_deg"]
+    sat = np.asarray([math.nan if x is None else x for x in s["saturated_fraction"]], float)
+    law = "PD + feedforward" if kinds[k] == "pd_feedforward" else kinds[k]
+    return (judge("max_tracking_error_deg", math.nan if err is None else float(err), crit["max_tracking_error_deg"],
+                  rule=f"<= {crit['max_tracking_error_deg']:g} deg, {law}, {runs.sensing}"),
+            judge("saturated_fraction", float(sat.max()), crit["saturated_fraction"],
+                  rule=f"<= {crit['saturated_fraction']:g} of the ticks, {law}",
+                  detail=f"joint {int(np.nanargmax(sat)) + 1}" if np.isfinite(sat).any() else ""))
 
 
 def gain_figures(tuning) -> dict:
@@ -138,8 +208,8 @@ def tracking_figures(runs, model) -> dict:
     return out
 
 
-def decide(problem, context: dict, stage_statuses: list[str]) -> Decision:
-    """Build the :class:`Decision` from what the stages left in ``context``.
+def decide(problem, context: dict, stages) -> Decision:
+    """Build the :class:`Decision` from what the stages left in ``context`` and the stages' reports.
 
     Parameters
     ----------
@@ -147,35 +217,19 @@ def decide(problem, context: dict, stage_statuses: list[str]) -> Decision:
     context : dict
         The main job's context: ``timing`` (TimingResult), ``tuning`` (TuningResult), ``simulation``
         (StageSimulations), ``motors`` (SelectionResult), each present only when its stage ran.
-    stage_statuses : list of str
-        The stages' statuses, for the overall status.
+    stages : list of StageReport
+        The stages' reports: their statuses give the overall status, their verdicts (each naming its
+        stage) the decision's list.
     """
-    crit = criteria_for(problem)
-    verdicts = []
     cycle = gains = tracking = drives = None
     timing = context.get("timing")
     if timing is not None and timing.success and timing.trajectory is not None:
         cycle = cycle_figures(timing, problem.model, actuators=problem.actuators)
-        head = min(cycle["torque_headroom"])
-        verdicts.append(judge("feedback_torque_headroom", head, crit["feedback_torque_headroom"],
-                              rule=f">= {crit['feedback_torque_headroom']:g} of max_torque left by the feedforward",
-                              detail=f"joint {int(np.argmin(cycle['torque_headroom'])) + 1}"))
-    else:
-        verdicts.append(skipped("feedback_torque_headroom", "no planned cycle"))
     if context.get("tuning") is not None:
         gains = gain_figures(context["tuning"])
     runs = context.get("simulation")
     if runs is not None and not runs.skipped:
         tracking = tracking_figures(runs, problem.model)
-        main = tracking["controllers"].get("pd_feedforward") or next(iter(tracking["controllers"].values()))
-        verdicts.append(judge("max_tracking_error_deg", main["max_error_deg"] if main["max_error_deg"] is not None
-                              else math.nan, crit["max_tracking_error_deg"],
-                              rule=f"<= {crit['max_tracking_error_deg']:g} deg, PD + feedforward, {runs.sensing}"))
-        sat = max(main["saturated_fraction"])
-        verdicts.append(judge("saturated_fraction", sat, crit["saturated_fraction"],
-                              rule=f"<= {crit['saturated_fraction']:g} of the ticks, PD + feedforward"))
-    else:
-        verdicts.append(skipped("max_tracking_error_deg", "no closed-loop run"))
     before = None
     if context.get("timing_before") is not None and context.get("simulation_before") is not None:
         before = {"cycle": cycle_figures(context["timing_before"], problem.model, actuators=problem.actuators),
@@ -183,6 +237,10 @@ def decide(problem, context: dict, stage_statuses: list[str]) -> Decision:
     motors = context.get("motors")
     if motors is not None and hasattr(motors, "decision"):
         drives = motors.decision()
-    statuses = [s for s in stage_statuses if s != "skipped"] + [v.status for v in verdicts if v.status != "skipped"]
+        for j, entry in enumerate(drives):           # the four margin verdicts of the recommended drive
+            vs = motors.verdicts[j] if j < len(motors.verdicts or ()) else ()
+            entry["verdicts"] = [dict(v.to_dict(), stage=v.stage or "select-motors") for v in vs]
+    verdicts = ordered(v for s in stages for v in s.verdicts)
+    statuses = [s.status for s in stages if s.status != "skipped"] + [v.status for v in verdicts]
     status = "fail" if "fail" in statuses else ("warn" if "warn" in statuses else "pass")
-    return Decision(status, cycle, gains, tracking, drives, tuple(verdicts), before)
+    return Decision(status, cycle, gains, tracking, drives, verdicts, before)

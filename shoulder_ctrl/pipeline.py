@@ -57,7 +57,9 @@ def _plan(problem: Problem, out_dir: Path, context: dict) -> StageReport:
                 before = None
             if before is not None and before.success:
                 context["timing_before"] = before
-    return plan_report(result, model_for(problem), out_dir)
+    from .decision import plan_verdicts
+    return plan_report(result, model_for(problem), out_dir, actuators=problem.actuators,
+                       verdicts=plan_verdicts(problem, result))
 
 
 def _simulate(problem: Problem, out_dir: Path, context: dict, *, extra_time: float = 0.5) -> StageReport:
@@ -77,7 +79,8 @@ def _simulate(problem: Problem, out_dir: Path, context: dict, *, extra_time: flo
         context["simulation_before"] = simulate_controllers(
             problem, context["timing_before"].trajectory, context.get("gains"), extra_time=extra_time,
             sensors=sensors, kinds=("pd_feedforward",))
-    return stage_report(runs, out_dir)
+    from .decision import tracking_verdicts
+    return stage_report(runs, out_dir, verdicts=tracking_verdicts(problem, runs))
 
 
 def _tune(problem: Problem, out_dir: Path, context: dict) -> StageReport:
@@ -98,7 +101,7 @@ def _tune(problem: Problem, out_dir: Path, context: dict) -> StageReport:
 
 def _select_motors(problem: Problem, out_dir: Path, context: dict) -> StageReport:
     """Size motors and gearheads on the ``[selection]`` cycles, on ``context["trajectory"]`` as
-    "plan:topp" when present; put the SelectionResult in ``context["motors"]``; ``motors/`` files."""
+    "plan:METHOD" (the plan stage's method) when present; put the SelectionResult in ``context["motors"]``; ``motors/`` files."""
     from .errors import InfeasibleError, InputError, ProblemFileError, SolverError
     from .motors import stage_study, study_settings
     from .report.motors import selection_failure, selection_report
@@ -107,7 +110,9 @@ def _select_motors(problem: Problem, out_dir: Path, context: dict) -> StageRepor
     except (InputError, ProblemFileError) as exc:
         return selection_failure(exc)
     try:
-        result = stage_study(problem, settings, context.get("trajectory"))
+        timing = context.get("timing")
+        result = stage_study(problem, settings, context.get("trajectory"),
+                             method=timing.method if timing is not None else None)
     except (InfeasibleError, SolverError, InputError) as exc:
         return selection_failure(exc)
     context["motors"] = result
@@ -193,7 +198,7 @@ def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[...
                 reports.append(rep)
                 if progress:
                     progress(k + 1, len(STAGES), name, time.perf_counter() - t0, rep.status)
-            decision = decide(problem, context, [r.status for r in reports])
+            decision = decide(problem, context, reports)
         preamble = (f"Problem: `{problem.path}` ({problem.description or problem.name}). "
                     "All units SI, angles in rad. Machine-readable figures: [summary.json](summary.json) "
                     "(layout: docs/outputs.md).")

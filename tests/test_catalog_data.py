@@ -195,7 +195,14 @@ def test_checks_take_the_stated_assumptions(shipped, shipped_selection):
     # the study says each assumption once
     for line in assumption_notes(shipped):
         assert r.notes.count(line) == 1
-    assert any(n.startswith("9 motors do not publish nominal_torque_Nm: the continuous torque") for n in r.notes)
+    assert any(n.startswith("9 motors list nominal_torque_Nm as unpublished (") and "): the continuous torque is k_t" in n
+               for n in r.notes)
+    # and the pick says which assumptions it rests on (the shipped pick is a Faulhaber 3564 B row)
+    best = r.rankings[0].best
+    line = next(n for n in r.notes if n.startswith("the pick of joint") and cs.motor_ids[best] in n)
+    row = shipped.motor(cs.motor_ids[best])
+    for key in row.assumed:
+        assert (f"motor.{key}" in line) == (key not in ("mass_kg", "cost"))
 
 
 def test_the_selection_on_the_shipped_catalogue_picks_drives_of_known_mass(shipped_selection):

@@ -122,14 +122,49 @@ def schema():
     return jsonschema.Draft202012Validator(s)
 
 
+#: the shipped problems meant to fail, with the criteria they fail on purpose (by stage); each says why in a
+#: comment at the top of its file and in its description (the report's first line)
+MEANT_TO_FAIL = {"zhang2015_with_arm": {("tune", "phase_margin_deg"), ("tune", "least_damping"),
+                                        ("tune", "max_pole_modulus")}}
+
+
+def _check_opening(page: str, verdicts: list) -> None:
+    """The decision opens with the verdict, then every failing, then every warning criterion, each with
+    its stage, number and threshold."""
+    block = page[page.index("## Decision"):page.index("## Stages")]
+    lines = [ln for ln in block.splitlines()[1:] if ln.strip()]
+    status = "fail" if any(v["status"] == "fail" for v in verdicts) else (
+        "warn" if any(v["status"] == "warn" for v in verdicts) else "pass")
+    assert lines[0].startswith("**Verdict: "), lines[:3]
+    bullets = []
+    for ln in lines[1:]:
+        if ln.startswith("- **fail**") or ln.startswith("- **warn**") or ln.endswith("criteria:") or ln.startswith(
+                "Warnings"):
+            bullets.append(ln)
+            continue
+        break
+    expected = [v for v in verdicts if v["status"] in ("fail", "warn")]
+    got = [ln for ln in bullets if ln.startswith("- **")]
+    assert len(got) == len(expected), (bullets, expected)
+    for ln, v in zip(got, expected):          # fails first, then warnings, each with number and threshold
+        thr = "" if v["threshold"] is None else f", threshold {v['threshold']:.4g}"
+        val = "n/a" if v["value"] is None else f"{v['value']:.4g}"
+        assert ln.startswith(f"- **{v['status']}** {v['stage']}: `{v['name']}` = {val}{thr} ("), (ln, v)
+    if status == "pass":
+        assert lines[1].startswith("Every criterion passes"), lines[:3]
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("problem", sorted(PROBLEMS.glob("*.toml")), ids=lambda p: p.stem)
 def test_run_on_every_shipped_problem(problem, tmp_path, schema):
     out = tmp_path / "report"
+    env = dict(os.environ, PYTHONWARNINGS="always")          # every Python warning shown, in children too
     res = subprocess.run([sys.executable, "-m", "shoulder_ctrl.cli", "run", str(problem), "--out", str(out),
-                          "--no-figures"], capture_output=True, text=True, timeout=600, cwd=ROOT)
+                          "--no-figures"], capture_output=True, text=True, timeout=600, cwd=ROOT, env=env)
     assert "Traceback" not in res.stderr, res.stderr[-2000:]
     assert res.returncode in (0, 1), res.stderr
+    warned = [ln for ln in res.stderr.splitlines() if "Warning:" in ln or "warnings.warn" in ln]
+    assert not warned, warned[:5]
     summary = json.loads((out / "summary.json").read_text())
     errors = [f"{e.json_path}: {e.message[:200]}" for e in schema.iter_errors(summary)]
     assert not errors, errors[:5]
@@ -155,3 +190,31 @@ def test_run_on_every_shipped_problem(problem, tmp_path, schema):
     for name, status in stages.items():
         if status == "skipped":
             assert summary[name]["skipped"]
+    # each stage's status follows from its verdicts, and the decision lists them all, worst first
+    from shoulder_ctrl.criteria import worst
+    from types import SimpleNamespace
+    every = []
+    for name, status in stages.items():
+        vs = summary[name]["verdicts"]
+        assert all(v["stage"] == name for v in vs), vs
+        if status in ("fail", "warn"):
+            assert vs and worst(SimpleNamespace(status=v["status"]) for v in vs) == status, (name, status, vs)
+        elif status == "pass":
+            assert not [v for v in vs if v["status"] in ("fail", "warn")], (name, vs)
+        every += vs
+    order = {"fail": 0, "warn": 1, "pass": 2, "skipped": 3}
+    listed = summary["decision"]["verdicts"]
+    assert sorted(map(json.dumps, listed)) == sorted(map(json.dumps, every))
+    assert [order[v["status"]] for v in listed] == sorted(order[v["status"]] for v in listed)
+    _check_opening(page, listed)
+    # shipped problems pass their own criteria, or are declared meant to fail and fail on exactly those
+    failing = {(v["stage"], v["name"]) for v in listed if v["status"] == "fail"}
+    prob = load_problem(problem)
+    if problem.stem in MEANT_TO_FAIL:
+        assert res.returncode == 1 and failing == MEANT_TO_FAIL[problem.stem], failing
+        assert problem.read_text().startswith("# MEANT TO FAIL"), "say why at the top of the file"
+        assert "MEANT TO FAIL" in prob.description
+        first = page.split("\n## ")[0]                  # the report's opening line names it
+        assert "MEANT TO FAIL" in first
+    else:
+        assert res.returncode == 0 and summary["status"] in ("pass", "warn"), (failing, res.stdout[-1500:])

@@ -78,8 +78,8 @@ ASSUMPTION_RULES: dict[str, dict[str, tuple[tuple[str, ...], str]]] = {
                                   "the motor speed is checked against the recommended maximum speed"),
         "no_load_speed": (("no_load_speed_rad_s",),
                           "the motor speed is checked against the no-load speed at the nominal voltage")},
-    "mass_kg": {"unknown": ((), "the mass is unknown: ranked after candidates of known mass, shown as unpublished")},
-    "cost": {"unknown": ((), "the cost is unknown: ranked after candidates of known cost, shown as unpublished")},
+    "mass_kg": {"unknown": ((), "the mass is unknown: ranked after candidates of known mass, reported as unknown")},
+    "cost": {"unknown": ((), "the cost is unknown: ranked after candidates of known cost, reported as unknown")},
 }
 _REQUIRED_TEXT = ("id", "manufacturer", "source")
 _OPTIONAL_TEXT = ("series", "order_number", "type", "source_values", "notes", "cost_currency")

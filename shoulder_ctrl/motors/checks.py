@@ -178,10 +178,43 @@ def assumptions(catalog: Catalog, cand: CandidateSet, c: int, check: str) -> lis
     return list(dict.fromkeys(out))
 
 
+def pick_assumptions(catalog: Catalog, cand: CandidateSet, picks: dict) -> list[str]:
+    """One line per picked candidate whose checks rest on stated assumptions.
+
+    Parameters
+    ----------
+    picks : dict
+        Candidate index -> the 1-based joints it is picked for.
+
+    Returns
+    -------
+    list of str
+        E.g. ``"the pick of joints 1, 2, 3 (m + g) rests on stated assumptions: motor.nominal_torque_Nm
+        (rule thermal_limit), gearhead.efficiency = 0.6"``; empty when every input is published.
+    """
+    out = []
+    for c, joints in picks.items():
+        said = []
+        for src in ("m", "g"):
+            row = _row_of(catalog, cand, c, src)
+            if row is None:
+                continue
+            for key, a in row.assumed.items():
+                if key in ("mass_kg", "cost"):
+                    continue               # no check uses them (the objective does: said in its own note)
+                label = ("motor." if src == "m" else "gearhead.") + key
+                said.append(f"{label} = {a['value']:g}" if "value" in a else f"{label} (rule {a['rule']})")
+        if said:
+            js = ", ".join(str(j) for j in joints)
+            out.append(f"the pick of joint{'s' if len(joints) > 1 else ''} {js} ({cand.motor_ids[c]} + "
+                       f"{cand.gear_ids[c]}) rests on stated assumptions: " + ", ".join(said))
+    return out
+
+
 def assumption_notes(catalog: Catalog) -> list[str]:
     """One line per unpublished key and assumption of the catalogue: how many rows state it and what
-    the checks do with it (e.g. ``"8 motors do not publish peak_torque_Nm: the peak torque is checked
-    against the stall torque ..."``)."""
+    the checks do with it (e.g. ``"8 motors list peak_torque_Nm as unpublished (...): the peak torque
+    is checked against the stall torque ..."``)."""
     groups: dict[tuple, list[str]] = {}
     for kind, rows in (("motor", catalog.motors), ("gearhead", catalog.gearheads)):
         for r in rows:
@@ -191,8 +224,8 @@ def assumption_notes(catalog: Catalog) -> list[str]:
     notes = []
     for (kind, key, what), ids in groups.items():
         n = len(ids)
-        notes.append(f"{n} {kind}{'s' if n != 1 else ''} do{'' if n != 1 else 'es'} not publish {key}: {what} "
-                     "(each row states why)")
+        notes.append(f"{n} {kind}{'s' if n != 1 else ''} list {key} as unpublished (no public source read gives "
+                     f"it; each row says why): {what}")
     return notes
 
 

@@ -19,7 +19,7 @@ from ..criteria import criteria_for, worst
 from ..errors import InputError
 from .catalog import Catalog, CandidateSet, candidates, load_catalog
 from .checks import (CHECKS, FAIL, FEASIBLE, NA, REJECTED, SKIP, UNVERIFIED, VERDICTS, _load_features,
-                     assumption_notes, missing_keys)
+                     assumption_notes, missing_keys, pick_assumptions)
 from .decision import VariantGroups, decision_entry, joint_verdicts, objective_note, variant_groups
 from .loads import DutyCycle, JointLoad, duty_cycle, joint_loads, load_model
 from .options import OBJECTIVES, SizingOptions
@@ -477,6 +477,11 @@ def select(problem, catalog: Catalog | None = None, cycles: Sequence = ("motion"
     checks = _aggregate(evals)
     rankings = rank(checks, cand, options.objective)
     notes = _study_notes(catalog, cand, checks, options, loads)
+    picks: dict = {}
+    for j, r in enumerate(rankings):
+        if r.best is not None:
+            picks.setdefault(r.best, []).append(j + 1)
+    notes += pick_assumptions(catalog, cand, picks)
     empty = [j + 1 for j, r in enumerate(rankings) if r.n_feasible == 0]
     if empty:
         details = []

@@ -59,10 +59,12 @@ class StudySettings:
 
 
 def default_cycles(problem) -> tuple:
-    """The reference cycle (the problem's [path], time-optimal) and the problem's motion, when present."""
+    """The reference cycle (the problem's [path] timed by the problem's own method, ``"plan:METHOD"``:
+    the plan the main job's plan stage makes) and the problem's motion, when present."""
     out = []
     if "path" in problem.raw:
-        out.append("plan:topp")
+        from ..timing.options import default_method
+        out.append(f"plan:{default_method(problem)}")
     if problem.motion is not None:
         out.append("motion")
     return tuple(out)
@@ -155,7 +157,7 @@ def run_study(problem, settings: StudySettings, *, scheduler=None, progress=Fals
         Per step (sizing, co-design): counts and elapsed time, see :func:`~shoulder_ctrl.motors.select`.
     context_cycles : sequence of DutyCycle
         Ready cycles used instead of the specifications of the same name (the main job passes
-        the trajectory its plan stage made as "plan:topp").
+        the trajectory its plan stage made as "plan:METHOD").
     """
     catalog = load_catalog(settings.catalog)
     ready = {c.name: c for c in context_cycles}
@@ -169,7 +171,7 @@ def run_study(problem, settings: StudySettings, *, scheduler=None, progress=Fals
     return result
 
 
-def stage_study(problem, settings: StudySettings, trajectory=None) -> SelectionResult:
+def stage_study(problem, settings: StudySettings, trajectory=None, *, method: str | None = None) -> SelectionResult:
     """The main job's study: :func:`run_study` on the plan stage's trajectory when there is one.
 
     Parameters
@@ -178,8 +180,10 @@ def stage_study(problem, settings: StudySettings, trajectory=None) -> SelectionR
     settings : StudySettings
         Usually ``study_settings(problem)``.
     trajectory : Trajectory, optional
-        The plan stage's time-optimal trajectory; sampled as the cycle ``"plan:topp"`` when the
-        settings ask for it (instead of planning again).
+        The plan stage's time-optimal trajectory; sampled as the cycle ``"plan:METHOD"`` when the
+        settings ask for that cycle (instead of planning again): its name says the method that made it.
+    method : str, optional
+        The planner that made ``trajectory`` (default: the problem's own, as :func:`default_cycles`).
 
     Returns
     -------
@@ -195,8 +199,12 @@ def stage_study(problem, settings: StudySettings, trajectory=None) -> SelectionR
         As :func:`run_study`.
     """
     ready, extra = [], []
-    if trajectory is not None and "plan:topp" in settings.cycles:
-        ready.append(cycle_from_motion(trajectory, "plan:topp", dt=settings.dt, dwell=settings.dwell))
+    if trajectory is not None:
+        if method is None:
+            from ..timing.options import default_method
+            method = default_method(problem)
+        if f"plan:{method}" in settings.cycles:
+            ready.append(cycle_from_motion(trajectory, f"plan:{method}", dt=settings.dt, dwell=settings.dwell))
     try:
         result = run_study(problem, settings, context_cycles=ready)
     except (InfeasibleError, SolverError) as exc:

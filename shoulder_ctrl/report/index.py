@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .markdown import markdown_table
+from .markdown import markdown_table, verdict_table
 from .writers import write_json, write_text
 
 #: version of the ``summary.json`` layout (``docs/summary.schema.json``)
@@ -56,24 +56,35 @@ class StageReport:
     reason: str = ""
 
     def __post_init__(self):
+        from dataclasses import replace
+
+        from ..criteria import incomplete, worst
+        verdicts = tuple(v if v.stage else replace(v, stage=self.name) for v in self.verdicts)
         if not self.status:
-            from ..criteria import worst
-            judged = worst(self.verdicts) if self.verdicts else "pass"
+            judged = worst(verdicts) if verdicts else "pass"
             status = "fail" if not self.success else (judged if judged != "skipped" else "pass")
             object.__setattr__(self, "status", status)
         if self.status == "fail" and self.success:
             object.__setattr__(self, "success", False)
+        # the status follows from the verdicts: a fail or warn that no criterion explains (a solver
+        # failure, an infeasible plan) becomes the verdict ``stage_completed`` with the reason
+        if self.status in ("fail", "warn") and not any(v.status == self.status for v in verdicts):
+            why = self.reason or str(self.summary.get("message", "")) or self.status
+            verdicts += (replace(incomplete(self.status, why), stage=self.name),)
+        object.__setattr__(self, "verdicts", verdicts)
 
     def deciding(self) -> str:
-        """The criterion (or reason) that decided the status, in one line."""
+        """The criteria (or the reason) that decided the status, in one line: the names of the failing
+        (or warning) criteria, their numbers being in the decision and the stage's verdict table."""
         if self.reason:
             return self.reason
         bad = [v for v in self.verdicts if v.status == self.status and v.status in ("fail", "warn")]
         if bad:
-            return "; ".join(v.line() for v in bad[:3])
-        if self.status == "fail":
-            return str(self.summary.get("message", "")) or "failed"
-        return f"{len(self.verdicts)} criteria pass" if self.verdicts else ""
+            if [v.name for v in bad] == ["stage_completed"]:
+                return bad[0].detail
+            return f"{self.status}s " + ", ".join(dict.fromkeys(v.name for v in bad))
+        n = sum(v.status == "pass" for v in self.verdicts)
+        return (f"{n} criterion passes" if n == 1 else f"{n} criteria pass") if n else ""
 
 
 def skipped_stage(name: str, title: str, reason: str) -> StageReport:
@@ -87,10 +98,67 @@ def _num(v, fmt=".4g", unit="") -> str:
     return f"{v:{fmt}}{unit}"
 
 
+def _mark(status: str | None) -> str:
+    """`` [pass]`` / `` [warn]`` / `` [fail]`` beside a figure judged by a criterion; "" otherwise."""
+    return f" [{status}]" if status in ("pass", "warn", "fail") else ""
+
+
+def verdict_line(v: dict) -> str:
+    """One verdict (a ``Verdict.to_dict()``) as a Markdown bullet: status, stage, criterion, number,
+    threshold, rule and where: ``- **fail** tune: `phase_margin_deg` = 24.42, threshold 30 (>= 30 deg ...)``."""
+    val = "n/a" if v["value"] is None else f"{v['value']:.4g}"
+    thr = "" if v.get("threshold") is None else f", threshold {v['threshold']:.4g}"
+    stage = f"{v['stage']}: " if v.get("stage") else ""
+    text = f"- **{v['status']}** {stage}`{v['name']}` = {val}{thr} ({v['rule']})"
+    return text + (f": {v['detail']}" if v.get("detail") else "")
+
+
+def _opening(verdicts: list) -> list[str]:
+    """The decision's first lines: every failing, then every warning criterion (or that all pass)."""
+    count = {k: sum(v["status"] == k for v in verdicts) for k in ("fail", "warn", "pass")}
+    out = []
+    for status, title in (("fail", "Failing criteria"), ("warn", "Warnings (passing by less than 10 % of the "
+                                                                  "threshold)")):
+        bad = [v for v in verdicts if v["status"] == status]
+        if bad:
+            out += [f"{title}:", ""] + [verdict_line(v) for v in bad] + [""]
+    if not count["fail"] and not count["warn"]:
+        out += [f"Every criterion passes ({count['pass']} judged; the stages' tables list them).", ""]
+    else:
+        out += [f"Of {sum(count.values())} criteria judged: {count['fail']} fail, {count['warn']} warn, "
+                f"{count['pass']} pass.", ""]
+    return out
+
+
 def decision_markdown(decision: dict) -> str:
-    """The decision block of ``index.md`` (from :meth:`shoulder_ctrl.decision.Decision.to_dict`)."""
+    """The decision block of ``index.md`` (from :meth:`shoulder_ctrl.decision.Decision.to_dict`).
+
+    It opens with the verdict and every failing, then every warning criterion (number, threshold, rule,
+    stage); each figure after it that a criterion judges carries that verdict as ``[pass]``,
+    ``[warn]`` or ``[fail]``.
+    """
+    from ..criteria import judge
     d = decision
-    out = [f"**Verdict: {d['status'].upper()}**", ""]
+    verdicts = list(d.get("verdicts", []))
+    by_name = {}
+    for v in verdicts:
+        if v["status"] != "skipped":
+            by_name.setdefault(v["name"], v)
+
+    def status_of(name):
+        return by_name[name]["status"] if name in by_name else None
+
+    def judged(name, value):
+        """The mark of ``value`` under criterion ``name``'s threshold (a figure the verdict's worst case covers)."""
+        v = by_name.get(name)
+        if v is None or v.get("threshold") is None or value is None:
+            return None
+        return judge(name, value, v["threshold"]).status
+
+    out = [f"**Verdict: {d['status'].upper()}**", ""] + _opening(verdicts)
+    out += ["Marks: [pass], [warn] or [fail] beside a figure give the verdict of the criterion that judges it "
+            "(listed above when it fails or warns, in the stage's table otherwise); a figure without a mark has "
+            "no criterion.", ""]
     rows = []
     drives = d.get("drives") or []
     cyc, gains, trk = d.get("cycle"), d.get("gains"), d.get("tracking")
@@ -104,49 +172,67 @@ def decision_markdown(decision: dict) -> str:
         mass = _num(dr.get("mass_kg"), ".3g", " kg")
         cost = _num(dr.get("cost"), ".4g", f" {dr.get('cost_currency') or ''}".rstrip())
         margins = dr.get("margins") or {}
-        mtxt = ", ".join(f"{k} {_num(v, '.3g')}" for k, v in margins.items()) or "-"
+        marks = {v["name"]: v["status"] for v in dr.get("verdicts") or []}
+        mtxt = ", ".join(f"{k} {_num(v, '.3g')}{_mark(marks.get(k))}" for k, v in margins.items()) or "-"
         kp = _num(gains["pd_feedforward"]["kp_Nm_rad"][j], ".4g") if gains else "-"
         kd = _num(gains["pd_feedforward"]["kd_Nms_rad"][j], ".4g") if gains else "-"
         peak = _num(cyc["peak_torque_Nm"][j], ".3g") if cyc else "-"
-        head = _num(100 * cyc["torque_headroom"][j], ".1f", " %") if cyc else "-"
-        rows.append([j + 1, motor, gear, mass, cost, mtxt, kp, kd, peak, head])
+        limit = _num(cyc["max_torque_Nm"][j], ".3g") if cyc else "-"
+        head = (_num(100 * cyc["torque_headroom"][j], ".1f", " %")
+                + _mark(judged("feedback_torque_headroom", cyc["torque_headroom"][j]))) if cyc else "-"
+        rows.append([j + 1, motor, gear, mass, cost, mtxt, kp, kd, peak, limit, head])
     out.append(markdown_table(["joint", "motor", "gearhead", "mass", "cost", "margins (peak, rms, thermal, speed)",
-                               "Kp (N*m/rad)", "Kd (N*m*s/rad)", "peak ff torque (N*m)", "torque headroom"], rows))
+                               "Kp (N*m/rad)", "Kd (N*m*s/rad)", "peak ff torque (N*m)",
+                               "torque limit max_torque (N*m)", "torque headroom (of max_torque, left)"], rows))
     out.append("")
     if cyc:
         b = cyc["binding"]
         where = f"t = {b['at_t_s']:.4g} s" + (f", s = {b['at_s']:.4g}" if b.get("at_s") is not None else "")
-        out.append(f"- **Cycle time:** {cyc['duration_s']:.4g} s ({cyc['method']}); binding: joint {b['joint']} "
-                   f"{b['limit']} at {100 * b['use_of_limit']:.1f} % of its limit ({where}).")
+        limit_name = "max_torque" if b["limit"] == "torque" else "max_speed"
+        out.append(f"- **Cycle time:** {cyc['duration_s']:.4g} s, planned by {cyc.get('plan') or cyc['method']}; "
+                   f"binding: joint {b['joint']} {b['limit']} at {100 * b['use_of_limit']:.1f} % of its limit "
+                   f"{limit_name} ({where}).")
     else:
         out.append("- **Cycle time:** no planned cycle.")
     if gains:
         out.append(f"- **Gains:** PD + feedforward at {gains['rate_hz']:g} Hz with {gains['delay_ticks']} tick delay; "
-                   f"worst gain margin {_num(gains['gain_margin_db'], '.3g')} dB, worst phase margin "
-                   f"{_num(gains['phase_margin_deg'], '.3g')} deg; computed torque kp = "
+                   f"worst gain margin {_num(gains['gain_margin_db'], '.3g')} dB{_mark(status_of('gain_margin_db'))}, "
+                   f"worst phase margin {_num(gains['phase_margin_deg'], '.3g')} deg"
+                   f"{_mark(status_of('phase_margin_deg'))}; computed torque kp = "
                    f"{gains['computed_torque']['kp_1_s2']:.5g} 1/s^2, kd = {gains['computed_torque']['kd_1_s']:.5g} 1/s.")
     if trk:
-        parts = [f"{k}: max {_num(v['max_error_deg'], '.3g')} deg, rms {_num(v['rms_error_deg'], '.3g')} deg, "
-                 f"saturated {_num(100 * max(v['saturated_fraction']), '.2g')} %, peak feedback "
-                 f"{_num(max(v['peak_feedback_torque_Nm']), '.3g')} N*m" for k, v in trk["controllers"].items()]
+        parts = []
+        for k, v in trk["controllers"].items():
+            judged_here = k == "pd_feedforward"
+            parts.append(
+                f"{k}: max {_num(v['max_error_deg'], '.3g')} deg"
+                f"{_mark(status_of('max_tracking_error_deg')) if judged_here else ''}, "
+                f"rms {_num(v['rms_error_deg'], '.3g')} deg, saturated {_num(100 * max(v['saturated_fraction']), '.2g')} %"
+                f"{_mark(status_of('saturated_fraction')) if judged_here else ''}, peak feedback "
+                f"{_num(max(v['peak_feedback_torque_Nm']), '.3g')} N*m")
         out.append(f"- **Tracking** of {trk['reference']} with {trk['sensing']}: " + "; ".join(parts) + ".")
     b = d.get("before")
     if b:
         pd = b["tracking"]["controllers"]["pd_feedforward"]
         now = (trk or {}).get("controllers", {}).get("pd_feedforward")
-        rows = [["torque-only plan (before)", b["cycle"]["duration_s"], 100 * min(b["cycle"]["torque_headroom"]),
-                 pd["max_error_deg"], 100 * max(pd["saturated_fraction"]), max(pd["peak_feedback_torque_Nm"])]]
+
+        def row(label, c, t, marks):
+            head, err, sat = min(c["torque_headroom"]), t["max_error_deg"], max(t["saturated_fraction"])
+            m = marks(head, err, sat)
+            return [label, f"{c['duration_s']:.4g}", f"{100 * head:.4g}{_mark(m[0])}", f"{_num(err, '.4g')}{_mark(m[1])}",
+                    f"{100 * sat:.4g}{_mark(m[2])}", f"{max(t['peak_feedback_torque_Nm']):.4g}"]
+
+        rows = [row(f"before: {b['cycle'].get('plan') or b['cycle']['method']}", b["cycle"], pd,
+                    lambda h, e, s_: (judged("feedback_torque_headroom", h), judged("max_tracking_error_deg", e),
+                                      judged("saturated_fraction", s_)))]
         if cyc and now:
-            rows.append([f"{cyc['method']} plan (after)", cyc["duration_s"], 100 * min(cyc["torque_headroom"]),
-                         now["max_error_deg"], 100 * max(now["saturated_fraction"]),
-                         max(now["peak_feedback_torque_Nm"])])
-        out += ["", "Before and after the drive limits (PD + feedforward, same sensing):", "",
-                markdown_table(["plan", "cycle (s)", "least torque headroom (%)", "max error (deg)",
-                                "saturated ticks (%)", "peak feedback torque (N*m)"], rows), ""]
-    for v in d.get("verdicts", []):
-        if v["status"] != "skipped":
-            val = "-" if v["value"] is None else f"{v['value']:.4g}"
-            out.append(f"- {v['status']}: {v['name']} = {val} ({v['rule']})" + (f": {v['detail']}" if v["detail"] else ""))
+            rows.append(row(f"after: {cyc.get('plan') or cyc['method']}", cyc, now,
+                            lambda h, e, s_: (status_of("feedback_torque_headroom"),
+                                              status_of("max_tracking_error_deg"), status_of("saturated_fraction"))))
+        out += ["", "Before and after the drive limits (PD + feedforward, same sensing; each plan named by its method "
+                "and the limits it obeys; the before row is marked against the same thresholds, for comparison):", "",
+                markdown_table(["plan", "cycle (s)", "least torque headroom (% of max_torque left)", "max error (deg)",
+                                "saturated ticks (%)", "peak feedback torque (N*m)"], rows)]
     return "\n".join(out)
 
 
@@ -178,9 +264,9 @@ def write_report(out_dir: Path, title: str, stages: list[StageReport], preamble:
     parts += [f"| {s.title} | {s.status} | {s.deciding().replace('|', '/')} |" for s in stages]
     for s in stages:
         parts += ["", f"## {s.title}", "", s.markdown]
-        if s.verdicts:
-            parts += ["", markdown_table(["criterion", "value", "rule", "status"],
-                                         [[v.name, v.value, v.rule, v.status] for v in s.verdicts])]
+        table = verdict_table(s.verdicts) if s.verdicts else ""
+        if table and table not in s.markdown:          # the tuning section shows its own
+            parts += ["", "Criteria of this stage:", "", table]
     files = sorted(p.relative_to(out_dir).as_posix() for p in out_dir.rglob("*")
                    if p.is_file() and not p.name.startswith(".") and p.name not in ("index.md", "summary.json"))
     if files:

@@ -17,3 +17,12 @@ def markdown_table(header: list[str], rows: list[list[Any]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(cell(v) for v in r) + " |" for r in rows]
     return "\n".join(lines)
+
+
+def verdict_table(verdicts) -> str:
+    """The verdict table: criterion, value, threshold, rule, status, detail (one row per
+    :class:`~shoulder_ctrl.criteria.Verdict`; a number that could not be computed reads "n/a")."""
+    def num(x):
+        return "n/a" if x is None or not np.isfinite(x) else f"{x:.4g}"
+    return markdown_table(["criterion", "value", "threshold", "rule", "status", "detail"],
+                          [[v.name, num(v.value), num(v.threshold), v.rule, v.status, v.detail] for v in verdicts])

@@ -329,8 +329,9 @@ def selection_markdown(result: SelectionResult, top: int = 5, prefix: str = "") 
 def selection_report(result: SelectionResult, out_dir: str | Path) -> StageReport:
     """The main job's select-motors section: files into ``out_dir/motors``, the page, the summary."""
     files = write_selection(result, Path(out_dir) / "motors")
+    verdicts = tuple(v for vs in result.verdicts for v in vs)      # per joint, the rule names the joint
     return StageReport(STAGE_NAME, STAGE_TITLE, result.summary(), selection_markdown(result, prefix="motors/"),
-                       bool(result.success), tuple(files))
+                       bool(result.success), tuple(files), verdicts=verdicts)
 
 
 def selection_failure(exc: Exception) -> StageReport:

@@ -131,8 +131,10 @@ def write_outputs(result: SimulationResult, out_dir: str | Path, stem: str | Non
     return files
 
 
-def stage_report(runs: StageSimulations, out_dir: str | Path) -> StageReport:
+def stage_report(runs: StageSimulations, out_dir: str | Path, verdicts=()) -> StageReport:
     """Write ``sim_<kind>.csv``, ``.json`` and figures of every run into ``out_dir``; the stage's page.
+
+    ``verdicts`` are the stage's criteria (:func:`shoulder_ctrl.decision.tracking_verdicts`).
 
     Returns
     -------
@@ -163,4 +165,5 @@ def stage_report(runs: StageSimulations, out_dir: str | Path) -> StageReport:
         md += [f"![{kind} tracking](sim_{kind}_tracking.png)", "", f"![{kind} error](sim_{kind}_error.png)", "",
                f"![{kind} torque](sim_{kind}_torque.png)", ""]
     wait_figures()
-    return StageReport("simulate", "Closed-loop simulation", summary, "\n".join(md), runs.success, tuple(files))
+    return StageReport("simulate", "Closed-loop simulation", summary, "\n".join(md), runs.success, tuple(files),
+                       verdicts=tuple(verdicts))

@@ -203,7 +203,8 @@ def draw_envelope_figure(d: dict):
     return fig
 
 
-def plan_report(result: TimingResult, model, out_dir, *, rate: float = 1000.0) -> StageReport:
+def plan_report(result: TimingResult, model, out_dir, *, rate: float = 1000.0, actuators=None,
+                verdicts=()) -> StageReport:
     """The plan stage's section: writes :func:`write_outputs` into ``out_dir`` and returns the report.
 
     Parameters
@@ -214,17 +215,33 @@ def plan_report(result: TimingResult, model, out_dir, *, rate: float = 1000.0) -
     out_dir : path-like
     rate : float
         Sampling rate of the CSV, Hz.
+    actuators : Actuators, optional
+        The problem's actuators: their ``max_torque`` and ``max_speed`` are the limits shown beside
+        the plan's own (its torque budget when ``[timing] torque_headroom`` < 1). Default: the plan's.
+    verdicts : tuple of Verdict
+        The stage's criteria (:func:`shoulder_ctrl.decision.plan_verdicts`).
     """
+    from ..decision import plan_label
     files = write_outputs(result, model, Path(out_dir), rate=rate)
     s = result.summary()
     lim = result.limits
-    md = [result.message, "",
-          markdown_table(["joint", "max abs torque (N*m)", "max_torque (N*m)", "max abs rate (rad/s)",
-                          "max_speed (rad/s)"],
-                         [[j + 1, s["max_abs_torque"][j], float(lim.max_torque[j]), s["max_abs_joint_rate"][j],
-                           float(lim.max_speed[j])] for j in range(3)]),
-          "", f"Samples at {rate:g} Hz: [plan.csv](plan.csv); summary: [plan.json](plan.json).", "",
-          "![torque](plan_torque.png)", "", "![speed](plan_speed.png)"]
+    act = actuators if actuators is not None else lim
+    tau_lim = np.broadcast_to(np.asarray(act.max_torque, float), (3,))
+    w_lim = np.broadcast_to(np.asarray(act.max_speed, float), (3,))
+    budget = np.broadcast_to(np.asarray(lim.max_torque, float), (3,))
+    has_budget = not np.allclose(budget, tau_lim, rtol=1e-12)
+    header = ["joint", "peak abs torque (N*m)"] + (["torque budget (N*m)"] if has_budget else []) + [
+        "torque limit max_torque (N*m)", "peak abs rate (rad/s)", "speed limit max_speed (rad/s)"]
+    rows = [[j + 1, s["max_abs_torque"][j]] + ([float(budget[j])] if has_budget else [])
+            + [float(tau_lim[j]), s["max_abs_joint_rate"][j], float(w_lim[j])] for j in range(3)]
+    md = [result.message, "", f"Plan: {plan_label(result, act)}.", ""]
+    if has_budget:
+        md += [f"The torque budget is the part of the problem's limit max_torque the feed-forward may use "
+               f"(`[timing] torque_headroom` = {result.details.get('torque_headroom', float('nan')):g} of it); "
+               "the rest is left for the feedback.", ""]
+    md += [markdown_table(header, rows),
+           "", f"Samples at {rate:g} Hz: [plan.csv](plan.csv); summary: [plan.json](plan.json).", "",
+           "![torque](plan_torque.png)", "", "![speed](plan_speed.png)"]
     if lim.has_envelope:
         md += ["", "![torque against speed](plan_torque_speed.png)"]
     if result.method == "smooth":
@@ -234,23 +251,25 @@ def plan_report(result: TimingResult, model, out_dir, *, rate: float = 1000.0) -
         md += ["", f"ruckig (jerk-limited, via velocities {d['via_speed']:g} x the time-optimal profile's): "
                    f"{result.duration_s:.4f} s; TOPP along the same path and limits: {d['topp_duration_s']:.4f} s "
                    f"(x {result.duration_s / d['topp_duration_s']:.3f})."]
-    return StageReport("plan", TITLE, s, "\n".join(md), bool(result.success), tuple(files))
+    return StageReport("plan", TITLE, s, "\n".join(md), bool(result.success), tuple(files), verdicts=tuple(verdicts))
 
 
 def _smooth_section(result: TimingResult) -> str:
-    """Before (torque-only under the same headroom) and after (drive limits): duration and peak
-    torque rate per joint against its limit."""
+    """Before (TOPP, torque-only, under the same torque budget) and after (smooth, with the drive limits):
+    duration and peak torque rate per joint against its limit."""
     d, lim = result.details, result.limits
     rows = [[j + 1, float(d["peak_torque_rate"][j]), float(lim.max_torque_rate[j]), float(d["peak_jerk"][j]),
              float(lim.max_jerk[j])] for j in range(3)]
+    budget = np.asarray(lim.max_torque, float)
+    btxt = f"{budget[0]:.4g} N*m" if np.all(budget == budget[0]) else ", ".join(f"{x:.4g}" for x in budget) + " N*m"
     return "\n".join([
         "### Drive limits: before and after", "",
-        f"Torque-only optimum under the same headroom ({d['torque_headroom']:g} of max_torque): "
-        f"{d['torque_only_duration_s']:.4f} s (torque steps at grid points); with the drive limits: "
-        f"{result.duration_s:.4f} s (x {result.duration_s / d['torque_only_duration_s']:.4f}), continuous "
+        f"topp (torque-only: torque steps at grid points) under the same torque budget ({btxt}, "
+        f"{d['torque_headroom']:g} x max_torque): {d['torque_only_duration_s']:.4f} s; smooth, with the drive limits "
+        f"as well: {result.duration_s:.4f} s (x {result.duration_s / d['torque_only_duration_s']:.4f}), continuous "
         "feed-forward torque.", "",
-        markdown_table(["joint", "peak |dtau/dt| (N*m/s)", "max_torque_rate (N*m/s)", "peak |jerk| (rad/s^3)",
-                        "max_jerk (rad/s^3)"], rows)])
+        markdown_table(["joint", "peak abs dtau/dt (N*m/s)", "torque-rate limit max_torque_rate (N*m/s)",
+                        "peak abs jerk (rad/s^3)", "jerk limit max_jerk (rad/s^3)"], rows)])
 
 
 def infeasible_report(exc: InfeasibleError) -> StageReport:

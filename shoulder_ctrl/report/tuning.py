@@ -17,7 +17,7 @@ from ..tuning.target import _CASES
 from ..imports import python_control
 from .figures import decimate, figures_on, new_figure, render_figure, wait_figures
 from .index import StageReport
-from .markdown import markdown_table
+from .markdown import markdown_table, verdict_table
 from .writers import write_json, write_text
 
 
@@ -260,10 +260,7 @@ def report_markdown(result: TuningResult, prefix: str = "tune_") -> str:
 
 def verdict_markdown(verdicts) -> str:
     """The verdict table: criterion, value, threshold, rule, status, detail (one row per :class:`Verdict`)."""
-    def num(x):
-        return "n/a" if x is None or not math.isfinite(x) else f"{x:.4g}"
-    return markdown_table(["criterion", "value", "threshold", "rule", "status", "detail"],
-                          [[v.name, num(v.value), num(v.threshold), v.rule, v.status, v.detail] for v in verdicts])
+    return verdict_table(verdicts)
 
 
 def lqr_markdown(cmp: LQRComparison, target: DesignTarget) -> str:
@@ -370,7 +367,7 @@ def tuning_report(result: TuningResult, out_dir: Path, *, prefix: str = "tune_",
     s = result.summary()
     s.pop("workspace", None)
     return StageReport("tune", "Controller design and gain tuning", s, report_markdown(result, prefix), result.success,
-                       tuple(files))
+                       tuple(files), verdicts=tuple(result.verdicts))
 
 
 def verification_figure(result: TuningResult, out_dir: Path, prefix: str = "tune_") -> list[Path]:

@@ -42,6 +42,15 @@ DEFAULTS = {
 }
 
 
+def default_method(problem, options=()) -> str:
+    """The method :func:`~shoulder_ctrl.timing.plan` uses when none is given: the ``[timing]`` table's
+    ``method``, else ``"smooth"`` when a drive limit (:data:`SMOOTH_KEYS`) is set there or in
+    ``options``, else ``"topp"``."""
+    opts = timing_options(problem)
+    drive = any(k in opts or k in options for k in SMOOTH_KEYS)
+    return opts.get("method", "smooth" if drive else "topp")
+
+
 def timing_options(problem) -> dict:
     """Options of the problem's ``[timing]`` table (validated; unknown keys rejected)."""
     from ..config import Node

@@ -5,7 +5,7 @@ from __future__ import annotations
 from ..errors import InputError
 from .convex import convex_topp
 from .free_path import collocation
-from .options import DEFAULTS, METHODS, SMOOTH_KEYS, timing_options
+from .options import DEFAULTS, METHODS, SMOOTH_KEYS, default_method, timing_options
 from .reachability import topp
 from .result import TimingResult
 from .ruckig_chain import ruckig_plan
@@ -41,8 +41,7 @@ def plan(problem, method: str | None = None, **options) -> TimingResult:
         For an unknown method or option.
     """
     opts = timing_options(problem)
-    drive = any(k in opts or k in options for k in SMOOTH_KEYS)
-    method = opts.pop("method", "smooth" if drive else "topp") if method is None else method   # "" is refused below
+    method = default_method(problem, options) if method is None else method   # "" is refused below
     opts.pop("method", None)
     unknown = set(options) - set(DEFAULTS) - set(SMOOTH_KEYS) - {"path", "limits", "sd_start", "sd_end",
                                                                   "ipopt_options", "warm_start"}

@@ -493,9 +493,10 @@ def smooth_topp(problem, path: Path | None = None, *, grid_points: int = DEFAULT
                 scale[kind] = tightened_scale(scale[kind], ratio, kind, tolerance)
         x0, lam, it = x, nlp.lam, it + 1      # re-time from this solution and its multipliers
     ok = chk.max_violation <= tolerance
-    msg = (f"smooth (torque headroom {torque_headroom:g}, torque rate {_fmt(nominal.max_torque_rate)} N*m/s, "
-           f"jerk {_fmt(nominal.max_jerk)} rad/s^3{', zero end acceleration' if zero_end_acceleration else ''}): "
-           f"{traj.duration:.4f} s on {n + 1} grid points (torque-only {ref.duration_s:.4f} s); fine re-check "
+    msg = (f"smooth (torque budget {torque_headroom:g} x max_torque, torque rate "
+           f"{_fmt(nominal.max_torque_rate)} N*m/s, jerk {_fmt(nominal.max_jerk)} rad/s^3"
+           f"{', zero end acceleration' if zero_end_acceleration else ''}): {traj.duration:.4f} s on {n + 1} grid "
+           f"points (topp, torque-only, under the same budget: {ref.duration_s:.4f} s); fine re-check "
            f"max violation {100 * chk.max_violation:.3g} % after {it} re-timing pass(es)")
     if not ok:
         msg = f"FAILED the fine re-check: {msg} > tolerance {100 * tolerance:.3g} % (worst: {chk.worst})"
