@@ -270,7 +270,9 @@ def test_complete_catalogue_with_assumptions_loads(tmp_path):
     (_MOTOR + 'unpublished = ["cost"]\nassumed.peak_torque_Nm = { rule = "stall_torque", why = "x" }\n',
      r"assumed\.peak_torque_Nm = .*: an assumption is only for a key listed in unpublished"),
     (_MOTOR + 'unpublished = ["cost"]\nassumed.cost = { value = 10.0, rule = "unknown", why = "x" }\n',
-     r"assumed\.cost\.value: required key is missing \(give exactly one of value"),
+     r"assumed\.cost\.rule = 'unknown': give either value = <number> or rule = <name>, not both"),
+    (_MOTOR + 'unpublished = ["cost"]\nassumed.cost = { why = "synthetic reason" }\n',
+     r"assumed\.cost\.value: required key is missing \(give value = <number> or rule = <name>\)"),
     (_MOTOR + 'unpublished = ["cost"]\nassumed.cost = { value = 10.0 }\n', r"assumed\.cost\.why: required key is missing"),
     (_MOTOR + 'unpublished = ["cost"]\nassumed.cost = { value = 10.0, why = " " }\n', r"assumed\.cost\.why = ' ': must say why"),
     (_MOTOR.replace("max_winding_temperature_C = 125.0\n", "") + 'nominal_torque_Nm = 0.1\n'

@@ -229,8 +229,10 @@ def _assumptions(node: Node, numbers: dict[str, dict], required: Sequence[str], 
             why = a.str("why")
             if not why.strip():
                 raise a.error("why", why, "must say why the value is assumed and where it comes from")
-            if a.has("value") == a.has("rule"):
-                raise a.missing("value", "give exactly one of value = <number> or rule = <name>")
+            if a.has("value") and a.has("rule"):
+                raise a.error("rule", a.data["rule"], "give either value = <number> or rule = <name>, not both")
+            if not a.has("value") and not a.has("rule"):
+                raise a.missing("value", "give value = <number> or rule = <name>")
             if a.has("value"):
                 assumed[key] = {"value": a.float("value", **numbers[key]), "why": why}
             else:
