@@ -14,6 +14,7 @@ process, as the baseline. Run:
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import os
 import resource
@@ -53,6 +54,12 @@ def build(problem_path: str) -> dict:
     return res
 
 
+def _accepted(func, **kw) -> dict:
+    """The keyword arguments of ``kw`` that ``func`` takes (a baseline revision may take fewer)."""
+    params = inspect.signature(func).parameters
+    return {k: v for k, v in kw.items() if k in params}
+
+
 def render(res: dict, out_dir: Path) -> list[Path]:
     """Every stage renderer of the main job into ``out_dir``; returns the files written."""
     from shoulder_ctrl.report.motors import selection_report
@@ -60,12 +67,19 @@ def render(res: dict, out_dir: Path) -> list[Path]:
     from shoulder_ctrl.report.timing import plan_report
     from shoulder_ctrl.report.tuning import tuning_report
     from shoulder_ctrl.report.analysis import analysis_section
+    problem = res["problem"]
     reports = []
     if "analysis" in res:
         reports.append(analysis_section(res["analysis"][0], out_dir, res["analysis"][1]))
-    reports.append(plan_report(res["plan"][0], res["plan"][1], out_dir))
+    # what the main job passes (the problem's limits, the tracking criterion), where this tree takes it
+    plan_kw = _accepted(plan_report, actuators=problem.actuators)
+    reports.append(plan_report(res["plan"][0], res["plan"][1], out_dir, **plan_kw))
     reports.append(tuning_report(res["tune"], out_dir))
-    reports.append(stage_report(res["simulate"], out_dir))
+    sim_kw = _accepted(stage_report, actuators=problem.actuators)
+    if "verdicts" in inspect.signature(stage_report).parameters:
+        from shoulder_ctrl.decision import tracking_verdicts
+        sim_kw["verdicts"] = tracking_verdicts(problem, res["simulate"])
+    reports.append(stage_report(res["simulate"], out_dir, **sim_kw))
     reports.append(selection_report(res["motors"], out_dir))
     wait = getattr(__import__("shoulder_ctrl.report.figures", fromlist=["x"]), "wait_figures", None)
     if wait is not None:          # the asynchronous renderer: every figure on disk before the clock stops

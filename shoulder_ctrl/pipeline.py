@@ -80,7 +80,7 @@ def _simulate(problem: Problem, out_dir: Path, context: dict, *, extra_time: flo
             problem, context["timing_before"].trajectory, context.get("gains"), extra_time=extra_time,
             sensors=sensors, kinds=("pd_feedforward",))
     from .decision import tracking_verdicts
-    return stage_report(runs, out_dir, verdicts=tracking_verdicts(problem, runs))
+    return stage_report(runs, out_dir, verdicts=tracking_verdicts(problem, runs), actuators=problem.actuators)
 
 
 def _tune(problem: Problem, out_dir: Path, context: dict) -> StageReport:

@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..analysis import _PAIRS, PAPER, PAPER_GRID, AnalysisResult, columns, paper_comparison
-from .figures import decimate, decimate_columns, figures_on, new_figure, render_figure, wait_figures
+from .figures import (decimate, decimate_columns, figures_on, legend_outside, new_figure, render_figure,
+                      wait_figures)
 from .index import StageReport
 from .markdown import markdown_table
 from .writers import write_csv
@@ -17,28 +18,33 @@ def write_csv_series(result: AnalysisResult, path: Path) -> Path:
 
 
 def draw_lines(d: dict):
-    """Figure: one line per joint of ``d["series"]`` (list of (t, y)) against time (s)."""
-    fig, ax = new_figure(1, 1)
+    """Figure: one line per joint of ``d["series"]`` (list of (t, y)) against time (s), the legend
+    beside the axes (never over the data)."""
+    fig, ax = new_figure(1, 1, right=1.2)
     for j, (t, y) in enumerate(d["series"]):
         ax[0, 0].plot(t, y, label=f"joint {j + 1}")
     ax[0, 0].set(xlabel="time t (s)", ylabel=d["ylabel"])
     ax[0, 0].set_title(d["title"], fontsize=10)
-    ax[0, 0].legend(fontsize=8, loc="upper right"); ax[0, 0].grid(alpha=0.3)
+    legend_outside(ax[0, 0], fontsize=8)
+    ax[0, 0].grid(alpha=0.3)
     return fig
 
 
 def draw_inertia(d: dict):
-    """Figure: diagonal and off-diagonal entries (kg*m^2) of D and M_theta against time (s)."""
-    fig, ax = new_figure(2, 2, figsize=(11, 6.8), top=0.75, left=0.95, wspace=1.15)
+    """Figure: diagonal and off-diagonal entries (kg*m^2) of D and M_theta against time (s); one
+    legend per row beside it (the entry (i, j), the same colour in both matrices)."""
+    fig, ax = new_figure(2, 2, figsize=(12, 6.8), top=0.75, left=0.95, right=1.15, wspace=1.15)
     for col, (name, rows) in enumerate(d["matrices"]):
         for r, part in enumerate(("diagonal", "off-diagonal")):
             for label, (t, y) in rows[r]:
-                ax[r, col].plot(t, y, label=label)
+                ax[r, col].plot(t, y, label=f"({label[-2]}, {label[-1]})")
             paper = {("D", 0): " (cf. paper Fig. 6a)", ("D", 1): " (cf. paper Fig. 6b)"}.get((name, r), "")
             ax[r, col].set_title(f"{name} {part} entries{paper}", fontsize=10)
             ax[r, col].set(ylabel="inertia (kg*m^2)")
-            ax[r, col].legend(fontsize=8, loc="upper right"); ax[r, col].grid(alpha=0.3)
+            ax[r, col].grid(alpha=0.3)
         ax[1, col].set(xlabel="time t (s)")
+    for r in range(2):
+        legend_outside(ax[r, -1], fontsize=8, title="entry (i, j)", title_fontsize=8)
     fig.suptitle("Inertia matrices along the motion: D (Euler angles), M_theta (actuated joints)", fontsize=10)
     return fig
 

@@ -136,6 +136,31 @@ def new_figure(nrows: int = 1, ncols: int = 1, *, figsize=None, left: float = 0.
     return fig, ax
 
 
+def legend_outside(ax, side: str = "right", *, gap: float = 0.08, **kw):
+    """A legend beside the axes, never over its data (issue 19): ``side="right"``, its top left
+    corner ``gap`` inches right of the axes' top right corner; ``side="below"``, centred under the
+    axes, its top ``gap`` inches below the axes' bottom edge (pass a gap that clears the tick
+    labels and the x label, about 0.5 in). The figure's margins must leave the room
+    (:func:`new_figure`'s ``right`` / ``bottom`` / ``wspace`` / ``hspace``). ``**kw`` go to
+    ``ax.legend`` (fontsize, ncol, title, handles). Returns the Legend."""
+    from matplotlib.transforms import offset_copy
+    if side == "right":
+        tr = offset_copy(ax.transAxes, ax.figure, x=gap, y=0.0, units="inches")
+        return ax.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), bbox_transform=tr, borderaxespad=0.0, **kw)
+    if side == "below":
+        tr = offset_copy(ax.transAxes, ax.figure, x=0.0, y=-gap, units="inches")
+        return ax.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0), bbox_transform=tr, borderaxespad=0.0, **kw)
+    raise ValueError(f"side = {side!r}: must be 'right' or 'below'")
+
+
+def wrap_text(text: str, width_in: float, fontsize: float) -> str:
+    """``text`` broken at spaces into lines that fit ``width_in`` inches at ``fontsize`` points (a
+    character of DejaVu Sans averages under 0.6 em; a title that fits is not cut at the canvas)."""
+    import textwrap
+    chars = max(int(width_in * 72.0 / (0.6 * fontsize)), 10)
+    return textwrap.fill(text, chars, break_long_words=False, break_on_hyphens=False)
+
+
 def decimate(x, *ys, n: int = MAX_POINTS):
     """Cut series to a min / max envelope of about ``n`` points, keeping every peak.
 

@@ -18,7 +18,7 @@ from ..motors.checks import CHECKS, FAIL, FEASIBLE, STATUS_NAMES, UNVERIFIED, VE
 from ..motors.pareto import CodesignResult
 from ..motors.selection import SelectionResult
 from ..motors.thermal import thermal_transient
-from .figures import decimate, figures_on, new_figure, render_figure, wait_figures
+from .figures import decimate, figures_on, legend_outside, new_figure, render_figure, wait_figures, wrap_text
 from .index import StageReport
 from .markdown import markdown_table
 from .writers import write_json, write_text
@@ -109,36 +109,47 @@ def operating_points_data(result: SelectionResult) -> list[dict]:
 
 def draw_operating_points(panels: list[dict]):
     """Figure: per joint, motor speed (rad/s) against motor torque (N*m) of every cycle's operating
-    points, with the chosen motor's voltage limit, rated torque and speed limits."""
-    fig, axes = new_figure(1, 3, figsize=(15, 4.8), top=0.75, bottom=0.6, wspace=0.85)
+    points, with the chosen motor's voltage limit, rated torque and speed limits; a limit beyond the
+    axis is not drawn, its legend entry says "off scale". The legends under the panels."""
+    from matplotlib.lines import Line2D
+    from matplotlib.ticker import MaxNLocator
+    fig, axes = new_figure(1, 3, figsize=(15, 5.6), top=0.75, bottom=1.4, wspace=0.85)
     for q in panels:
         ax = axes[0, q["joint"] - 1]
         for name, tau, omega in q["points"]:
             ax.plot(tau, omega, ".", ms=2, label=f"cycle {name}", rasterized=len(tau) > 5000)
         xmax = q["xmax"]
+        speed_scale = None
         if q["voltage"] is not None:
             w0, ts = q["voltage"]
             tt = np.linspace(-xmax, xmax, 50)
             ax.plot(tt, w0 * (1 - tt / ts), "k-", lw=1.2, label=f"voltage limit at {q['T']:.0f} degC")
             ax.plot(tt, -w0 * (1 + tt / ts), "k-", lw=1.2)
-            ax.set_ylim(-1.1 * w0, 1.1 * w0)
+            speed_scale = 1.1 * w0
         if np.isfinite(q["tau_N"]):
             for sgn in (-1, 1):
                 ax.axvline(sgn * q["tau_N"], color="tab:red", ls="--", lw=1,
                            label=f"nominal (RMS) torque {q['tau_N']:.3g} N*m" if sgn > 0 else None)
         for key, color, ls, text in (("speed_limit", "tab:purple", ":", "max motor speed"),
                                      ("gear_limit", "tab:green", "-.", "max gear input speed")):
-            if np.isfinite(q[key]):
-                for sgn in (-1, 1):
-                    ax.axhline(sgn * q[key], color=color, ls=ls, lw=1,
-                               label=f"{text} {q[key]:.4g} rad/s" if sgn > 0 else None)
+            if not np.isfinite(q[key]):
+                continue
+            if speed_scale is not None and q[key] > speed_scale:     # beyond the voltage limit: named, not drawn
+                ax.add_line(Line2D([], [], color=color, ls=ls, lw=1, label=f"{text} {q[key]:.4g} rad/s (off scale)"))
+                continue
+            for sgn in (-1, 1):
+                ax.axhline(sgn * q[key], color=color, ls=ls, lw=1,
+                           label=f"{text} {q[key]:.4g} rad/s" if sgn > 0 else None)
+        if speed_scale is not None:
+            ax.set_ylim(-speed_scale, speed_scale)
         ax.set_xlim(-xmax, xmax)
+        ax.xaxis.set_major_locator(MaxNLocator(nbins=6, symmetric=True))    # tick labels that never touch
         ax.set_xlabel("motor torque (N*m)")
         ax.set_ylabel("motor speed (rad/s)")
         ax.set_title(f"joint {q['joint']} ({q['verdict']}): {q['motor']}\n+ {q['gear']} (N = {q['ratio']:g})",
                      fontsize=8)
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=6, loc="lower left")
+        legend_outside(ax, "below", gap=0.55, fontsize=7, ncol=2, markerscale=4)
     fig.suptitle("Motor operating points over each joint's chosen motor's speed-torque limits", fontsize=10)
     return fig
 
@@ -176,10 +187,10 @@ def thermal_data(result: SelectionResult, *, max_steps: int = 200_000) -> list[d
 def draw_thermal(panels: list[dict]):
     """Figure: per joint, winding and housing temperature (degC) of the chosen motor from a cold start
     against time (s) over repeated cycles (:func:`~shoulder_ctrl.motors.thermal.thermal_transient`)."""
-    fig, axes = new_figure(1, 3, figsize=(15, 4.4), top=0.7, bottom=0.6, wspace=0.85)
+    fig, axes = new_figure(1, 3, figsize=(15, 5.3), top=0.75, bottom=1.5, wspace=0.85)
     for j, q in enumerate(panels):
         ax = axes[0, j]
-        ax.set_title(q["title"], fontsize=8)
+        ax.set_title(q["title"].replace(" + ", "\n+ ", 1), fontsize=8)
         if q["loss"] is None:
             ax.text(0.5, 0.5, "no thermal model:\ncatalogue values missing", ha="center", va="center",
                     transform=ax.transAxes)
@@ -193,10 +204,10 @@ def draw_thermal(panels: list[dict]):
                        label=f"max winding temperature {q['T_max']:.0f} degC")
         if np.isfinite(q["steady"]):
             ax.axhline(q["steady"], color="k", ls=":", lw=1, label=f"periodic steady state max {q['steady']:.1f} degC")
-        ax.set_xlabel(f"time t (s): {q['n_cycles']} cycles of {q['cycle']}, {q['period']:.3g} s each")
+        ax.set_xlabel(wrap_text(f"time t (s): {q['n_cycles']} cycles of {q['cycle']} ({q['period']:.3g} s)", 4.1, 10))
         ax.set_ylabel("temperature (degC)")
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=6, loc="center right")
+        legend_outside(ax, "below", gap=0.75, fontsize=7, ncol=2)
     fig.suptitle("Chosen motors' winding and housing temperatures from a cold start over repeated cycles",
                  fontsize=10)
     return fig
@@ -221,7 +232,7 @@ def pareto_data(cd: CodesignResult) -> dict:
 
 def draw_pareto(d: dict):
     """Figure: cycle time (s) against drive mass (kg) of the co-design points, the Pareto front in red."""
-    fig, axes = new_figure(1, 1, figsize=(8, 5))
+    fig, axes = new_figure(1, 1, figsize=(9.5, 5), right=1.7)
     ax = axes[0, 0]
     for label, marker, m, tc in d["groups"]:
         ax.plot(m, tc, marker, ls="none", alpha=0.5, label=label)
@@ -229,12 +240,12 @@ def draw_pareto(d: dict):
         m, tc, names = zip(*d["front"])
         ax.plot(m, tc, "r-o", label="Pareto front")
         for x, y, name in d["front"]:
-            ax.annotate(name, (x, y), fontsize=6)
+            ax.annotate(name, (x, y), xytext=(4, 4), textcoords="offset points", fontsize=6)
     ax.set_xlabel("mass of 3 motors + 3 gearheads (kg)")
     ax.set_ylabel("fastest repeated cycle passing the checks (s)")
     ax.set_title("Co-design: cycle time against drive mass", fontsize=10)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    legend_outside(ax, fontsize=8)
     return fig
 
 

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .figures import decimate, figures_on, new_figure, render_figure, save_figure, wait_figures
+from .figures import decimate, figures_on, legend_outside, new_figure, render_figure, wait_figures
 from .index import StageReport
 from .markdown import markdown_table
 from .writers import write_csv, write_json
@@ -90,28 +90,42 @@ def write_export(traj: Trajectory, model, out_dir, *, rate: float, prefix: str =
 
 
 def tradeoff_figure(rates, durations, baseline_s, file, *, headroom: float = 1.0) -> Path:
-    """Duration against torque-rate limit (np.inf drawn at the right edge), the torque-only
-    optimum as a line. ``rates`` (N*m/s) and ``durations`` (s): shape (N,)."""
-    rates, durations = np.asarray(rates, float), np.asarray(durations, float)
+    """Duration against torque-rate limit (np.inf drawn as a line), the torque-only (topp) optimum as
+    a line, into the PNG ``file`` (:func:`draw_tradeoff`). ``rates`` (N*m/s) and ``durations`` (s):
+    shape (N,)."""
+    d = {"rates": np.asarray(rates, float), "durations": np.asarray(durations, float),
+         "baseline_s": float(baseline_s), "headroom": float(headroom)}
+    return render_figure(draw_tradeoff, d, Path(file))
+
+
+def draw_tradeoff(d: dict):
+    """Figure: smooth plan's duration (s) against its torque-rate limit (N*m/s), the legend beside it."""
+    from matplotlib.ticker import LogLocator
+    rates, durations, headroom = d["rates"], d["durations"], d["headroom"]
     finite = np.isfinite(rates)
-    fig, ax = new_figure()
+    fig, ax = new_figure(figsize=(10, 3.2), right=2.9)
     a = ax[0, 0]
-    a.semilogx(rates[finite], durations[finite], "o-", label=f"smooth, torque headroom {headroom:g} x max_torque")
+    a.semilogx(rates[finite], durations[finite], "o-",
+               label=f"smooth, torque budget\n{headroom:g} x max_torque")
     if (~finite).any():
-        a.axhline(durations[~finite][0], color="C1", ls=":", label="no torque-rate limit")
-    a.axhline(baseline_s, color="k", ls="--", lw=0.8, label="torque-only optimum")
+        a.axhline(durations[~finite][0], color="C1", ls=":", label="smooth, no torque-rate limit")
+    a.axhline(d["baseline_s"], color="k", ls="--", lw=0.8, label="topp (torque-only) optimum")
+    a.xaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))     # labels 2 and 5 per decade: never touching
     a.set_xlabel("torque-rate limit max_torque_rate (N*m/s)")
     a.set_ylabel("trajectory duration T (s)")
-    a.set_title("Duration of the time-optimal trajectory against the torque-rate limit", fontsize=10)
+    a.set_title("Duration of the smooth plan against the torque-rate limit", fontsize=10)
     a.grid(alpha=0.3, which="both")
-    a.legend(fontsize=8)
-    return save_figure(fig, Path(file))
+    legend_outside(a, fontsize=8)
+    return fig
 
 
-def write_outputs(result: TimingResult, model, out_dir, *, rate: float = 1000.0, prefix: str = "plan") -> list[Path]:
+def write_outputs(result: TimingResult, model, out_dir, *, rate: float = 1000.0, prefix: str = "plan",
+                  actuators=None) -> list[Path]:
     """Write ``<prefix>.csv`` (samples at ``rate`` Hz), ``<prefix>.json`` (summary and the
     trajectory's knots) and figures of torque and speed against their limits into ``out_dir``.
 
+    ``actuators`` (the problem's, optional) give the limits the figures draw; the plan's own
+    torque limit, when smaller (``[timing] torque_headroom`` < 1), is drawn as its budget.
     Returns the list of files written.
     """
     out_dir = Path(out_dir)
@@ -128,10 +142,17 @@ def write_outputs(result: TimingResult, model, out_dir, *, rate: float = 1000.0,
         return files + [out_dir / f"{prefix}_{n}.png" for n in ("torque", "speed")] + (
             [out_dir / f"{prefix}_torque_speed.png"] if lim.has_envelope else [])
     avail = lim.available_torque(smp.dtheta) if np.isfinite(lim.no_load_speed).any() else None
-    for name, data, limit, unit, quantity in (("torque", smp.tau_ff, lim.max_torque, "N*m", "torque tau"),
-                                              ("speed", smp.dtheta, lim.max_speed, "rad/s", "rate dtheta")):
-        d = {"name": name, "unit": unit, "quantity": quantity, "limit": np.asarray(limit, float),
-             "title": f"{result.method}: feed-forward joint {name} against its limit (T = {result.duration_s:.4f} s)",
+    act = actuators if actuators is not None else lim
+    for name, data, limit, budget, unit, quantity in (
+            ("torque", smp.tau_ff, act.max_torque, lim.max_torque, "N*m", "torque tau"),
+            ("speed", smp.dtheta, act.max_speed, lim.max_speed, "rad/s", "rate dtheta")):
+        limit = np.broadcast_to(np.asarray(limit, float), (3,))
+        budget = np.broadcast_to(np.asarray(budget, float), (3,))
+        has_budget = not np.allclose(budget, limit, rtol=1e-12)
+        d = {"name": name, "unit": unit, "quantity": quantity, "limit": limit,
+             "budget": budget if has_budget else None,
+             "title": f"{result.method}: feed-forward joint {name} against "
+                      f"{'the budget and ' if has_budget else ''}the limit (T = {result.duration_s:.4f} s)",
              "series": [decimate(smp.t, data[:, j]) if name == "speed" or avail is None
                         or not np.isfinite(lim.no_load_speed[j]) else decimate(smp.t, data[:, j], avail[:, j])
                         for j in range(3)]}
@@ -144,21 +165,27 @@ def write_outputs(result: TimingResult, model, out_dir, *, rate: float = 1000.0,
 
 def draw_limit_figure(d: dict):
     """Figure: one joint per row, a joint quantity (torque N*m or rate rad/s) against time (s) with
-    its limit dashed (and the speed-torque envelope dotted, when given as a third series)."""
-    fig, ax = new_figure(3, 1, sharex=True)
-    unit, lim = d["unit"], d["limit"]
+    the problem's limit dashed, the plan's budget dash-dotted when it has one (``d["budget"]``, a
+    fraction of the limit), and the speed-torque envelope dotted, when given as a third series; the
+    legends beside the rows."""
+    fig, ax = new_figure(3, 1, sharex=True, figsize=(9.5, 8.4), right=2.0)
+    unit, lim, budget = d["unit"], d["limit"], d.get("budget")
     for j, ser in enumerate(d["series"]):
         a = ax[j, 0]
         a.plot(ser[0], ser[1], lw=1.2, label=f"joint {j + 1}")
         if np.isfinite(lim[j]):
             a.axhline(lim[j], color="k", ls="--", lw=0.8, label=f"limit +-{lim[j]:.4g} {unit}")
             a.axhline(-lim[j], color="k", ls="--", lw=0.8)
+        if budget is not None and np.isfinite(budget[j]):
+            pct = f" ({100 * budget[j] / lim[j]:.3g} %)" if np.isfinite(lim[j]) and lim[j] > 0 else ""
+            a.axhline(budget[j], color="tab:orange", ls="-.", lw=0.9, label=f"budget +-{budget[j]:.4g} {unit}{pct}")
+            a.axhline(-budget[j], color="tab:orange", ls="-.", lw=0.9)
         if len(ser) > 2:
             a.plot(ser[0], ser[2], color="r", ls=":", lw=1.0, label="envelope at |dtheta|")
             a.plot(ser[0], -ser[2], color="r", ls=":", lw=1.0)
         a.set_ylabel(f"joint {j + 1} {d['quantity'].split()[0]} ({unit})")
         a.grid(alpha=0.3)
-        a.legend(fontsize=8, loc="upper right")
+        legend_outside(a, fontsize=8)
     ax[0, 0].set_title(d["title"], fontsize=10)
     ax[-1, 0].set_xlabel("time t (s)")
     return fig
@@ -184,8 +211,9 @@ def _envelope_figure(result, smp, file):
 
 
 def draw_envelope_figure(d: dict):
-    """Figure: per joint, feed-forward torque (N*m) against joint rate (rad/s) inside the limits."""
-    fig, ax = new_figure(1, 3, figsize=(12, 3.8))
+    """Figure: per joint, feed-forward torque (N*m) against joint rate (rad/s) inside the limits, the
+    legends under the panels."""
+    fig, ax = new_figure(1, 3, figsize=(12, 4.6), bottom=1.35)
     for j, p in enumerate(d["panels"]):
         a = ax[0, j]
         a.plot(*p["path"], lw=1.0, label=f"joint {j + 1}")
@@ -197,9 +225,9 @@ def draw_envelope_figure(d: dict):
         a.set_xlabel(f"joint {j + 1} rate dtheta (rad/s)")
         a.set_ylabel(f"joint {j + 1} torque tau (N*m)")
         a.grid(alpha=0.3)
-        a.legend(fontsize=7, loc="upper right")
-    ax[0, 1].set_title(f"{d['method']}: feed-forward torque against joint rate in the speed-torque envelope",
-                       fontsize=10)
+        legend_outside(a, "below", gap=0.5, fontsize=7)
+    fig.suptitle(f"{d['method']}: feed-forward torque against joint rate in the speed-torque envelope",
+                 fontsize=10)
     return fig
 
 
@@ -222,7 +250,7 @@ def plan_report(result: TimingResult, model, out_dir, *, rate: float = 1000.0, a
         The stage's criteria (:func:`shoulder_ctrl.decision.plan_verdicts`).
     """
     from ..decision import plan_label
-    files = write_outputs(result, model, Path(out_dir), rate=rate)
+    files = write_outputs(result, model, Path(out_dir), rate=rate, actuators=actuators)
     s = result.summary()
     lim = result.limits
     act = actuators if actuators is not None else lim

@@ -15,7 +15,8 @@ import numpy as np
 from ..tuning import DesignTarget, LQRComparison, TuningResult, dominant_pole_stats
 from ..tuning.target import _CASES
 from ..imports import python_control
-from .figures import decimate, figures_on, new_figure, render_figure, wait_figures
+from ..simulation.angles import AXES
+from .figures import decimate, figures_on, legend_outside, new_figure, render_figure, wait_figures
 from .index import StageReport
 from .markdown import markdown_table, verdict_table
 from .writers import write_json, write_text
@@ -95,20 +96,20 @@ def draw_bode(d: dict):
     """Figure: open-loop L(z) magnitude (dB) and phase (deg) against frequency (Hz), per joint at
     min / nominal / max inertia, and the computed-torque loop."""
     from matplotlib.ticker import LogLocator
-    fig, ax = new_figure(2, 4, figsize=(15, 6.2), top=0.7, wspace=0.8)
+    fig, ax = new_figure(2, 4, figsize=(15, 6.8), top=0.7, bottom=1.1, wspace=0.8)
     f = d["f_hz"]
     for j, curves in enumerate(d["bode"]):
         for c, label, mag, ph in curves:
             color, ls = _STYLE[c]
-            ax[0, j].semilogx(f, mag, color=color, ls=ls, label=label)
-            ax[1, j].semilogx(f, ph, color=color, ls=ls)
+            ax[0, j].semilogx(f, mag, color=color, ls=ls)
+            ax[1, j].semilogx(f, ph, color=color, ls=ls, label=label)
         ax[0, j].axhline(0, color="grey", lw=0.6)
         ax[1, j].axhline(-180, color="grey", lw=0.6)
         ax[0, j].set_title("computed torque (unit inertia)" if j == 3 else f"joint {j + 1}: loop gain L(z)",
                            fontsize=9)
         ax[0, j].set(ylabel="magnitude |L| (dB)")
         ax[1, j].set(xlabel="frequency f (Hz)", ylabel="phase of L (deg)")
-        ax[0, j].legend(fontsize=6, loc="lower left")
+        legend_outside(ax[1, j], "below", gap=0.5, fontsize=7)
         for r in range(2):
             # minor ticks at 2 and 5 per decade: as readable as 2..9, at half the figure's drawing time
             ax[r, j].xaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0)))
@@ -120,7 +121,7 @@ def draw_bode(d: dict):
 
 def draw_step(d: dict):
     """Figure: closed-loop set-point step responses (joint angle over set point, 1) against time (s)."""
-    fig, ax = new_figure(1, 4, figsize=(15, 3.8), top=0.7, wspace=0.8)
+    fig, ax = new_figure(1, 4, figsize=(15, 4.4), top=0.7, bottom=1.15, wspace=0.8)
     for j, curves in enumerate(d["step"]):
         for c, label, tt, y in curves:
             color, ls = _STYLE[c]
@@ -129,7 +130,7 @@ def draw_step(d: dict):
         ax[0, j].axhline(0.98, color="grey", lw=0.5, ls=":")
         ax[0, j].set(xlabel="time t (s)", ylabel="theta / theta_ref (1)")
         ax[0, j].set_title("computed torque" if j == 3 else f"joint {j + 1}", fontsize=9)
-        ax[0, j].legend(fontsize=6, loc="lower right")
+        legend_outside(ax[0, j], "below", gap=0.5, fontsize=7)
         ax[0, j].grid(alpha=0.3)
     fig.suptitle("Closed-loop step response of the sampled loop (D on the measurement) at min / nominal / max "
                  "inertia", fontsize=10)
@@ -138,7 +139,7 @@ def draw_step(d: dict):
 
 def draw_poles(d: dict):
     """Figure: coupled closed-loop poles in the z-plane over all surveyed postures, and a zoom near z = 1."""
-    fig, ax = new_figure(1, 2, figsize=(12, 5.4), right=1.1, wspace=0.9)
+    fig, ax = new_figure(1, 2, figsize=(12, 6.0), right=1.1, bottom=1.15, wspace=0.9)
     poles, req = d["poles"], d["requested"]
     rho = np.abs(poles).max(axis=1)
     ring = np.exp(1j * np.linspace(0, 2 * math.pi, 400))
@@ -157,7 +158,7 @@ def draw_poles(d: dict):
         pad = 0.02
         ax[0, 1].set(xlim=(zz.real.min() - pad, 1.005), ylim=(zz.imag.min() - pad, zz.imag.max() + pad))
     ax[0, 1].set_title(f"near z = 1 (largest |z| = {rho.max():.4f})", fontsize=10)
-    ax[0, 0].legend(fontsize=7, loc="lower left")
+    legend_outside(ax[0, 0], "below", gap=0.5, fontsize=7, ncol=2)
     fig.colorbar(sc, ax=ax[0, 1], label="largest |z| at that posture (1)")
     return fig
 
@@ -165,18 +166,18 @@ def draw_poles(d: dict):
 def draw_inertia(d: dict):
     """Figure: histograms of the effective joint inertias (kg*m^2) and of the coupled loop's spectral
     radius (1) over the surveyed postures."""
-    fig, ax = new_figure(1, 2, figsize=(12, 3.8), wspace=0.9)
+    fig, ax = new_figure(1, 2, figsize=(12, 4.4), bottom=1.15, wspace=0.9)
     for j in range(3):
         ax[0, 0].hist(d["diagonal"][:, j], bins=40, alpha=0.5, label=f"joint {j + 1}: M_theta{j + 1}{j + 1}")
     ax[0, 0].set(xlabel="effective joint inertia (kg*m^2)", ylabel="number of postures")
     ax[0, 0].set_title(f"Effective inertia over the workspace (+-{d['extent_deg']:.0f} deg per Euler angle)",
                        fontsize=10)
-    ax[0, 0].legend(fontsize=7)
+    legend_outside(ax[0, 0], "below", gap=0.5, fontsize=7, ncol=3)
     ax[0, 1].hist(np.abs(d["poles"]).max(axis=1), bins=40, color="tab:green")
     ax[0, 1].axvline(1.0, color="r", ls="--", lw=0.8, label="stability limit |z| = 1")
     ax[0, 1].set(xlabel="largest closed-loop pole modulus |z| (1)", ylabel="number of postures")
     ax[0, 1].set_title("Spectral radius of the coupled loop over the workspace", fontsize=10)
-    ax[0, 1].legend(fontsize=7)
+    legend_outside(ax[0, 1], "below", gap=0.5, fontsize=7)
     for a in ax[0]:
         a.grid(alpha=0.3)
     return fig
@@ -388,24 +389,42 @@ def verification_figure(result: TuningResult, out_dir: Path, prefix: str = "tune
 
 
 def draw_verification(cases: list):
-    """Figure: one panel per verification case, simulated (solid) and predicted (dashed) joint errors."""
+    """Figure: one panel per verification case, simulated (solid) and predicted (dashed) errors (mrad):
+    joint errors theta - theta_ref, or Euler-angle errors psi - psi_ref for a case named a task-space
+    error (the computed-torque law's); the joints' legend under the title, a task-space panel's beside it."""
+    from matplotlib.transforms import offset_copy
     n, cols = len(cases), 3
     rows = (n + cols - 1) // cols
-    fig, ax = new_figure(rows, cols, figsize=(15, 3.0 * rows + 0.9), top=0.75, wspace=0.8)
+    h = 3.0 * rows + 1.2
+    fig, ax = new_figure(rows, cols, figsize=(15, h), top=1.05, right=1.6, wspace=0.8)
     colors = ("tab:blue", "tab:orange", "tab:green")
+    handles = {}
     for k, (name, joints, sim, pred) in enumerate(cases):
         a = ax[k // cols, k % cols]
+        task = "task-space" in name
         for i, j in enumerate(joints):
-            a.plot(*sim[i], color=colors[j], lw=1.2, label=f"joint {j + 1} simulated")
+            what = AXES[j] if task else f"joint {j + 1}"
+            line, = a.plot(*sim[i], color=colors[j], lw=1.2, label=f"{what} simulated")
+            if not task:
+                handles.setdefault(line.get_label(), line)
             if pred is not None:
-                a.plot(*pred[i], color=colors[j], lw=1.0, ls="--", label=f"joint {j + 1} predicted")
+                line, = a.plot(*pred[i], color=colors[j], lw=1.0, ls="--", label=f"{what} predicted")
+                if not task:
+                    handles.setdefault(line.get_label(), line)
         a.set_title(name, fontsize=8)
-        a.set(xlabel="time t (s)", ylabel="joint error (mrad)")
+        a.set(xlabel="time t (s)",
+              ylabel="Euler-angle error psi - psi_ref (mrad)" if task else "joint error theta - theta_ref (mrad)")
         a.grid(alpha=0.3)
-        if k == 0:
-            a.legend(fontsize=6, loc="upper right")
+        if task:
+            legend_outside(a, fontsize=7)
     for k in range(n, rows * cols):
         ax[k // cols, k % cols].axis("off")
-    fig.suptitle("Verification: joint tracking errors, simulated (solid) against predicted by the linear "
+    fig.suptitle("Verification: tracking errors, simulated (solid) against predicted by the linear "
                  "model (dashed)", fontsize=10)
+    if handles:
+        order = sorted(handles, key=lambda s: (s.split()[1], s.split()[2] != "simulated"))
+        fig.legend([handles[k] for k in order], order, loc="upper center", ncol=len(order), fontsize=7,
+                   bbox_to_anchor=(0.5, 1.0), borderaxespad=0.0,
+                   bbox_transform=offset_copy(fig.transFigure, fig, y=-0.45, units="inches"))
     return fig
+
