@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .criteria import Verdict, criteria_for, judge, ordered, skipped
+from .drives import decision_numbers
 
 
 def _f(x) -> float | None:
@@ -240,6 +241,8 @@ def decide(problem, context: dict, stages) -> Decision:
         for j, entry in enumerate(drives):           # the four margin verdicts of the recommended drive
             vs = motors.verdicts[j] if j < len(motors.verdicts or ()) else ()
             entry["verdicts"] = [dict(v.to_dict(), stage=v.stage or "select-motors") for v in vs]
+            # the drive model's numbers of the pick (reflected inertia, joint limits; drives.decision_numbers)
+            entry.update(decision_numbers(motors.catalog, entry, problem.drives[j] if problem.drives_given else None))
     verdicts = ordered(v for s in stages for v in s.verdicts)
     statuses = [s.status for s in stages if s.status != "skipped"] + [v.status for v in verdicts]
     status = "fail" if "fail" in statuses else ("warn" if "warn" in statuses else "pass")

@@ -561,3 +561,51 @@ def problem_actuators(drives, node=None) -> Actuators:
     acc = node.vector("max_acceleration", 3, None, broadcast=True, ge=1e-3, le=1e7)
     node.finish()
     return drives_actuators(drives, coulomb_smoothing=smoothing, max_acceleration=acc)
+
+
+#: the drive model's numbers a decision entry gains (:func:`decision_numbers`)
+DECISION_KEYS = ("efficiency", "reflected_inertia_kgm2", "joint_max_torque_Nm", "joint_continuous_torque_Nm",
+                 "joint_max_speed_rad_s", "backlash_rad")
+
+
+def decision_numbers(catalog, entry: dict, planned: Drive | None = None) -> dict:
+    """The drive model's numbers of a decision entry's motor + gearhead, at the joint.
+
+    Parameters
+    ----------
+    catalog : Catalog
+    entry : dict
+        A :func:`shoulder_ctrl.motors.decision.decision_entry` (``motor_id``, ``gearhead_id``).
+    planned : Drive or None
+        The drive the plan, the gains and the simulation used when the problem gives ``[drives]``.
+
+    Returns
+    -------
+    dict
+        :data:`DECISION_KEYS` (``efficiency``; ``reflected_inertia_kgm2`` N^2 (J_m + J_g);
+        ``joint_max_torque_Nm`` min(N eta peak, gear rating); ``joint_continuous_torque_Nm``;
+        ``joint_max_speed_rad_s``; ``backlash_rad``; None where unknown), ``planned_with`` (True when
+        the plan, the gains and the simulation used this drive, False when they used the problem's
+        own drive) and ``drive_model_note`` (why the numbers are None, else None).
+    """
+    out = {k: None for k in DECISION_KEYS}
+    same = planned is not None and (planned.motor_id, planned.gearhead_id) == (entry.get("motor_id"),
+                                                                               entry.get("gearhead_id"))
+    out.update(planned_with=bool(same), drive_model_note=None)
+    if entry.get("motor_id") is None:
+        out["drive_model_note"] = "no drive selected"
+        return out
+    try:
+        d = drive_from_catalog(catalog, entry["motor_id"], entry["gearhead_id"])
+    except InputError as exc:
+        out["drive_model_note"] = str(exc)
+        return out
+
+    def num(x):
+        return float(x) if math.isfinite(x) else None
+    out.update(efficiency=float(d.efficiency), reflected_inertia_kgm2=float(d.reflected_inertia),
+               joint_max_torque_Nm=num(d.joint_peak_torque), joint_continuous_torque_Nm=num(d.joint_continuous_torque),
+               joint_max_speed_rad_s=num(d.joint_max_speed), backlash_rad=float(d.backlash))
+    if d.notes:
+        out["drive_model_note"] = "; ".join(d.notes)
+    return out

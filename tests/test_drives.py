@@ -366,3 +366,37 @@ class _Hold:
     def sample(self, t):
         n = len(t)
         return np.tile(self.psi, (n, 1)), np.zeros((n, 3)), np.zeros((n, 3))
+
+
+# ------------------------------------------------------------------------------------- the decision
+def test_decision_drives_gain_the_drive_model_numbers(tmp_path, catalog):
+    """decision.drives keeps its keys and gains the pick's model numbers; planned_with says whether the
+    plan, the gains and the simulation used that drive."""
+    from shoulder_ctrl.decision import decide
+    from shoulder_ctrl.drives import DECISION_KEYS
+
+    class Motors:                                    # the selection stage's result, as decide() reads it
+        verdicts = None
+
+        def __init__(self, picks):
+            self.catalog, self._picks = catalog, picks
+
+        def decision(self):
+            return [{"joint": j + 1, "motor_id": m, "gearhead_id": g, "ratio": None, "margins": {}}
+                    for j, (m, g) in enumerate(self._picks)]
+
+    picks = [(MOTOR, GEAR), (MOTOR, "direct"), (None, None)]
+    paper = load_problem(PAPER_PROBLEM)
+    drives = decide(paper, {"motors": Motors(picks)}, []).drives
+    d = drive_from_catalog(catalog, MOTOR, GEAR)
+    assert drives[0]["joint_max_torque_Nm"] == d.joint_peak_torque == 3.75
+    assert drives[0]["reflected_inertia_kgm2"] == d.reflected_inertia
+    assert drives[0]["joint_max_speed_rad_s"] == d.joint_max_speed
+    assert (drives[0]["efficiency"], drives[0]["backlash_rad"]) == (0.75, d.backlash)
+    assert drives[1]["reflected_inertia_kgm2"] == catalog.motor(MOTOR).get("rotor_inertia_kgm2")
+    assert all(drives[2][k] is None for k in DECISION_KEYS) and drives[2]["drive_model_note"] == "no drive selected"
+    assert not any(e["planned_with"] for e in drives)            # the paper's problem plans its [actuators]
+    assert set(drives[0]) >= {"joint", "motor_id", "gearhead_id", "ratio", "margins", *DECISION_KEYS}
+    given = load_problem(write(tmp_path, problem_text(f'[drives]\nmotor = "{MOTOR}"\ngearhead = "{GEAR}"', timing=False)))
+    flags = [e["planned_with"] for e in decide(given, {"motors": Motors(picks)}, []).drives]
+    assert flags == [True, False, False]
