@@ -2,7 +2,9 @@
 
 ``compiled(fun)`` generates C code for ``fun``, compiles it with the system's C compiler and
 loads it back with ``casadi.external``. The library is cached under
-``$SHOULDER_CTRL_CACHE`` (default ``~/.cache/shoulder_ctrl``) keyed by a hash of the generated
+``$SHOULDER_CTRL_CACHE`` (default ``~/.cache/shoulder_ctrl``; a leading ``~`` is expanded, a
+relative path is refused with an :class:`~shoulder_ctrl.errors.InputError` naming the variable,
+since it would put a cache in every working directory) keyed by a hash of the generated
 code, the compiler flags and the CasADi version, so the one-time compile cost (seconds for
 the dynamics) is paid once per machine.
 
@@ -21,15 +23,41 @@ the entry without generating the code (several times the cost of serializing it)
 unreadable or garbled index only means the code is generated and hashed as without it.
 
 When the cache cannot be used at all (no C compiler, the cache path is a file or read-only, the
-compiler fails, the working directory was deleted with a relative cache path, ...) the Function
-itself (CasADi's SX virtual machine, slower but exact) is returned and one
-:class:`CacheWarning` is issued per process. With ``SHOULDER_CTRL_JIT=0`` the virtual machine is
-used silently. No step depends on the working directory: code is generated, and the compiler
-runs, in a private temporary folder named by its absolute path.
+compiler fails, ...) the Function itself (CasADi's SX virtual machine, slower but exact) is
+returned and one :class:`CacheWarning` is issued per process. With ``SHOULDER_CTRL_JIT=0`` the
+virtual machine is used silently. No step depends on the working directory: code is generated,
+and the compiler runs, in a private temporary folder named by its absolute path.
+
+Concurrency (several processes, e.g. pytest-xdist workers or two runs, one cache folder). A
+process crashes (SIGBUS, SIGSEGV) when a shared library it has mapped changes under it: the
+kernel maps the file's pages, so bytes written into the mapped file, or a truncation, reach the
+running code. The rules that exclude it:
+
+* a file in the cache is never written in place: the compiler writes into the private folder,
+  and every file is published by ``os.replace`` of a complete ``.part`` file, so a process that
+  mapped the old library keeps the old inode (unlinked, alive while mapped) and a process that
+  opens the name afterwards gets the complete new one; an in-place writer (``cp`` onto a cached
+  library, a tool writing its output there) is what crashes running processes;
+* a name always holds the same code: ``dlopen`` of a path a process has loaded before returns
+  the library already mapped (it compares names, then inodes, never contents), so a name reused
+  for other code would run the old code with the new one's expectations. Names carry the hash of
+  the code, flags and CasADi version, and the compiler's output for one code is the same bytes,
+  so an entry replaced by a concurrent writer is replaced by itself;
+* one process builds an entry at a time: the builder holds ``NAME_KEY.lock`` (``flock``); a
+  concurrent process wanting the same entry waits, then finds it verified and loads it instead
+  of compiling it again (without the lock both compile and publish the same bytes: correct, but
+  the work is done twice). The lock file is removed after the build, safely (a waiter that got a
+  removed file's lock takes the new file's). Where no lock can be taken (read-only folder, a
+  file system without ``flock``) the entry is built unlocked;
+* clean-up never touches another process's work in progress: :func:`_remove_stale_parts` deletes
+  ``.part`` files only after :data:`STALE_PART_SECONDS` (a publish takes milliseconds), and
+  :func:`_clear_folder` only moves aside a *folder* standing where a library must go.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import os
@@ -42,6 +70,8 @@ import warnings
 from pathlib import Path
 
 import casadi as ca
+
+from .errors import InputError, printable
 
 #: compiler flags of every library. -O1, not -O2: the generated functions are long straight-line
 #: code, which gcc compiles about a third faster at -O1 and which runs as fast (measured on the
@@ -72,11 +102,22 @@ def cache_dir() -> Path:
     Returns
     -------
     pathlib.Path
-        The folder as configured; it may not exist yet and may be relative when
-        ``$SHOULDER_CTRL_CACHE`` is.
+        The folder as configured, absolute (a leading ``~`` expanded); it may not exist yet.
+
+    Raises
+    ------
+    InputError
+        ``$SHOULDER_CTRL_CACHE`` is a relative path (it would create a cache in every working
+        directory).
     """
     root = os.environ.get("SHOULDER_CTRL_CACHE")
-    return Path(root) if root else Path.home() / ".cache" / "shoulder_ctrl"
+    if not root:
+        return Path.home() / ".cache" / "shoulder_ctrl"
+    folder = Path(os.path.expanduser(root))
+    if not folder.is_absolute():
+        raise InputError(f"SHOULDER_CTRL_CACHE = {printable(repr(root), 200)}: must be an absolute folder path "
+                         f"(a leading ~ is expanded); unset it for ~/.cache/shoulder_ctrl")
+    return folder
 
 
 def compiler() -> str | None:
@@ -148,6 +189,8 @@ def compiled_many(funs) -> list:
             if cc is None:
                 raise _CacheUnusable(f"no C compiler found (CC={os.environ.get('CC', 'gcc')!r}, nor 'cc')")
             entries[i] = _entry(fun)
+        except InputError:
+            raise                   # SHOULDER_CTRL_CACHE misconfigured: refused, not worked around
         except _CacheUnusable as exc:
             out[i] = _fall_back(fun, str(exc))
         except (OSError, RuntimeError, ValueError) as exc:  # file system, home folder, code generation
@@ -179,7 +222,9 @@ _loaded: dict[str, ca.Function] = {}
 def _load(fun: ca.Function, lib: Path, cc: str) -> ca.Function:
     """The external Function of ``fun``'s verified library ``lib`` (built first when needed)."""
     try:
-        _cached_library(fun, cc, lib)
+        if not _verified(lib, lib.with_suffix(".json")):
+            with _build_lock(lib):          # another process building it: wait, then find it verified
+                _cached_library(fun, cc, lib)
         try:
             ext = ca.external(fun.name(), str(lib))
         except RuntimeError as exc:
@@ -213,12 +258,7 @@ def _fall_back(fun: ca.Function, reason: str) -> ca.Function:
 def _entry(fun: ca.Function) -> tuple[str, Path, Path]:
     """(name, library path, record path) of ``fun``'s cache entry, keyed by its generated code."""
     name = fun.name()
-    configured = cache_dir()
-    try:
-        target_dir = Path(os.path.abspath(configured))  # the only use of the working directory
-    except OSError:
-        raise _CacheUnusable(f"cache path {str(configured)!r} is relative and the working directory "
-                             f"no longer exists") from None
+    target_dir = Path(os.path.normpath(cache_dir()))   # absolute: the working directory is never used
     index = _index_path(fun, target_dir)
     key = _read_index(index)
     if key is None:
@@ -302,6 +342,45 @@ def _cached_library(fun: ca.Function, cc: str, lib: Path | None = None) -> Path:
                                      "casadi": ca.__version__}).encode())
         compile_seconds[name] = time.perf_counter() - t0
     return lib
+
+
+@contextlib.contextmanager
+def _build_lock(lib: Path):
+    """Hold ``NAME_KEY.lock`` (``flock``, exclusive) over building ``lib``; removed afterwards.
+
+    A concurrent holder makes this wait until its build is published. A lock file removed by its
+    holder while this process waited is stale (its lock excludes no one): the new file is taken.
+    Where no lock can be had (cannot create the folder or the file, no ``flock``) nothing is held.
+    """
+    path = lib.with_suffix(".lock")
+    fd = None
+    try:
+        lib.parent.mkdir(parents=True, exist_ok=True)
+        while fd is None:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            try:
+                current = os.stat(path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                current = False
+            if not current:                  # removed by the holder we waited for: lock the new one
+                os.close(fd)
+                fd = None
+    except BaseException as exc:             # no lock to be had (or interrupted while waiting)
+        if fd is not None:
+            os.close(fd)
+        fd = None
+        if not isinstance(exc, OSError):
+            raise
+    try:
+        yield
+    finally:
+        if fd is not None:
+            try:
+                os.unlink(path)              # still holding it: a waiter sees it removed and retries
+            except OSError:
+                pass
+            os.close(fd)
 
 
 def _verified(lib: Path, record: Path) -> bool:

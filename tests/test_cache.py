@@ -1,8 +1,10 @@
 """The compiled-code cache (shoulder_ctrl.codegen): a corrupt entry is rebuilt, never loaded; an unusable
-cache falls back to CasADi's virtual machine with one warning; nothing depends on the working directory."""
+cache falls back to CasADi's virtual machine with one warning; nothing depends on the working directory;
+processes sharing one cache build each entry once."""
 
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -14,6 +16,9 @@ import numpy as np
 import pytest
 
 from shoulder_ctrl import codegen
+from shoulder_ctrl.errors import InputError
+
+from conftest import HANG_S, PAPER_PROBLEM
 
 # built identically here and in the subprocesses: same generated code, same cache entry
 TINY = textwrap.dedent("""
@@ -58,7 +63,7 @@ def populate(fun=tiny):
 def run_python(code, cwd, env_extra):
     env = {**os.environ, **env_extra}
     return subprocess.run([sys.executable, "-c", code], cwd=cwd, env=env, capture_output=True, text=True,
-                          timeout=120)
+                          timeout=HANG_S)
 
 
 def corrupt_zero(lib, record):
@@ -223,12 +228,11 @@ def test_jit_disabled_is_silent(cache, monkeypatch):
 
 
 @needs_cc
-@pytest.mark.parametrize("relative", [False, True], ids=["absolute_cache", "relative_cache"])
-def test_deleted_working_directory(tmp_path, relative):
-    """A process whose working directory is gone: an absolute cache works, a relative one falls back."""
+def test_deleted_working_directory(tmp_path):
+    """A process whose working directory is gone: an absolute cache works."""
     gone = tmp_path / "gone"
     gone.mkdir()
-    cache = "rel_cache" if relative else str(tmp_path / "cache")
+    cache = str(tmp_path / "cache")
     script = f"import os\nos.rmdir({str(gone)!r})\n" + TINY + textwrap.dedent("""
         import json, warnings, numpy as np
         from shoulder_ctrl import codegen
@@ -243,34 +247,145 @@ def test_deleted_working_directory(tmp_path, relative):
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert out["err"] == 0.0 or out["err"] < 1e-12
-    if relative:
-        assert out["cls"] == "SXFunction" and len(out["warnings"]) == 1
-        assert "working directory no longer exists" in out["warnings"][0]
-    else:
-        assert out["cls"] != "SXFunction" and out["warnings"] == []
-        assert list((tmp_path / "cache").glob("cache_probe_*.so"))
+    assert out["cls"] != "SXFunction" and out["warnings"] == []
+    assert list((tmp_path / "cache").glob("cache_probe_*.so"))
+
+
+@pytest.mark.parametrize("raw", ["rel_cache", "./c", "~nosuchuser_shoulder/c", " "])
+def test_relative_cache_path_is_refused_naming_the_variable(raw, tmp_path, monkeypatch):
+    """A relative SHOULDER_CTRL_CACHE would put a cache into every working directory: refused."""
+    monkeypatch.setenv("SHOULDER_CTRL_CACHE", raw)
+    monkeypatch.delenv("SHOULDER_CTRL_JIT", raising=False)
+    monkeypatch.chdir(tmp_path)
+    rule = r"must be an absolute folder path \(a leading ~ is expanded\)"
+    with pytest.raises(InputError, match=rf"^SHOULDER_CTRL_CACHE = {re.escape(repr(raw))}: {rule}"):
+        codegen.compiled(tiny)
+    assert not list(tmp_path.iterdir())
 
 
 @needs_cc
-def test_concurrent_writers_of_one_entry(cache, tmp_path):
-    script = TINY + textwrap.dedent("""
-        import numpy as np
-        from shoulder_ctrl import codegen
-        fun = codegen.compiled(tiny)
-        x = np.array([0.3, -1.2, 0.7])
-        assert fun.class_name() != "SXFunction"
-        assert np.max(np.abs(np.asarray(fun(x)) - np.asarray(tiny(x)))) < 1e-12
-    """)
+def test_tilde_in_the_cache_path_is_the_home_folder(tmp_path, monkeypatch):
+    home, work = tmp_path / "home", tmp_path / "work"
+    home.mkdir()
+    work.mkdir()
+    monkeypatch.setenv("HOME", str(home))
+    monkeypatch.setenv("SHOULDER_CTRL_CACHE", "~/shc_cache")
+    monkeypatch.delenv("SHOULDER_CTRL_JIT", raising=False)
+    monkeypatch.chdir(work)
+    assert codegen.cache_dir() == home / "shc_cache"
+    fun = codegen.compiled(tiny)
+    assert fun.class_name() != "SXFunction" and max_rel_error(fun) < 1e-12
+    assert list((home / "shc_cache").glob("cache_probe_*.so")) and not list(work.iterdir())
+
+
+def test_relative_cache_path_is_one_line_exit_2_on_the_command_line(tmp_path):
+    env = {**os.environ, "SHOULDER_CTRL_CACHE": "rel_cache"}
+    env.pop("SHOULDER_CTRL_JIT", None)
+    res = subprocess.run([sys.executable, "-m", "shoulder_ctrl.cli", "analyze", str(PAPER_PROBLEM), "--out",
+                          str(tmp_path / "out")], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=HANG_S)
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(lines) == 1, res.stderr[-2000:]
+    assert "SHOULDER_CTRL_CACHE = 'rel_cache': must be an absolute folder path" in lines[0]
+    assert not (tmp_path / "rel_cache").exists() and not (tmp_path / "out").exists()
+
+
+#: a child building ``tiny`` (shared by every child) and a Function of its own into one cache: it
+#: builds both Functions, says "ready", waits for "go" on stdin, compiles, and prints what it did
+RACER = TINY + textwrap.dedent("""
+    import json, sys
+    import numpy as np
+    from shoulder_ctrl import codegen
+    tag = sys.argv[1]
+    y = ca.SX.sym("y", 2)
+    own = ca.Function("cache_probe_own_" + tag, [y], [y[0] * ca.cos(y[1]) + len(tag)])
+    print("ready", flush=True)
+    assert sys.stdin.readline() == "go\\n"
+    a, b = codegen.compiled_many([tiny, own])
+    x = np.array([0.3, -1.2, 0.7])
+    print(json.dumps({"cls": [a.class_name(), b.class_name()], "compiled": sorted(codegen.compile_seconds),
+                      "err": [float(np.max(np.abs(np.asarray(a(x)) - np.asarray(tiny(x))))),
+                              abs(float(b([0.4, 0.9])) - float(own([0.4, 0.9])))]}))
+""")
+
+
+@needs_cc
+def test_processes_sharing_a_fresh_cache_build_each_entry_once(cache, tmp_path):
+    """Two processes released together (both ready, then "go") into one empty cache, each wanting
+    ``tiny`` and a Function of its own: the shared entry is compiled by exactly one of them (the
+    other waits on its lock, then loads it), every library is exact and verified, nothing is left."""
     env = {**os.environ, "SHOULDER_CTRL_CACHE": str(cache)}
-    procs = [subprocess.Popen([sys.executable, "-c", script], cwd=tmp_path, env=env,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(3)]
-    results = [(p.wait(timeout=120), p.stderr.read()) for p in procs]
-    for p in procs:
-        p.stdout.close()
-        p.stderr.close()
-    assert all(rc == 0 for rc, _ in results), results
-    (lib,) = cache.glob("cache_probe_*.so")
-    assert codegen._verified(lib, lib.with_suffix(".json")) and not list(cache.glob(".*"))
+    procs = [subprocess.Popen([sys.executable, "-c", RACER, tag], cwd=tmp_path, env=env, stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for tag in ("a", "b")]
+    try:
+        for p in procs:
+            assert p.stdout.readline() == "ready\n", p.communicate(timeout=HANG_S)[1][-2000:]
+        for p in procs:
+            p.stdin.write("go\n")
+            p.stdin.flush()
+        results = [p.communicate(timeout=HANG_S) for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+    assert all(p.returncode == 0 for p in procs), [err[-2000:] for _, err in results]
+    outs = [json.loads(out) for out, _ in results]
+    for tag, out in zip("ab", outs):
+        assert "SXFunction" not in out["cls"], out
+        assert out["err"][0] < 1e-12 and out["err"][1] < 1e-12, out       # outputs of order 1 there
+        assert f"cache_probe_own_{tag}" in out["compiled"]
+    assert sum("cache_probe" in out["compiled"] for out in outs) == 1, outs
+    libs = sorted(cache.glob("*.so"))
+    assert [p.name.rsplit("_", 1)[0] for p in libs] == ["cache_probe", "cache_probe_own_a", "cache_probe_own_b"]
+    assert all(codegen._verified(p, p.with_suffix(".json")) for p in libs)
+    assert not list(cache.glob(".*")) and not list(cache.glob("*.lock"))
+
+
+def test_a_waiter_takes_the_lock_its_holder_removed(cache, monkeypatch):
+    """The lock file is removed after each build; a process that waited on the removed file's lock
+    must hold the new file's (or two would build beside each other)."""
+    import fcntl
+    import threading
+    lib = cache / "cache_probe_0123456789abcdef0123.so"
+    holder = codegen._build_lock(lib)
+    holder.__enter__()
+    lock = lib.with_suffix(".lock")
+    blocked = threading.Event()
+    inside = threading.Event()
+    real_flock = fcntl.flock
+
+    def flock(fd, op):                       # the waiter's blocking call, seen before it blocks
+        if threading.current_thread() is not threading.main_thread():
+            blocked.set()
+        return real_flock(fd, op)
+
+    def waiter():
+        with codegen._build_lock(lib):
+            inside.set()
+            release.wait(HANG_S)
+    release = threading.Event()
+    monkeypatch.setattr(codegen.fcntl, "flock", flock)
+    t = threading.Thread(target=waiter)
+    t.start()
+    try:
+        assert blocked.wait(HANG_S) and not inside.is_set()   # it opened the holder's file and locks it
+        holder.__exit__(None, None, None)    # removes its file, then unlocks it: the waiter must retry
+        assert inside.wait(HANG_S) and lock.exists()
+        probe = os.open(lock, os.O_RDWR)     # the waiter holds the new file's lock, exclusively
+        with pytest.raises(BlockingIOError):
+            real_flock(probe, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        os.close(probe)
+    finally:
+        release.set()
+        t.join(HANG_S)
+    assert not t.is_alive() and not lock.exists()
+
+
+@needs_cc
+def test_one_code_compiles_to_the_same_bytes(cache, tmp_path, monkeypatch):
+    """What lets a concurrent writer replace an entry under a reader: it replaces it by itself."""
+    first = populate()[0].read_bytes()
+    monkeypatch.setenv("SHOULDER_CTRL_CACHE", str(tmp_path / "other"))
+    assert populate()[0].read_bytes() == first
 
 
 @needs_cc
