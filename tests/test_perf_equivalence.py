@@ -18,7 +18,7 @@ from shoulder_ctrl import build_model
 from shoulder_ctrl.controllers import ComputedTorque
 from shoulder_ctrl.errors import SingularPostureError
 from shoulder_ctrl.simulation import SimulationSettings, simulate
-from shoulder_ctrl.simulation.plant import _compiled_chunk
+from shoulder_ctrl.simulation.tick import TickShape, compiled_chunk
 
 REL = 1e-12
 
@@ -154,8 +154,7 @@ def test_simulate_fast_paths_equal_reference_paths(model, paper_problem):
                                   method="compiled")
     r = simulate(model, ct, paper_problem.motion, settings)
     # the first chunk through DM, as before
-    fun = _compiled_chunk(model, ct, settings.dt, settings.substeps, 0.0, model.mechanism.actuators.max_torque,
-                          settings.saturate, settings.sampling, 500)
+    fun = compiled_chunk(model, model, ct, TickShape.of(settings, model.mechanism.actuators.max_torque), 500)
     R = np.hstack([r.psi_ref[:500], r.dpsi_ref[:500], r.ddpsi_ref[:500]]).T
     x0 = np.concatenate([r.psi[0], r.dpsi[0], np.zeros(3)])
     Zc, Yc = (np.asarray(a).T for a in fun(x0, R, np.zeros((3, 500))))
@@ -246,7 +245,6 @@ def test_encoder_chunk_is_shared_by_gains_and_encoders_and_equals_the_constant_b
     same run through a chunk built with the gains as constants."""
     from shoulder_ctrl.controllers import PDFeedforward, default_gains
     from shoulder_ctrl.simulation import SensorSettings
-    from shoulder_ctrl.simulation.sensors import _encoder_chunk
     kp, kd = default_gains(model, "pd_feedforward")
     gains = ((kp, kd), (0.5 * kp, 1.7 * kd))
     encoders = (SensorSettings("encoders", counts_per_rev=4096, noise_std=2e-5, delay_ticks=1, velocity_cutoff=150.0,
@@ -263,7 +261,7 @@ def test_encoder_chunk_is_shared_by_gains_and_encoders_and_equals_the_constant_b
             assert a.success and b.success and a.method == "compiled"
             for name in ("psi", "dpsi", "psi_est", "dpsi_est", "tau_cmd", "tau"):
                 np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
-            chunks.add(id(_encoder_chunk(model, model, pd, s, s.dt, tau_max, 500)))
+            chunks.add(id(compiled_chunk(model, model, pd, TickShape.of(s, tau_max), 500)))
     assert len(chunks) == 1
 
 
@@ -274,7 +272,6 @@ def test_laws_prepared_together_share_one_library_and_equal_their_own_chunks(pap
     from shoulder_ctrl.simulation import SensorSettings
     from shoulder_ctrl.simulation.loop import prepare
     from shoulder_ctrl.simulation.plant import SwitchCase
-    from shoulder_ctrl.simulation.sensors import _encoder_chunk
     s = SimulationSettings(duration=0.6, initial_offset=(0.05, -0.02, 0.03),
                            sensors=SensorSettings("encoders", counts_per_rev=4096, delay_ticks=1, velocity_cutoff=150.0))
     results = []
@@ -284,7 +281,7 @@ def test_laws_prepared_together_share_one_library_and_equal_their_own_chunks(pap
         if together:
             prepare(m, [(pd, s, None), (ct, s, None)])
         tau_max = m.mechanism.actuators.max_torque
-        entries = [_encoder_chunk(m, m, c, s, s.dt, tau_max, 500) for c in (pd, ct)]
+        entries = [compiled_chunk(m, m, c, TickShape.of(s, tau_max), 500) for c in (pd, ct)]
         if together:
             assert all(isinstance(e, SwitchCase) for e in entries) and entries[0].fun is entries[1].fun
             assert [e.case for e in entries] == [0, 1]

@@ -8,7 +8,8 @@ saturation, the status checks and, for the QP law, the OSQP calls.
 Function            inputs -> outputs                           built from
 ==================  ==========================================  ==================================
 ``estimate``        theta_m, theta_prev, dtheta_f, psi_prev     the encoder estimator of the
-                    -> psi, dpsi, dtheta_f_next, fk_residual    simulator: filtered differences,
+                    -> psi, dpsi, dtheta_f_next, fk_residual    simulator's composed tick
+                                                                (``estimator_step``): filtered differences,
                                                                 ``model.fk`` (warm-started Newton),
                                                                 dpsi = K(psi)^-1 dtheta
 ``law``             psi, dpsi, theta, dtheta, r -> tau          ``controller.law``
@@ -52,10 +53,6 @@ def work_sizes(functions: list[ca.Function]) -> WorkSizes:
                      max(1, *(f.sz_iw() for f in functions)), max(1, *(f.sz_w() for f in functions)))
 
 
-def _wrap(x):
-    return ca.atan2(ca.sin(x), ca.cos(x))
-
-
 def estimator_function(model, dt: float, alpha: float, prefix: str = "") -> ca.Function:
     """The encoder estimator of one tick, as the simulator's encoder tick computes it.
 
@@ -74,12 +71,9 @@ def estimator_function(model, dt: float, alpha: float, prefix: str = "") -> ca.F
     prefix : str
         Prepended to the Function's name (the C symbol).
     """
+    from ..simulation.sensors import estimator_step
     theta_m, prev, dtheta_f, psi_prev = (ca.MX.sym(n, 3) for n in ("theta_m", "theta_prev", "dtheta_f", "psi_prev"))
-    step = theta_m - prev
-    dtheta_n = dtheta_f + alpha * (_wrap(step) / dt - dtheta_f)
-    psi = model.fk(theta_m, psi_prev)
-    dpsi = ca.solve(model.velocity_map(psi), dtheta_n)
-    resid = ca.mmax(ca.fabs(_wrap(model.ik(psi) - theta_m)))
+    psi, dpsi, dtheta_n, resid = estimator_step(model, theta_m, prev, dtheta_f, psi_prev, dt, alpha)
     return ca.Function(f"{prefix}estimate", [theta_m, prev, dtheta_f, psi_prev], [psi, dpsi, dtheta_n, resid],
                        ["theta_m", "theta_prev", "dtheta_f", "psi_prev"], ["psi", "dpsi", "dtheta_f_next", "fk_residual"])
 
@@ -88,9 +82,10 @@ def law_functions(model, controller, prefix: str = "") -> list[ca.Function]:
     """``law`` and ``law_state`` of a controller with a symbolic law (see the module docstring)."""
     psi, dpsi, theta, dtheta, r = (ca.SX.sym(n, k) for n, k in
                                    (("psi", 3), ("dpsi", 3), ("theta", 3), ("dtheta", 3), ("r", 9)))
+    from ..simulation.sensors import exact_sense
     law = controller.law
     tau = law(psi, dpsi, theta, dtheta, r[0:3], r[3:6], r[6:9])
-    tau_state = law(psi, dpsi, model.ik(psi), model.joint_rates(psi, dpsi), r[0:3], r[3:6], r[6:9])
+    tau_state = law(psi, dpsi, *exact_sense(model, psi, dpsi), r[0:3], r[3:6], r[6:9])
     return [ca.Function(f"{prefix}law", [psi, dpsi, theta, dtheta, r], [tau], ["psi", "dpsi", "theta", "dtheta", "r"], ["tau"],
                         {"cse": True}),
             ca.Function(f"{prefix}law_state", [psi, dpsi, r], [tau_state], ["psi", "dpsi", "r"], ["tau"], {"cse": True})]

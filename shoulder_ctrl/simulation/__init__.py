@@ -70,8 +70,10 @@ Modules
 -------
 =====================  ==========================================================================
 :mod:`.settings`       :class:`SensorSettings`, :class:`Disturbance`, :class:`SimulationSettings`
-:mod:`.plant`          RK4 substep, plant step, exact-state tick Functions, saturation, ZOH and lag
-:mod:`.sensors`        exact and encoder sensors, the encoder tick Function
+:mod:`.plant`          the drive and plant: RK4 substep, actuation (saturation, ZOH, lag), plant step
+:mod:`.sensors`        exact and encoder sensors (Python reference) and their symbolic pieces
+:mod:`.tick`           the one composed tick (sensor, estimator, law, actuation), its compiled
+                       chunks, and :func:`dispatch` (which path runs)
 :mod:`.loop`           :func:`simulate`, the compiled and Python loops, :func:`sample_reference`
 :mod:`.result`         :class:`SimulationResult`
 :mod:`.metrics`        figures of a run, :func:`time_series` (its columns as data)
@@ -83,13 +85,13 @@ Modules
 from .angles import geodesic_angle, rotation_zyx_np
 from .loop import CHUNK, FK_TOL, sample_reference, simulate
 from .metrics import time_series
-from .plant import EXPAND_MAX_SUBSTEPS, plant_step_function, substep_function, tick_function
+from .plant import EXPAND_MAX_SUBSTEPS, plant_step_function, substep_function
 from .result import SimulationResult
-from .sensors import encoder_tick_function
 from .settings import Disturbance, SensorSettings, SimulationSettings
 from .stage import STAGE_CONTROLLERS, StageSimulations, simulate_controllers
+from .tick import TickShape, composed_tick, dispatch
 
 __all__ = ["CHUNK", "EXPAND_MAX_SUBSTEPS", "FK_TOL", "STAGE_CONTROLLERS", "Disturbance", "SensorSettings",
-           "SimulationResult", "SimulationSettings", "StageSimulations", "encoder_tick_function", "geodesic_angle",
-           "plant_step_function", "rotation_zyx_np", "sample_reference", "simulate", "simulate_controllers",
-           "substep_function", "tick_function", "time_series"]
+           "SimulationResult", "SimulationSettings", "StageSimulations", "TickShape", "composed_tick", "dispatch",
+           "geodesic_angle", "plant_step_function", "rotation_zyx_np", "sample_reference", "simulate",
+           "simulate_controllers", "substep_function", "time_series"]

@@ -2,14 +2,15 @@
 
 ``simulate`` samples the reference, sets the initial state, runs one of
 
-* ``_run_compiled``: chunks of ``CHUNK`` ticks through one compiled ``mapaccum`` Function
-  (:func:`~shoulder_ctrl.simulation.plant.tick_function` or, with encoders,
-  :func:`~shoulder_ctrl.simulation.sensors.encoder_tick_function`);
-* ``_run_python``: a Python loop over ticks (sensor, controller, compiled RK4 substeps);
+* ``_run_compiled``: chunks of ``CHUNK`` ticks through one compiled ``mapaccum`` of the composed
+  tick (:func:`~shoulder_ctrl.simulation.tick.composed_tick`, exact state or encoders);
+* ``_run_python``: the reference loop over ticks (the Python sensors, ``controller.torque``, the
+  compiled RK4 substep of the same drive and plant);
 * for the QP law with exact state and ``method = "auto"``: the whole loop in C with OSQP's
   generated solver (:func:`~shoulder_ctrl.simulation.qp_compiled.run_qp_compiled`),
 
-then post-processes every tick in one pass of one compiled Function (:func:`post_function`:
+as :func:`~shoulder_ctrl.simulation.tick.dispatch` chooses (:func:`prepare` asks it too), then
+post-processes every tick in one pass of one compiled Function (:func:`post_function`:
 joint angles, reference joint angles, energy, singularity measures for the posture check) and
 packs the :class:`~shoulder_ctrl.simulation.result.SimulationResult`.
 
@@ -31,13 +32,12 @@ from ..codegen import compiled
 from ..controllers import Controller, Estimate, ReferencePoint
 from ..errors import ConvergenceError, InputError, SingularPostureError
 from ..model import check_measures
-from .plant import (SwitchCase, _cached, _chunk_pending, _compiled_chunk, _pending, _substep_compiled,
-                    _substep_pending, _zoh_tick, compile_pending)
-from .qp_compiled import qp_loop_applies, run_qp_compiled
+from .plant import SwitchCase, _cached, _pending, _substep_compiled, _substep_pending, _zoh_tick, compile_pending
+from .qp_compiled import run_qp_compiled
 from .result import SimulationResult
-from .sensors import (_EncoderSensor, _encoder_chunk, _encoder_chunks_pending, _ExactSensor, _sensor_pending,
-                      _state_functions)
+from .sensors import _EncoderSensor, _ExactSensor, _sensor_pending, _state_functions
 from .settings import SimulationSettings
+from .tick import TickShape, chunks_pending, compiled_chunk, dispatch
 
 #: ticks per compiled mapaccum call
 CHUNK = 500
@@ -108,16 +108,7 @@ def simulate(model, controller: Controller, reference, settings: SimulationSetti
     if n < 1:
         raise InputError(f"duration = {duration:g} s: shorter than one control tick ({dt:g} s)")
     tau_max = np.asarray(plant.mechanism.actuators.max_torque, float)
-    can_compile = controller.law is not None
-    method = settings.method
-    if method == "auto":
-        method = "compiled" if can_compile else "python"
-    if method == "compiled" and not can_compile:
-        raise InputError(f"method = 'compiled' needs a controller with a symbolic law, not {controller.name!r} "
-                         "(its QP has no CasADi expression; method = 'auto' runs it in C with OSQP's generated solver for "
-                         "exact state, or in the Python loop)")
-    if settings.sampling == "continuous" and controller.law is None:
-        raise InputError(f"sampling = 'continuous' needs a controller with a symbolic law, not {controller.name!r}")
+    method = dispatch(plant, controller, settings, tau_max)
 
     t = _tick_times(n, dt)
     psi_ref, dpsi_ref, ddpsi_ref = sample_reference(reference, np.append(t, n * dt))
@@ -140,8 +131,7 @@ def simulate(model, controller: Controller, reference, settings: SimulationSetti
     R = _reference_inputs(reference, n, dt, settings, psi_ref, dpsi_ref, ddpsi_ref)
     if method == "compiled":
         out = _run_compiled(plant, model, controller, settings, n, dt, x0, R, dist, tau_max, progress, t_setup)
-    elif method == "python" and qp_loop_applies(plant, controller, settings, tau_max):
-        method = "compiled_qp"      # the QP law's exact-state loop in C (qp_compiled)
+    elif method == "compiled_qp":     # the QP law's exact-state loop in C (qp_compiled)
         out = run_qp_compiled(plant, controller, settings, n, dt, x0, R, dist, tau_max, progress, t_setup)
     else:
         out = _run_python(plant, model, controller, settings, n, dt, x0, R, dist, tau_max, progress, t_setup)
@@ -233,22 +223,17 @@ def prepare(model, runs, also=()) -> None:
         plant = plant or model
         tau_max = np.asarray(plant.mechanism.actuators.max_torque, float)
         encoders = not settings.sensors.is_exact
-        method = settings.method
-        if method == "auto":
-            method = "compiled" if controller.law is not None else "python"
-        if method == "compiled" and controller.law is not None:
-            if encoders:     # the laws on one plant and loop: one library (see _encoder_chunks_pending)
-                group = (id(plant), settings.dt, settings.substeps, settings.actuator_lag, settings.saturate,
-                         settings.sensors.delay_ticks)
-                encoder_laws.setdefault(group, (plant, settings, tau_max, []))[3].append(controller)
+        method = dispatch(plant, controller, settings, tau_max)      # what simulate() will run
+        shape = TickShape.of(settings, tau_max)
+        if method == "compiled":
+            if encoders:     # the laws on one plant and shape: one library (see tick.chunks_pending)
+                encoder_laws.setdefault((id(plant), shape), (plant, shape, []))[2].append(controller)
             else:
-                chunks += _chunk_pending(plant, controller, settings.dt, settings.substeps, settings.actuator_lag,
-                                         tau_max, settings.saturate, settings.sampling, CHUNK)
-        elif method == "python" and not qp_loop_applies(plant, controller, settings, tau_max):
+                chunks += chunks_pending(plant, model, [controller], shape, CHUNK)
+        elif method == "python":
             chunks += _substep_pending(plant)
-            if settings.sampling == "continuous" and controller.law is not None:
-                chunks += _chunk_pending(plant, controller, settings.dt, settings.substeps, 0.0, tau_max,
-                                         settings.saturate, "continuous", 1)
+            if settings.sampling == "continuous":
+                chunks += chunks_pending(plant, model, [controller], shape, 1)
             else:                         # the law through controller.torque
                 rest += controller.pending_compilations()
         if settings.actuator_lag > 0:     # the first command, through controller.torque
@@ -256,8 +241,8 @@ def prepare(model, runs, also=()) -> None:
         rest += _sensor_pending(plant, model, encoders)
         rest += _pending(plant, ("post_block", POST_BLOCK), lambda plant=plant: _post_mapped(plant),
                          lambda fun: BlockMap(fun, POST_BLOCK))
-    first = [entry for plant, settings, tau_max, controllers in encoder_laws.values()
-             for entry in _encoder_chunks_pending(plant, model, controllers, settings, settings.dt, tau_max, CHUNK)]
+    first = [entry for plant, shape, controllers in encoder_laws.values()
+             for entry in chunks_pending(plant, model, controllers, shape, CHUNK)]
     compile_pending(first + chunks + list(also) + rest)
 
 
@@ -281,9 +266,8 @@ def _run_python(plant, model, controller, settings, n, dt, x0, R, dist, tau_max,
         ts = np.clip(tau_c, -tau_max, tau_max) if settings.saturate else tau_c.copy()
         xs, tau_end = _zoh_tick(lambda *a: sub(*a)[0].copy(), x, ts, d, dt, S, lag)
         return np.concatenate([xs, tau_end]), ts
-    if settings.sampling == "continuous":
-        step_c = FastCall(_compiled_chunk(plant, controller, dt, settings.substeps, 0.0, tau_max,
-                                          settings.saturate, "continuous", 1))
+    if settings.sampling == "continuous":      # the law at every RK4 stage: the composed tick itself
+        step_c = FastCall(compiled_chunk(plant, model, controller, TickShape.of(settings, tau_max), 1))
     sensor = (_ExactSensor(plant) if settings.sensors.is_exact
               else _EncoderSensor(plant, model, settings.sensors, dt, n))
     X = np.empty((n + 1, 9))
@@ -359,11 +343,9 @@ def _run_compiled(plant, model, controller, settings, n, dt, x0, R, dist, tau_ma
         z0 = np.concatenate([x0, sensor.estimator_state()])
         # the parameters, the same every tick: one (chunk, n_p + 4) array for every chunk
         P = np.tile(np.concatenate([controller.params, sensor.parameters()]), (chunk, 1))
-        fun = _encoder_chunk(plant, model, controller, settings, dt, tau_max, chunk)
     else:
         z0 = x0
-        fun = _compiled_chunk(plant, controller, dt, settings.substeps, settings.actuator_lag, tau_max,
-                              settings.saturate, settings.sampling, chunk)
+    fun = compiled_chunk(plant, model, controller, TickShape.of(settings, tau_max), chunk)
     # every tick's data is one row of a C-ordered (ticks, k) array, which is exactly CasADi's
     # column-major k x ticks matrix: the chunks are read from and written to these arrays in
     # place through the Function's buffer (no conversion through DM)

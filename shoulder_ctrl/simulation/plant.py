@@ -2,10 +2,9 @@
 
 * :func:`substep_function`: one RK4 step of the plant's forward dynamics under the tick's
   delivered torque (held command, exact first-order lag response, disturbance);
-* :func:`plant_step_function`: one zero-order-hold tick of the plant alone;
-* :func:`tick_function`: one whole tick with exact state (law + saturation + plant), for
-  ``sampling = "zoh"`` or ``"continuous"``; ``_compiled_chunk`` strings it over ticks with
-  ``mapaccum`` and compiles it to C.
+* :func:`actuate`: what follows the law in a tick (saturation, zero-order hold, lag, drive,
+  plant), symbolic; :func:`plant_step_function` is it as a Function (the QP's C loop, the export);
+* the whole tick (sensor, estimator, law, then :func:`actuate`) is composed once in :mod:`.tick`.
 
 Built Functions are cached per model (weakly) by ``_cached``; :func:`compile_pending` compiles
 several missing entries at once (concurrent C compilers) before the runs that need them.
@@ -208,75 +207,35 @@ def _zoh_tick(sub, x, tau_sat, dist, dt: float, substeps: int, lag: float):
     return xs, tau_end
 
 
+def state_size(plant) -> int:
+    """Length of the simulated plant's state x: psi, dpsi, delivered torque (9)."""
+    return 9
+
+
+def actuate(plant, x, tau_cmd, d, dt: float, substeps: int, lag: float, tau_max, saturate: bool):
+    """Saturation, zero-order hold, torque lag, drive and plant over one tick (symbolic).
+
+    The one definition of what follows the law in a tick: :func:`plant_step_function` (the QP
+    law's C loop, the export) and :func:`~.tick.composed_tick` (the compiled simulator) build on it;
+    the Python loop runs the same :func:`_zoh_tick` with the compiled :func:`substep_function`.
+
+    Returns
+    -------
+    (x_next, tau_sat)
+        x_next (:func:`state_size`,) and the saturated command (3,) N*m.
+    """
+    tau_sat = _saturate(tau_cmd, np.asarray(tau_max, float), saturate)
+    xs, tau_end = _zoh_tick(substep_function(plant), x, tau_sat, d, dt, substeps, lag)
+    return ca.vertcat(xs, tau_end), tau_sat
+
+
 def plant_step_function(plant, dt: float, substeps: int, lag: float, tau_max, saturate: bool) -> ca.Function:
     """One zero-order-hold tick of the plant as a Function (CasADi's virtual machine, uncompiled).
 
     ``step(x, u) -> (x_next, tau_sat)`` with x = (psi, dpsi, tau) (9,), the state and the
-    delivered torque at the tick's start, and u = (tau_cmd, tau_dist) (6,) N*m. The simulator's
-    own loops use the compiled :func:`substep_function` directly.
+    delivered torque at the tick's start, and u = (tau_cmd, tau_dist) (6,) N*m: :func:`actuate`.
+    The simulator's own loops use the compiled :func:`substep_function` directly.
     """
-    tau_max = np.asarray(tau_max, float)
-    x, u = ca.MX.sym("x", 9), ca.MX.sym("u", 6)
-    tau_sat = _saturate(u[0:3], tau_max, saturate)
-    xs, tau_end = _zoh_tick(substep_function(plant), x, tau_sat, u[3:6], dt, substeps, lag)
-    return ca.Function("plant_step", [x, u], [ca.vertcat(xs, tau_end), tau_sat], ["x", "u"], ["x_next", "tau_sat"])
-
-
-def tick_function(plant, controller: Controller, dt: float, substeps: int, lag: float, tau_max,
-                  saturate: bool, sampling: str) -> ca.Function:
-    """One whole tick with exact state: ``tick(x, r, d) -> (x_next, y)``.
-
-    x = (psi, dpsi, tau) (9,); r = the reference (psi, dpsi, ddpsi) at the tick's start (9,),
-    or, for ``sampling="continuous"``, at every RK4 stage time (9 (2 substeps + 1),: rows of
-    9 stacked for s = 0, h/2, h, 3h/2, ...); d = disturbance (3,); y = (tau_cmd, tau_sat) (6,).
-    """
-    tau_max = np.asarray(tau_max, float)
-    law = controller.law
-    nr = 9 * (2 * substeps + 1) if sampling == "continuous" else 9
-
-    def command(psi, dpsi, ref):
-        theta = plant.ik(psi)
-        dtheta = plant.joint_rates(psi, dpsi)
-        return law(psi, dpsi, theta, dtheta, ref[0:3], ref[3:6], ref[6:9])
-
-    x, r, d = ca.MX.sym("x", 9), ca.MX.sym("r", nr), ca.MX.sym("d", 3)
-    psi, dpsi = x[0:3], x[3:6]
-    tau_cmd = command(psi, dpsi, r[0:9])
-    tau_sat = _saturate(tau_cmd, tau_max, saturate)
-    if sampling == "continuous":
-        def torque_at(s, j, stage, p, v):
-            k = 2 * j + stage
-            return _delivered(plant, p, v, _saturate(command(p, v, r[9 * k:9 * k + 9]), tau_max, saturate)) + d
-        psi_n, dpsi_n = _rk4_tick(plant, dt, substeps, psi, dpsi, torque_at)
-        xs, tau_end = ca.vertcat(psi_n, dpsi_n), tau_sat
-    else:
-        xs, tau_end = _zoh_tick(substep_function(plant), x, tau_sat, d, dt, substeps, lag)
-    return ca.Function("sim_tick", [x, r, d], [ca.vertcat(xs, tau_end), ca.vertcat(tau_cmd, tau_sat)],
-                       ["x", "r", "d"], ["x_next", "y"])
-
-
-def _chunk_entry(plant, controller, dt, substeps, lag, tau_max, saturate, sampling, chunk):
-    """(key, build) of the exact-state chunk: build() gives the uncompiled mapaccum Function."""
-    key = ("chunk", _law_key(controller), dt, substeps, lag, tuple(np.asarray(tau_max, float)), saturate,
-           sampling, chunk)
-
-    def build():
-        tick = tick_function(plant, controller, dt, substeps, lag, tau_max, saturate, sampling)
-        # small ticks are inlined as one SX expression (CSE across law, sensor and RK4 stages):
-        # about 1.5x faster than the MX graph of calls, at a few seconds of one-time compilation
-        stages = substeps * (2 if sampling == "continuous" else 1)
-        if stages <= EXPAND_MAX_SUBSTEPS:
-            tick = tick.expand()
-        return tick.mapaccum("sim_chunk", chunk)
-
-    return key, build
-
-
-def _chunk_pending(plant, controller, dt, substeps, lag, tau_max, saturate, sampling, chunk) -> list:
-    """:func:`_compiled_chunk`'s entry as :func:`compile_pending` takes it."""
-    return _pending(plant, *_chunk_entry(plant, controller, dt, substeps, lag, tau_max, saturate, sampling, chunk))
-
-
-def _compiled_chunk(plant, controller, dt, substeps, lag, tau_max, saturate, sampling, chunk):
-    key, build = _chunk_entry(plant, controller, dt, substeps, lag, tau_max, saturate, sampling, chunk)
-    return _cached(plant, key, lambda: compiled(build()))
+    x, u = ca.MX.sym("x", state_size(plant)), ca.MX.sym("u", 6)
+    x_next, tau_sat = actuate(plant, x, u[0:3], u[3:6], dt, substeps, lag, tau_max, saturate)
+    return ca.Function("plant_step", [x, u], [x_next, tau_sat], ["x", "u"], ["x_next", "tau_sat"])

@@ -2,10 +2,9 @@
 
 * ``_ExactSensor``: psi, dpsi, theta = ik(psi), dtheta = K dpsi;
 * ``_EncoderSensor``: the Python estimator (encoders, forward kinematics, filtered differences);
-* :func:`encoder_tick_function`: the same estimator with the law and the plant as one symbolic
-  tick, which ``_encoder_chunk`` compiles over ticks. The law's gains, the encoder resolution and
-  the filter's alpha are an input of the tick (not constants), so one compiled chunk serves every
-  gain and encoder of one law kind, model, plant and delay.
+* the symbolic pieces the composed tick (:func:`~.tick.composed_tick`) and the export build on:
+  :func:`exact_sense`, :func:`encoder_reading` (quantisation, :func:`_quantised`) and
+  :func:`estimator_step` (filtered differences, forward kinematics, rates).
 
 See :mod:`shoulder_ctrl.simulation` for what one tick measures.
 """
@@ -20,16 +19,21 @@ import numpy as np
 
 from ..batch import FastCall
 from ..codegen import compiled
-from ..controllers import Controller, Estimate
+from ..controllers import Estimate
 from .angles import _wrap
-from .plant import _cached, _law_key, _pending, _pending_cases, _saturate, _zoh_tick, substep_function
-from .settings import SensorSettings, SimulationSettings
+from .plant import _cached, _pending
+from .settings import SensorSettings
+
+
+def exact_sense(plant, psi, dpsi):
+    """What exact sensing gives the law (symbolic): theta = ik(psi), dtheta = K(psi) dpsi."""
+    return plant.ik(psi), plant.joint_rates(psi, dpsi)
 
 
 def _exact_sensor_function(model) -> ca.Function:
     psi, dpsi = ca.SX.sym("psi", 3), ca.SX.sym("dpsi", 3)
-    return ca.Function("exact_sensor", [psi, dpsi], [model.ik(psi), model.joint_rates(psi, dpsi)],
-                       ["psi", "dpsi"], ["theta", "dtheta"])
+    return ca.Function("exact_sensor", [psi, dpsi], list(exact_sense(model, psi, dpsi)), ["psi", "dpsi"],
+                       ["theta", "dtheta"])
 
 
 def _state_functions(model):
@@ -85,7 +89,7 @@ class _EncoderSensor:
         return self._noise
 
     def estimator_state(self) -> np.ndarray:
-        """The estimator's part of the compiled tick's state (see :func:`encoder_tick_function`).
+        """The estimator's part of the compiled tick's state (see :func:`~.tick.composed_tick`).
 
         (psi estimate, previous reading, filtered dtheta, delay buffer), shape (9 + 3 delay_ticks,).
         """
@@ -133,76 +137,28 @@ def _quantised(raw, res):
     return ca.fmax(res * ca.floor(raw / res + 0.5), raw + ca.sqrt(-res))
 
 
-def encoder_tick_function(plant, model, controller: Controller, dt: float, substeps: int, lag: float, tau_max,
-                          saturate: bool, delay_ticks: int) -> ca.Function:
-    """One tick with encoders, as :class:`_EncoderSensor` computes it, symbolically.
+def encoder_reading(plant, x, w, res):
+    """The encoder reading of one tick (MX, (3,)): the joint angle plus the noise ``w``, quantised to
+    ``res`` (:func:`_quantised`) and wrapped to (-pi, pi]; x the plant's state."""
+    q = _quantised(plant.ik(x[0:3]) + w, res)
+    return ca.atan2(ca.sin(q), ca.cos(q))
 
-    ``tick(z, r, d, w, p) -> (z_next, y)`` with z = (psi, dpsi, tau, psi_est, previous reading,
-    filtered dtheta, delay buffer (3 delay_ticks)), r the reference (9,), d the disturbance (3,),
-    w the angle noise (3,), p the parameters (the law's ``controller.params`` (n_p), encoder
-    resolution (3, rad at the joint, 0: none), filter alpha (1); the same every tick);
-    y = (tau_cmd, tau_sat, psi_est, dpsi_est, FK residual) (13,). Quantisation is
-    ``res * floor(angle / res + 0.5)`` (:func:`_quantised`); the forward kinematics is the model's
-    Newton rootfinder (warm-started at the previous estimate), code-generated with the rest. The
-    law is ``controller.law_p``: the Function depends on the kind of law, not on its gains.
+
+def estimator_step(model, theta_m, prev, dtheta_f, psi_prev, dt: float, alpha):
+    """One tick of the encoder estimator, symbolic (as :class:`_EncoderSensor` computes it in Python).
+
+    dtheta_f_next = dtheta_f + alpha (wrap(theta_m - prev) / dt - dtheta_f) (rad/s), psi =
+    ``model.fk(theta_m, psi_prev)`` (Newton, warm-started), dpsi = K(psi)^-1 dtheta_f_next,
+    fk_residual = max_i |wrap(ik(psi)_i - theta_m_i)| (rad). ``alpha`` a number or a symbol.
+
+    Returns
+    -------
+    (psi, dpsi, dtheta_f_next, fk_residual)
     """
-    tau_max = np.asarray(tau_max, float)
-    delay = int(delay_ticks)
-    n_p = len(controller.params)
-    nz = 18 + 3 * delay
-    z, r, d, w = ca.MX.sym("z", nz), ca.MX.sym("r", 9), ca.MX.sym("d", 3), ca.MX.sym("w", 3)
-    p = ca.MX.sym("p", n_p + 4)
-    psi, dpsi = z[0:3], z[3:6]
-    psi_prev_est, prev, dtheta_f = z[9:12], z[12:15], z[15:18]
-    gains, res, alpha = p[0:n_p], p[n_p:n_p + 3], p[n_p + 3]
-    raw = plant.ik(psi) + w
-    q = _quantised(raw, res)
-    reading = ca.atan2(ca.sin(q), ca.cos(q))
-    if delay:
-        buf = z[18:18 + 3 * delay]
-        theta_m = buf[0:3]
-        buf_next = ca.vertcat(buf[3:], reading)
-    else:
-        theta_m, buf_next = reading, ca.MX(0, 1)
     step = theta_m - prev
     dtheta_f_n = dtheta_f + alpha * (ca.atan2(ca.sin(step), ca.cos(step)) / dt - dtheta_f)
-    psi_est = model.fk(theta_m, psi_prev_est)
+    psi_est = model.fk(theta_m, psi_prev)
     dpsi_est = ca.solve(model.velocity_map(psi_est), dtheta_f_n)
     miss = model.ik(psi_est) - theta_m
     resid = ca.mmax(ca.fabs(ca.atan2(ca.sin(miss), ca.cos(miss))))
-    tau_cmd = controller.law_p(psi_est, dpsi_est, theta_m, dtheta_f_n, r[0:3], r[3:6], r[6:9], gains)
-    tau_sat = _saturate(tau_cmd, tau_max, saturate)
-    xs, tau_end = _zoh_tick(substep_function(plant), z[0:9], tau_sat, d, dt, substeps, lag)
-    z_next = ca.vertcat(xs, tau_end, psi_est, theta_m, dtheta_f_n, buf_next)
-    return ca.Function("sim_tick_enc", [z, r, d, w, p], [z_next, ca.vertcat(tau_cmd, tau_sat, psi_est, dpsi_est, resid)],
-                       ["z", "r", "d", "w", "p"], ["z_next", "y"])
-
-
-def _encoder_chunk_entry(plant, model, controller: Controller, settings: SimulationSettings, dt: float, tau_max,
-                         chunk: int):
-    """(key, build) of the encoder chunk: build() gives the uncompiled ``mapaccum`` Function.
-
-    The key holds what the code depends on: the parametric law (its kind and model, not its gains),
-    the plant (the cache's owner), the loop's constants and the delay (the state's size); the gains,
-    the resolution and alpha are inputs.
-    """
-    delay = int(settings.sensors.delay_ticks)
-    key = ("chunk_enc", _law_key(controller, parametric=True), id(model), dt, settings.substeps,
-           settings.actuator_lag, tuple(np.asarray(tau_max, float)), settings.saturate, delay, chunk)
-    return key, lambda: encoder_tick_function(plant, model, controller, dt, settings.substeps, settings.actuator_lag,
-                                              tau_max, settings.saturate, delay).mapaccum("sim_chunk_enc", chunk)
-
-
-def _encoder_chunks_pending(plant, model, controllers, settings, dt, tau_max, chunk) -> list:
-    """:func:`_encoder_chunk`'s entries of several laws on one plant and loop, as ``compile_pending`` takes
-    them: one library for all (a switch over the laws, the plant and estimator compiled once)."""
-    entries = [_encoder_chunk_entry(plant, model, c, settings, dt, tau_max, chunk) for c in controllers]
-    return _pending_cases(plant, entries, "sim_chunk_enc_laws")
-
-
-def _encoder_chunk(plant, model, controller: Controller, settings: SimulationSettings, dt: float, tau_max,
-                   chunk: int):
-    """:func:`encoder_tick_function` over ``chunk`` ticks (``mapaccum``), compiled, cached per plant
-    (a casadi.Function, or a :class:`~.plant.SwitchCase` of several laws compiled together)."""
-    key, build = _encoder_chunk_entry(plant, model, controller, settings, dt, tau_max, chunk)
-    return _cached(plant, key, lambda: compiled(build()))
+    return psi_est, dpsi_est, dtheta_f_n, resid
