@@ -6,14 +6,13 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
 from shoulder_ctrl.problem import load_problem
 
-from conftest import PAPER_PROBLEM, PROBLEMS, ROOT
+from conftest import HANG_S, PAPER_PROBLEM, PROBLEMS, ROOT
 
 from shoulder_ctrl.criteria import DEFAULT_CRITERIA, judge, worst
 
@@ -51,13 +50,14 @@ def test_criteria_table_overrides_and_mistypes(tmp_path):
 def test_out_naming_a_file_is_refused_before_any_work(tmp_path):
     target = tmp_path / "afile"
     target.write_text("keep me")
-    t0 = time.perf_counter()
+    cache = tmp_path / "cache"                 # a fresh cache: before any work, nothing is compiled into it
     res = subprocess.run([sys.executable, "-m", "shoulder_ctrl.cli", "run", str(PAPER_PROBLEM), "--out", str(target)],
-                         capture_output=True, text=True, timeout=120)
+                         capture_output=True, text=True, timeout=HANG_S,
+                         env={**os.environ, "SHOULDER_CTRL_CACHE": str(cache)})
     assert res.returncode == 2, res.stderr
-    lines = res.stderr.strip().splitlines()
+    lines = res.stderr.strip().splitlines()           # one line: no stage ("[1/5] ...") started
     assert len(lines) == 1 and "--out" in lines[0] and "not a folder" in lines[0]
-    assert time.perf_counter() - t0 < 30 and target.read_text() == "keep me"
+    assert not cache.exists() and target.read_text() == "keep me"
 
 
 def test_out_holding_other_files_is_not_replaced(tmp_path):
@@ -102,7 +102,7 @@ def test_interrupted_run_leaves_no_partial_files(tmp_path):
     workers = [int(p) for p in children.read_text().split()] if children.exists() else []
     assert workers or not children.exists()             # the figure worker runs beside the stages
     proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
+    _, err = proc.communicate(timeout=HANG_S)
     assert proc.returncode != 0
     assert "Traceback" not in err
     for pid in workers:                                  # stopped with the run, not orphaned
@@ -160,7 +160,7 @@ def test_run_on_every_shipped_problem(problem, tmp_path, schema):
     out = tmp_path / "report"
     env = dict(os.environ, PYTHONWARNINGS="always")          # every Python warning shown, in children too
     res = subprocess.run([sys.executable, "-m", "shoulder_ctrl.cli", "run", str(problem), "--out", str(out),
-                          "--no-figures"], capture_output=True, text=True, timeout=600, cwd=ROOT, env=env)
+                          "--no-figures"], capture_output=True, text=True, timeout=HANG_S, cwd=ROOT, env=env)
     assert "Traceback" not in res.stderr, res.stderr[-2000:]
     assert res.returncode in (0, 1), res.stderr
     warned = [ln for ln in res.stderr.splitlines() if "Warning:" in ln or "warnings.warn" in ln]

@@ -4,7 +4,6 @@ import dataclasses
 import math
 import socket
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -12,6 +11,8 @@ import pytest
 from shoulder_ctrl import motors as mo
 from shoulder_ctrl.errors import InputError
 from shoulder_ctrl.motors.decision import rating_ratio, variant_groups
+
+from conftest import HANG_S
 
 MARGIN_NAMES = ["peak_margin", "rms_margin", "thermal_margin", "speed_margin"]
 
@@ -133,21 +134,22 @@ def test_rating_ratio():
 class _FakePeer:
     """A TCP server on 127.0.0.1 that answers every connection with ``reply`` (or stays silent).
 
-    It stops by itself after ``lifetime_s`` (and when the test leaves the ``with`` block).
+    It keeps every connection open until the test leaves the ``with`` block, so a call that returns
+    while inside it returned on its own bound, not because the peer went away.
     """
 
-    def __init__(self, reply: bytes | None, lifetime_s: float = 14.0):
+    def __init__(self, reply: bytes | None):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.sock.bind(("127.0.0.1", 0))
         self.sock.listen(8)
         self.sock.settimeout(0.2)
         self.address = "tcp://127.0.0.1:%d" % self.sock.getsockname()[1]
-        self.reply, self.deadline, self.stop = reply, time.monotonic() + lifetime_s, threading.Event()
+        self.reply, self.stop = reply, threading.Event()
         self.conns = []
         self.thread = threading.Thread(target=self._serve, daemon=True)
 
     def _serve(self):
-        while not self.stop.is_set() and time.monotonic() < self.deadline:
+        while not self.stop.is_set():
             try:
                 conn, _ = self.sock.accept()
             except (socket.timeout, OSError):
@@ -168,7 +170,7 @@ class _FakePeer:
 
     def __exit__(self, *exc):
         self.stop.set()
-        self.thread.join(5)
+        self.thread.join(HANG_S)
 
 
 @pytest.mark.parametrize("reply", [b"HTTP/1.1 200 OK\r\nContent-Length: 2\r\n\r\nok" * 4, None],
@@ -176,27 +178,40 @@ class _FakePeer:
 def test_scheduler_that_is_not_dask_is_a_bounded_input_error(paper_problem, reply, monkeypatch):
     monkeypatch.setattr("shoulder_ctrl.motors.runner.SCHEDULER_TIMEOUT_S", 1)
     cat = mo.load_catalog()
-    with _FakePeer(reply) as peer:
-        t0 = time.monotonic()
-        with pytest.raises(InputError) as info:
+    raised = []
+
+    def call():
+        try:
             mo.select(paper_problem, cat, ["motion"], dt=2e-2, scheduler=peer.address)
-        elapsed = time.monotonic() - t0
-    message = str(info.value)
+        except InputError as exc:
+            raised.append(exc)
+    with _FakePeer(reply) as peer:              # the peer stays connected: the call ends on its own bound
+        caller = threading.Thread(target=call, daemon=True)
+        caller.start()
+        caller.join(HANG_S)
+        assert not caller.is_alive(), "select() still waiting on a peer that never answers as Dask"
+    (exc,) = raised
+    message = str(exc)
     assert message.startswith(f"--scheduler {peer.address}: cannot connect to a Dask scheduler")
     assert "\n" not in message and len(message) < 300
-    assert elapsed < 8.0, elapsed
+    if reply is None:                           # the patched bound, not some other timeout, ended it
+        assert message.endswith("(no Dask handshake within 1 s)"), message
 
 
 # ============================================================================ sizes and progress
+def _no_study(*args, **kwargs):
+    raise AssertionError("the study started: the input was not refused up front")
+
+
 @pytest.mark.parametrize("dt", ["inf", "1e-300", "nan"])
-def test_select_motors_refuses_a_bad_dt_in_one_line(tmp_path, dt):
+def test_select_motors_refuses_a_bad_dt_in_one_line(tmp_path, dt, monkeypatch):
     from typer.testing import CliRunner
 
     from conftest import PAPER_PROBLEM
     from shoulder_ctrl.cli import app
-    t0 = time.monotonic()
+    monkeypatch.setattr(mo, "run_study", _no_study)     # refused before any sizing work
     res = CliRunner().invoke(app, ["select-motors", str(PAPER_PROBLEM), "--dt", dt, "--out", str(tmp_path / "o")])
-    assert res.exit_code == 2 and time.monotonic() - t0 < 10
+    assert res.exit_code == 2, res.output
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"error: --dt = {dt} s: must be") and "Traceback" not in res.output
 
@@ -209,9 +224,8 @@ def test_a_cycle_csv_spanning_3e6_s_is_refused_naming_the_file(tmp_path):
     csv = tmp_path / "long.csv"
     t = np.linspace(0.0, 3e6, 40)
     csv.write_text("t,alpha,beta,gamma\n" + "\n".join(f"{x},{0.1 * math.sin(x / 1e5)},0,0" for x in t))
-    t0 = time.monotonic()
     res = CliRunner().invoke(app, ["select-motors", str(PAPER_PROBLEM), "--cycle", str(csv), "--out", str(tmp_path / "o")])
-    assert res.exit_code == 2 and time.monotonic() - t0 < 10
+    assert res.exit_code == 2, res.output          # by check_cycle_size's message below: before any grid is built
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"error: --cycle {csv}: 3e+06 s at --dt = 0.001 s is 3e+09 samples")
     assert f"over the limit of {mo.loads.MAX_CYCLE_SAMPLES:,}" in lines[0]

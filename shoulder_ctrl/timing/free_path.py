@@ -162,6 +162,12 @@ def collocation(problem, path: Path | None = None, *, collocation_intervals: int
                          "(use method='topp' or 'ruckig')")
     start, goal = np.asarray(path.start), np.asarray(path.goal)
     v0, v1 = np.asarray(path.start_velocity, float), np.asarray(path.goal_velocity, float)
+    if np.abs(goal - start).max() <= 1e-9 * (1.0 + np.abs(start).max()) and not (v0.any() or v1.any()):
+        # a closed loop (or a posture held): the free motion from start to goal at rest is no motion
+        raise InputError(
+            f"collocation times a free motion from the path's start to its goal; this path starts and ends at "
+            f"the same posture psi = ({start[0]:.4f}, {start[1]:.4f}, {start[2]:.4f}) rad at rest, so there is "
+            "nothing to time that way: use method 'topp' or 'smooth' to time the path itself")
     geo = path if path.kind == "point_to_point" else point_to_point(start, goal, v0, v1)
     n = int(collocation_intervals)
     if n < 4:

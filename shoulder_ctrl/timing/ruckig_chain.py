@@ -30,7 +30,12 @@ def _ruckig_segment(start, v0, a0, goal, v1, a1, vmax, amax, jmax, min_duration=
         inp.minimum_duration = float(min_duration)
     otg = Ruckig(3)
     traj = RTrajectory(3)
-    res = otg.calculate(inp, traj)
+    try:
+        res = otg.calculate(inp, traj)
+    except Exception as exc:             # ruckig.RuckigError (an Exception): a multi-line dump of its input
+        first = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), type(exc).__name__)
+        raise SolverError(f"ruckig refused a segment: {first[:200]} (try other [timing] ruckig options, "
+                          "e.g. fewer waypoints or a smaller ruckig_jerk_factor)", status="RuckigError") from None
     if res not in (Result.Working, Result.Finished):
         raise SolverError(f"ruckig failed on a segment: {res}", status=str(res))
     # constant-jerk pieces: the union of every DOF's phase boundaries (brake phases included)
