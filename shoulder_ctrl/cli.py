@@ -206,6 +206,9 @@ def plan(problem: Path = typer.Argument(..., help="problem file (TOML) with a [p
     if result.trajectory is not None and not result.trajectory.duration * rate <= MAX_SAMPLES:
         raise InputError(f"--rate = {rate:g} Hz over the plan's {result.trajectory.duration:g} s: more than "
                          f"{MAX_SAMPLES:.3g} samples (lower the rate)")
+    if result.interpolation and result.interpolation["rate_hz"] != rate:   # the drive's view at --rate
+        from .timing.planner import with_interpolation
+        result = with_interpolation(prob, result, rate)
     write_outputs(result, model_for(prob), out, rate=rate)
     if result.trajectory is not None:   # trajectory.csv + trajectory_joint_trajectory.json at --rate
         write_export(result.trajectory, model_for(prob), out, rate=rate)

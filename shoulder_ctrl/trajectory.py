@@ -59,7 +59,7 @@ class TrajectorySamples:
     tau_ff: np.ndarray
 
     def columns(self) -> dict[str, np.ndarray]:
-        """Flat named columns (t, psi_alpha, ..., tau_ff3) for CSV export."""
+        """Flat named columns (t, psi_alpha, ..., tau_ff3) for CSV export (units: :func:`column_unit`)."""
         cols = {"t": self.t}
         for name in ("psi", "dpsi", "ddpsi"):
             for j, a in enumerate(_AXES):
@@ -68,6 +68,43 @@ class TrajectorySamples:
             for j in range(3):
                 cols[f"{name}{j + 1}"] = getattr(self, name)[:, j]
         return cols
+
+
+#: a duration within this many periods of a grid time ends on the grid (see :func:`grid_times`)
+GRID_SNAP = 1e-6
+
+
+def grid_times(duration: float, rate: float) -> np.ndarray:
+    """t_k = k / rate for every k with k / rate < ``duration``, then ``duration`` (see
+    :meth:`Trajectory.time_grid`), shape (N,), s.
+
+    When ``duration * rate`` is within :data:`GRID_SNAP` of a whole number K >= 1, the times are
+    k / rate for k = 0..K (the end on the grid). Each grid time is ``k / rate`` computed in
+    double precision: the double nearest the quotient, bit for bit.
+    """
+    x = float(duration) * float(rate)
+    whole = round(x)
+    if whole >= 1 and abs(x - whole) <= GRID_SNAP:
+        return np.arange(whole + 1, dtype=float) / float(rate)
+    return np.append(np.arange(int(np.floor(x)) + 1, dtype=float) / float(rate), float(duration))
+
+
+#: the unit of each quantity of :class:`TrajectorySamples` (one definition, for every file's header)
+UNITS = {"t": "s", "psi": "rad", "dpsi": "rad/s", "ddpsi": "rad/s^2", "theta": "rad", "dtheta": "rad/s",
+         "ddtheta": "rad/s^2", "tau_ff": "N*m"}
+
+
+def column_unit(name: str) -> str:
+    """The unit of a column of :meth:`TrajectorySamples.columns` ("psi_alpha" -> "rad", "tau_ff2" -> "N*m")."""
+    base = name.split("_")[0] if name.split("_")[0] in ("psi", "dpsi", "ddpsi") else name.rstrip("0123456789")
+    if base not in UNITS:
+        raise InputError(f"column {name!r}: no unit known (quantities: {', '.join(UNITS)})")
+    return UNITS[base]
+
+
+def with_units(columns: dict) -> dict:
+    """``columns`` renamed "name (unit)" (the CSV header: "t (s)", "theta1 (rad)", "tau_ff1 (N*m)")."""
+    return {f"{k} ({column_unit(k)})": v for k, v in columns.items()}
 
 
 class Trajectory:
@@ -81,7 +118,14 @@ class Trajectory:
         raise NotImplementedError
 
     def time_grid(self, rate: float = 1000.0) -> np.ndarray:
-        """Times 0, 1/rate, ..., duration (the end always included), shape (N,), s.
+        """Sample times on the rate's grid, t_k = k / rate (each the double nearest k / rate), then
+        the end, shape (N,), s.
+
+        Every k with k / rate < T (the duration) gives a sample, and the last sample is at T
+        itself: the one sample off the grid, T - floor(T rate) / rate after the one before it
+        (a fixed-rate drive sends it at the next tick, ceil(T rate) / rate, and holds it). When T is
+        on the grid to within 1e-6 of a period (T rate within 1e-6 of a whole number K) the last
+        sample is K / rate instead, so no segment is shorter than 1e-6 / rate.
 
         Raises
         ------
@@ -95,8 +139,7 @@ class Trajectory:
         if not self.duration * rate <= MAX_SAMPLES:
             raise InputError(f"rate = {rate:g} Hz over {self.duration:g} s is {self.duration * rate:.3g} samples: "
                              f"must be at most {MAX_SAMPLES:.3g} (lower the rate)")
-        n = max(int(np.ceil(self.duration * rate)), 1)
-        return np.linspace(0.0, self.duration, n + 1)
+        return grid_times(self.duration, rate)
 
     def evaluate(self, model, t=None, *, rate: float = 1000.0) -> TrajectorySamples:
         """Sample the trajectory and the model along it.

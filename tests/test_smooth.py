@@ -100,19 +100,19 @@ def test_export_files_load_back(ref, smooth, tmp_path):
     files = write_export(smooth.trajectory, timing.model_for(ref), tmp_path, rate=500.0)
     assert [f.name for f in files] == ["trajectory.csv", "trajectory_joint_trajectory.json"]
     smp = smooth.trajectory.evaluate(timing.model_for(ref), rate=500.0)
-    data = np.genfromtxt(files[0], delimiter=",", names=True)
-    assert data.dtype.names[:4] == ("t", "theta1", "theta2", "theta3")
-    np.testing.assert_allclose(data["t"], smp.t, rtol=1e-9, atol=1e-12)
-    for name in ("theta", "dtheta", "ddtheta", "tau_ff"):
-        got = np.column_stack([data[f"{name}{j + 1}"] for j in range(3)])
-        np.testing.assert_allclose(got, getattr(smp, name), rtol=1e-9, atol=1e-12)   # printed with %.10g
+    header = files[0].read_text().splitlines()[0].split(",")
+    assert header[:4] == ["t (s)", "theta1 (rad)", "theta2 (rad)", "theta3 (rad)"]
+    data = np.loadtxt(files[0], delimiter=",", skiprows=1)
+    assert np.array_equal(data[:, 0], smp.t)                       # printed with %.17g: the same doubles
+    for i, name in enumerate(("theta", "dtheta", "ddtheta", "tau_ff")):
+        assert np.array_equal(data[:, 1 + 3 * i:4 + 3 * i], getattr(smp, name)), name
     jt = json.loads(files[1].read_text())
     assert jt["joint_names"] == ["joint1", "joint2", "joint3"] and len(jt["points"]) == len(smp.t)
     t = np.array([p["time_from_start"]["sec"] + 1e-9 * p["time_from_start"]["nanosec"] for p in jt["points"]])
     np.testing.assert_allclose(t, smp.t, atol=1e-9)
     for key, name in (("positions", "theta"), ("velocities", "dtheta"), ("accelerations", "ddtheta"),
                       ("effort", "tau_ff")):
-        np.testing.assert_allclose(np.array([p[key] for p in jt["points"]]), getattr(smp, name), rtol=1e-12)
+        assert np.array_equal(np.array([p[key] for p in jt["points"]]), getattr(smp, name)), key
 
 
 def test_plan_defaults_to_smooth_when_a_drive_limit_is_set(ref):

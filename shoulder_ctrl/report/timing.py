@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..trajectory import with_units
 from .figures import decimate, figures_on, legend_outside, new_figure, render_figure, wait_figures
 from .index import StageReport
 from .markdown import markdown_table
@@ -25,8 +26,13 @@ if TYPE_CHECKING:
 TITLE = "Time-optimal trajectory under the motors' limits"
 
 
+#: printf format of the trajectory files' numbers: 17 significant digits read back as the same doubles
+FULL_PRECISION = "%.17g"
+
+
 def write_trajectory_csv(traj: Trajectory, path, model, *, rate: float = 1000.0) -> Path:
-    """Write t, psi, dpsi, ddpsi, theta, dtheta, ddtheta, tau_ff of ``traj`` sampled at ``rate`` Hz.
+    """Write t, psi, dpsi, ddpsi, theta, dtheta, ddtheta, tau_ff of ``traj`` sampled at ``rate`` Hz
+    (times :meth:`~shoulder_ctrl.trajectory.Trajectory.time_grid`, full precision, units in the header).
 
     Parameters
     ----------
@@ -38,7 +44,7 @@ def write_trajectory_csv(traj: Trajectory, path, model, *, rate: float = 1000.0)
     rate : float
         Sampling rate, Hz.
     """
-    return write_csv(Path(path), traj.evaluate(model, rate=rate).columns())
+    return write_csv(Path(path), with_units(traj.evaluate(model, rate=rate).columns()), fmt=FULL_PRECISION)
 
 
 def write_trajectory_json(traj: Trajectory, path) -> Path:
@@ -51,7 +57,8 @@ EXPORT_JOINTS = ("joint1", "joint2", "joint3")
 
 def export_columns(smp) -> dict[str, np.ndarray]:
     """The control-rate export of :class:`~shoulder_ctrl.trajectory.TrajectorySamples`: columns t (s),
-    theta1..3 (rad), dtheta1..3 (rad/s), ddtheta1..3 (rad/s^2), tau_ff1..3 (N*m), each shape (N,)."""
+    theta1..3 (rad), dtheta1..3 (rad/s), ddtheta1..3 (rad/s^2), tau_ff1..3 (N*m), each shape (N,)
+    (named without units; the CSV header adds them, :func:`~shoulder_ctrl.trajectory.with_units`)."""
     cols = {"t": smp.t}
     for name in ("theta", "dtheta", "ddtheta", "tau_ff"):
         for j in range(3):
@@ -59,34 +66,47 @@ def export_columns(smp) -> dict[str, np.ndarray]:
     return cols
 
 
-def joint_trajectory(smp, joint_names=EXPORT_JOINTS) -> dict:
+def time_from_start(k: int, t: float, rate: float) -> tuple[dict, bool]:
+    """``builtin_interfaces/Duration`` {sec, nanosec} of sample ``k`` at time ``t`` (s), and whether it is exact.
+
+    On the grid (``t`` is the double k / rate) the nanoseconds are k 10^9 / rate in integer
+    arithmetic (``rate`` as the exact rational its double is): exact when rate divides k 10^9
+    (every k when 10^9 / rate is whole: 1, 2, 4, 5, 8, 10, ..., 1000, 2000, 10000 Hz ...), else
+    rounded to the nearest nanosecond; off the grid (the end T) the nearest nanosecond of T.
+    """
+    from fractions import Fraction
+    on_grid = t == k / float(rate)
+    ns = Fraction(k * 10**9) / Fraction(float(rate)) if on_grid else Fraction(float(t)) * 10**9
+    whole = round(ns)
+    sec, nsec = divmod(int(whole), 10**9)
+    return {"sec": sec, "nanosec": nsec}, ns == whole
+
+
+def joint_trajectory(smp, joint_names=EXPORT_JOINTS, *, rate: float) -> dict:
     """The samples in the layout of ROS 2 ``trajectory_msgs/JointTrajectory`` (a dict).
 
     ``joint_names`` and ``points``: one per sample with positions (rad), velocities (rad/s),
-    accelerations (rad/s^2), effort (N*m, the feed-forward torque), each a list of 3, and
-    ``time_from_start`` as {sec, nanosec} (builtin_interfaces/Duration). ``header`` is left
-    empty (stamp 0, frame_id "").
+    accelerations (rad/s^2), effort (N*m, the feed-forward torque), each a list of 3 (full double
+    precision in JSON), and ``time_from_start`` as {sec, nanosec} (builtin_interfaces/Duration,
+    :func:`time_from_start` at ``rate`` Hz). ``header`` is left empty (stamp 0, frame_id "").
     """
     points = []
     for i, t in enumerate(smp.t):
-        sec = int(np.floor(t))
-        nsec = int(round((t - sec) * 1e9))
-        if nsec >= 1_000_000_000:
-            sec, nsec = sec + 1, nsec - 1_000_000_000
         points.append({"positions": smp.theta[i].tolist(), "velocities": smp.dtheta[i].tolist(),
                        "accelerations": smp.ddtheta[i].tolist(), "effort": smp.tau_ff[i].tolist(),
-                       "time_from_start": {"sec": sec, "nanosec": nsec}})
+                       "time_from_start": time_from_start(i, float(t), rate)[0]})
     return {"header": {"stamp": {"sec": 0, "nanosec": 0}, "frame_id": ""}, "joint_names": list(joint_names),
             "points": points}
 
 
 def write_export(traj: Trajectory, model, out_dir, *, rate: float, prefix: str = "trajectory") -> list[Path]:
-    """Write ``<prefix>.csv`` (:func:`export_columns`) and ``<prefix>_joint_trajectory.json``
-    (:func:`joint_trajectory`) of ``traj`` sampled at ``rate`` Hz into ``out_dir``; returns the files."""
+    """Write ``<prefix>.csv`` (:func:`export_columns`, units in the header, 17 significant digits) and
+    ``<prefix>_joint_trajectory.json`` (:func:`joint_trajectory`) of ``traj`` sampled at ``rate`` Hz
+    (:meth:`~shoulder_ctrl.trajectory.Trajectory.time_grid`) into ``out_dir``; returns the files."""
     smp = traj.evaluate(model, rate=rate)
     out_dir = Path(out_dir)
-    return [write_csv(out_dir / f"{prefix}.csv", export_columns(smp)),
-            write_json(out_dir / f"{prefix}_joint_trajectory.json", joint_trajectory(smp))]
+    return [write_csv(out_dir / f"{prefix}.csv", with_units(export_columns(smp)), fmt=FULL_PRECISION),
+            write_json(out_dir / f"{prefix}_joint_trajectory.json", joint_trajectory(smp, rate=rate))]
 
 
 def tradeoff_figure(rates, durations, baseline_s, file, *, headroom: float = 1.0) -> Path:
@@ -135,7 +155,7 @@ def write_outputs(result: TimingResult, model, out_dir, *, rate: float = 1000.0,
         files.append(write_json(out_dir / f"{prefix}.json", {"summary": result.summary()}))
         return files
     smp = traj.evaluate(model, rate=rate)
-    files.append(write_csv(out_dir / f"{prefix}.csv", smp.columns()))
+    files.append(write_csv(out_dir / f"{prefix}.csv", with_units(smp.columns()), fmt=FULL_PRECISION))
     files.append(write_json(out_dir / f"{prefix}.json", {"summary": result.summary(), "trajectory": traj.to_dict()}))
     lim = result.limits
     if not figures_on():
@@ -269,6 +289,7 @@ def plan_report(result: TimingResult, model, out_dir, *, rate: float = 1000.0, a
                "the rest is left for the feedback.", ""]
     md += [markdown_table(header, rows),
            "", f"Samples at {rate:g} Hz: [plan.csv](plan.csv); summary: [plan.json](plan.json).", "",
+           interpolation_text(result.interpolation), "",
            "![torque](plan_torque.png)", "", "![speed](plan_speed.png)"]
     if lim.has_envelope:
         md += ["", "![torque against speed](plan_torque_speed.png)"]
@@ -280,6 +301,23 @@ def plan_report(result: TimingResult, model, out_dir, *, rate: float = 1000.0, a
                    f"{result.duration_s:.4f} s; TOPP along the same path and limits: {d['topp_duration_s']:.4f} s "
                    f"(x {result.duration_s / d['topp_duration_s']:.3f})."]
     return StageReport("plan", TITLE, s, "\n".join(md), bool(result.success), tuple(files), verdicts=tuple(verdicts))
+
+
+def interpolation_text(interp: dict) -> str:
+    """One line: the worst use of each limit when a drive interpolates the exported samples (the
+    plan's ``interpolation``, :func:`shoulder_ctrl.timing.check.interpolation_check`)."""
+    if not interp:
+        return "No trajectory: no interpolation check."
+    names = {"torque": "max_torque", "torque_rate": "max_torque_rate", "speed": "max_speed",
+             "acceleration": "max_acceleration", "jerk": "max_jerk", "envelope": "the speed-torque envelope"}
+
+    def uses(r: dict) -> str:
+        return ", ".join(f"{100 * max(v):.4g} % of {names[k]}" for k, v in r.items())
+    over = [k for k, v in interp["quintic"].items() if max(v) > 1.001]
+    return (f"Interpolated between the samples at {interp['rate_hz']:g} Hz: linear effort (the supported "
+            f"interpolation) uses {uses(interp['linear_effort'])}; quintic positions, velocities and "
+            f"accelerations use {uses(interp['quintic'])}"
+            + (f" (over {', '.join(names[k] for k in over)}: interpolate the effort linearly)." if over else "."))
 
 
 def _smooth_section(result: TimingResult) -> str:

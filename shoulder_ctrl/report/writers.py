@@ -64,13 +64,14 @@ def write_json(path: Path, data: Any) -> Path:
     return write_text(path, json.dumps(to_jsonable(data), indent=2) + "\n")
 
 
-def write_csv(path: Path, columns: dict[str, np.ndarray]) -> Path:
-    """Write equal-length 1-D columns as CSV with a header line, atomically."""
+def write_csv(path: Path, columns: dict[str, np.ndarray], *, fmt: str = "%.10g") -> Path:
+    """Write equal-length 1-D columns as CSV with a header line, atomically (``fmt``: the numbers'
+    printf format; "%.17g" reads back as the same doubles)."""
     names = list(columns)
     data = np.column_stack([np.asarray(columns[n], float).reshape(-1) for n in names])
 
     def w(p: Path):
-        np.savetxt(p, data, delimiter=",", header=",".join(names), comments="", fmt="%.10g")
+        np.savetxt(p, data, delimiter=",", header=",".join(names), comments="", fmt=fmt)
 
     return _atomic_write(path, w)
 

@@ -113,6 +113,164 @@ def check_trajectory(model, traj: Trajectory, limits: Limits, *, rate: float = 1
                        tau_rate.max(axis=0), jerk.max(axis=0))
 
 
+# ======================================================================= the drive's view
+#: interpolations a drive may apply between the exported samples (see :func:`interpolation_check`)
+INTERPOLATIONS = ("linear_effort", "quintic")
+
+
+def quintic_segments(h, p, v, a):
+    """Coefficients of the quintic Hermite polynomial of each segment, lowest degree first.
+
+    On segment k (length ``h[k]``) the polynomial q(u) = sum_i c[i, k] u^i, u in [0, h[k]],
+    matches position, velocity and acceleration at both ends: q(0) = p[k], q'(0) = v[k],
+    q''(0) = a[k], q(h) = p[k + 1], q'(h) = v[k + 1], q''(h) = a[k + 1] (what ROS 2's
+    joint_trajectory_controller interpolates when a point has all three).
+
+    Parameters
+    ----------
+    h : ndarray, shape (K,)
+        Segment lengths, s (> 0).
+    p, v, a : ndarray, shape (K + 1, n)
+        Values and first and second time derivatives at the samples.
+
+    Returns
+    -------
+    ndarray, shape (6, K, n)
+    """
+    h = np.asarray(h, float)[:, None]
+    p, v, a = (np.asarray(x, float) for x in (p, v, a))
+    p0, v0, a0, p1, v1, a1 = p[:-1], v[:-1], a[:-1], p[1:], v[1:], a[1:]
+    dp = p1 - p0 - v0 * h - 0.5 * a0 * h**2
+    dv = v1 - v0 - a0 * h
+    da = a1 - a0
+    c3 = (10 * dp - 4 * dv * h + 0.5 * da * h**2) / h**3
+    c4 = (-15 * dp + 7 * dv * h - da * h**2) / h**4
+    c5 = (6 * dp - 3 * dv * h + 0.5 * da * h**2) / h**5
+    return np.stack([p0, v0, 0.5 * a0, c3, c4, c5])
+
+
+def _poly_derivatives(c, u):
+    """Value and first three derivatives of polynomials ``c`` (6, K, n) at local times ``u``
+    (K, m): each of shape (K, m, n)."""
+    out = []
+    for d in range(4):
+        acc = np.zeros((c.shape[1], u.shape[1], c.shape[2]))
+        for i in range(5, d - 1, -1):            # Horner on the d-th derivative's coefficients
+            coef = c[i] * float(np.prod(np.arange(i - d + 1, i + 1)))
+            acc = acc * u[:, :, None] + coef[:, None, :]
+        out.append(acc)
+    return out
+
+
+def _wrap_sx(x):
+    return ca.atan2(ca.sin(x), ca.cos(x))
+
+
+class _JointSpaceTorque:
+    """tau and dtau/dt from a joint-space state (theta, dtheta, ddtheta, dddtheta), one compiled,
+    mapped call.
+
+    psi by two Newton steps on ik(psi) = theta from a guess (the planned posture at that time,
+    within ~1e-9 rad of the answer); dpsi = K^-1 dtheta; ddpsi = K^-1 (ddtheta - ddtheta(psi, dpsi, 0));
+    the jerk likewise through the time derivative of ``joint_accelerations``; tau from
+    ``inverse_dynamics`` and dtau/dt as its directional derivative along (dpsi, ddpsi, dddpsi).
+    Also the FK residual max |wrap(ik(psi) - theta)|, rad.
+    """
+
+    def __init__(self, model):
+        f = model.functions
+        P, D, A, J = (ca.SX.sym(n, 3) for n in ("P", "D", "A", "J"))
+        x, z = ca.vertcat(P, D, A), ca.SX.zeros(3)
+        jdot = ca.Function("jdot", [P, D, A], [ca.jtimes(f["joint_accelerations"](P, D, A), x, ca.vertcat(D, A, z))])
+        taudot = ca.Function("taudot", [P, D, A, J], [ca.jtimes(f["inverse_dynamics"](P, D, A), x, ca.vertcat(D, A, J))])
+        guess, th, dth, ddth, dddth = (ca.SX.sym(n, 3) for n in ("guess", "theta", "dtheta", "ddtheta", "dddtheta"))
+        psi = guess
+        for _ in range(2):
+            psi = psi - ca.solve(f["velocity_map"](psi), _wrap_sx(f["ik"](psi) - th))
+        K = f["velocity_map"](psi)
+        dpsi = ca.solve(K, dth)
+        ddpsi = ca.solve(K, ddth - f["joint_accelerations"](psi, dpsi, z))
+        dddpsi = ca.solve(K, dddth - jdot(psi, dpsi, ddpsi))
+        out = ca.vertcat(f["inverse_dynamics"](psi, dpsi, ddpsi), taudot(psi, dpsi, ddpsi, dddpsi),
+                         ca.mmax(ca.fabs(_wrap_sx(f["ik"](psi) - th))))
+        self.fun = BatchFunction(compiled(ca.Function("drive_interpolation", [guess, th, dth, ddth, dddth], [out],
+                                                      {"cse": True})))
+
+    def __call__(self, guess, theta, dtheta, ddtheta, dddtheta):
+        out = self.fun(guess, theta, dtheta, ddtheta, dddtheta)[0]
+        return out[:, 0:3], out[:, 3:6], out[:, 6]
+
+
+_DRIVE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def interpolation_check(model, traj: Trajectory, limits: Limits, *, rate: float = 1000.0,
+                        per_segment: int = 8) -> dict:
+    """The worst use of each limit when a drive interpolates the samples exported at ``rate`` Hz.
+
+    The samples are those the trajectory files hold (:meth:`Trajectory.evaluate` at
+    :meth:`Trajectory.time_grid`: t = k / rate and the end T). Two interpolations:
+
+    * ``"linear_effort"``: the torque (``effort``) linear between samples: its extremes are
+      the samples' and its rate |tau_{k+1} - tau_k| / h_k on each segment;
+    * ``"quintic"``: joint positions, velocities and accelerations interpolated by the quintic
+      Hermite polynomial of each segment (:func:`quintic_segments`, as ROS 2's
+      joint_trajectory_controller does); the torque is the inverse dynamics the interpolated
+      motion needs (psi by Newton FK), and its rate the exact time derivative, evaluated at
+      ``per_segment`` + 1 points of each segment (both ends of its own polynomial included).
+
+    Parameters
+    ----------
+    model : ShoulderModel
+    traj : Trajectory
+    limits : Limits
+        The limits whose use is measured (|value| / limit; 0 where a limit is infinite).
+    rate : float
+        Export rate, Hz.
+    per_segment : int
+        Evaluation intervals per segment (quintic).
+
+    Returns
+    -------
+    dict
+        ``rate_hz``, ``n_samples``; per interpolation a dict of ratios per kind (each a list of
+        3, max over the segments of |value| / limit): "torque" and "torque_rate" (linear effort),
+        plus "speed", "acceleration", "jerk" and "envelope" when there is one (quintic); the
+        kinds with an infinite limit on every joint are left out; ``worst``: per interpolation
+        {"kind", "joint" (1-based), "ratio"}; ``fk_residual_rad``: the Newton FK's largest
+        residual on the quintic (quality of the evaluation).
+    """
+    smp = traj.evaluate(model, rate=rate)
+    h = np.diff(smp.t)
+    lim = {"torque": limits.max_torque, "torque_rate": limits.max_torque_rate, "speed": limits.max_speed,
+           "acceleration": limits.max_acceleration, "jerk": limits.max_jerk}
+    limited = {k: np.asarray(v, float) for k, v in lim.items() if np.isfinite(np.asarray(v, float)).any()}
+
+    def ratios(values: dict) -> dict:
+        return {k: (np.max(np.abs(v).reshape(-1, 3), axis=0) / limited[k]).tolist()
+                for k, v in values.items() if k in limited}
+
+    linear = ratios({"torque": smp.tau_ff, "torque_rate": np.diff(smp.tau_ff, axis=0) / h[:, None]})
+    c = quintic_segments(h, smp.theta, smp.dtheta, smp.ddtheta)
+    u = h[:, None] * (np.arange(per_segment + 1) / per_segment)[None, :]
+    th, dth, ddth, dddth = (x.reshape(-1, 3) for x in _poly_derivatives(c, u))
+    tq = (smp.t[:-1, None] + u).reshape(-1)
+    fn = _DRIVE.get(model)
+    if fn is None:
+        fn = _DRIVE[model] = _JointSpaceTorque(model)
+    tau, dtau, resid = fn(traj.sample(tq)[0], th, dth, ddth, dddth)
+    quintic = ratios({"torque": tau, "torque_rate": dtau, "speed": dth, "acceleration": ddth, "jerk": dddth})
+    if limits.has_envelope:
+        quintic["envelope"] = np.max(envelope_ratio(limits, tau, dth), axis=0).tolist()
+    out = {"rate_hz": float(rate), "n_samples": int(len(smp.t)), "linear_effort": linear, "quintic": quintic,
+           "fk_residual_rad": float(np.max(resid)) if len(resid) else 0.0, "worst": {}}
+    for name in INTERPOLATIONS:
+        r = out[name]
+        kind = max(r, key=lambda k: max(r[k]))
+        out["worst"][name] = {"kind": kind, "joint": int(np.argmax(r[kind])) + 1, "ratio": float(max(r[kind]))}
+    return out
+
+
 def envelope_ratio(limits: Limits, tau, dtheta) -> np.ndarray:
     """|tau| over the torque the speed-torque envelope allows at |dtheta|, shape (N, 3).
 

@@ -49,16 +49,26 @@ def plan(problem, method: str | None = None, **options) -> TimingResult:
         raise InputError(f"plan: unknown option(s) {', '.join(sorted(unknown))} "
                          f"(known: {', '.join(sorted(DEFAULTS))})")
     opts.update(options)
+    rate = float(opts.get("check_rate", DEFAULTS["check_rate"]))
     if method == "smooth":
-        return smooth_topp(problem, **opts)
+        return with_interpolation(problem, smooth_topp(problem, **opts), rate)
     for key in SMOOTH_KEYS:      # the drive limits apply to "smooth" only
         opts.pop(key, None)
-    if method == "topp":
-        return topp(problem, **opts)
-    if method == "casadi":
-        return convex_topp(problem, **opts)
-    if method == "collocation":
-        return collocation(problem, **opts)
-    if method == "ruckig":
-        return ruckig_plan(problem, **opts)
+    planners = {"topp": topp, "casadi": convex_topp, "collocation": collocation, "ruckig": ruckig_plan}
+    if method in planners:
+        return with_interpolation(problem, planners[method](problem, **opts), rate)
     raise InputError(f"method = {method!r}: must be one of {', '.join(METHODS)}")
+
+
+def with_interpolation(problem, result: TimingResult, rate: float) -> TimingResult:
+    """``result`` with its ``interpolation`` field: :func:`~.check.interpolation_check` of its
+    trajectory sampled at ``rate`` Hz (the export rate), against its limits (unchanged without a
+    trajectory)."""
+    import dataclasses
+
+    from .check import interpolation_check
+    from .path_dynamics import model_for
+    if result.trajectory is None or result.limits is None:
+        return result
+    return dataclasses.replace(result, interpolation=interpolation_check(model_for(problem), result.trajectory,
+                                                                          result.limits, rate=rate))

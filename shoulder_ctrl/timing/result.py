@@ -70,6 +70,10 @@ class TimingResult:
     retime_iterations : int
     details : dict
         Method-specific figures (grid size, solver statistics, ...).
+    interpolation : dict
+        The worst use of each limit when a drive interpolates the samples exported at the check
+        rate (:func:`~shoulder_ctrl.timing.check.interpolation_check`: linear effort, quintic);
+        empty without a trajectory.
     """
 
     success: bool
@@ -86,6 +90,7 @@ class TimingResult:
     retime_cost_s: float = 0.0
     retime_iterations: int = 0
     details: dict = field(default_factory=dict)
+    interpolation: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
         """JSON-able summary: method, duration_s, max_abs_torque [3], max_abs_joint_rate [3], ..."""
@@ -105,5 +110,7 @@ class TimingResult:
         if self.limits is not None:
             out["limits"] = {k: [float(x) for x in v] for k, v in self.limits.as_dict().items()}
         out["details"] = self.details
+        if self.interpolation:
+            out["interpolation"] = self.interpolation
         return out
 
