@@ -24,6 +24,8 @@ import numpy as np
 from .errors import ProblemFileError
 
 _MISSING = object()
+#: a key with list indices (``max_torque[1]``, ``inertia[0][2]``), shown as it is in key paths
+_INDEXED = re.compile(r"[A-Za-z0-9_-]{1,64}(\[[0-9]{1,9}\])+")
 
 
 #: the longest value text repeated in a message; longer ones are cut
@@ -101,6 +103,26 @@ def safe_stem(name: str) -> str:
     return stem or "unnamed"
 
 
+def unknown_key_error(where: str, key: Any, known: Iterable[str]) -> ProblemFileError:
+    """``where: unknown key (did you mean 'x'? known here: a, b, c)``.
+
+    Parameters
+    ----------
+    where : str
+        The start of the message (file and key path).
+    key : str
+        The unknown key.
+    known : iterable of str
+        Every key allowed there (the table's schema); all are listed, the nearest suggested.
+    """
+    import difflib
+    known = [str(k) for k in known]
+    close = difflib.get_close_matches(str(key), known, n=1, cutoff=0.6)
+    hint = f"did you mean {close[0]!r}? " if close else ""
+    listed = ", ".join(sorted(known)) or "none"
+    return ProblemFileError(f"{where}: unknown key ({hint}known here: {listed})")
+
+
 def _toml_error(path: Path, text: str, exc: tomllib.TOMLDecodeError) -> ProblemFileError:
     """One line for a TOML syntax error, naming a key defined twice."""
     msg = str(exc).splitlines()[0][:200]
@@ -147,8 +169,21 @@ def read_toml(path: str | Path) -> "Node":
     return Node(data, str(path), "")
 
 
-def resolve_inside(node: "Node", key: str, base: Path) -> Path:
+def resolve_inside(node: "Node", key: str, base: Path, value: str | None = None) -> Path:
     """The file named by the string ``node[key]``, relative to the folder ``base``.
+
+    The one confinement rule of every file a problem or scenario names (a CSV motion or
+    reference, a catalogue, a duty cycle): relative, and inside the naming file's folder after
+    symbolic links are followed.
+
+    Parameters
+    ----------
+    node, key : Node and str
+        The table and the key that name the file (``key`` may carry an index, ``cycles[1]``).
+    base : Path
+        The folder of the file that names it.
+    value : str, optional
+        The text naming the file when it is not ``node[key]`` itself (an entry of a list).
 
     Raises
     ------
@@ -156,7 +191,7 @@ def resolve_inside(node: "Node", key: str, base: Path) -> Path:
         If the value is absolute, or resolves (after symbolic links) outside ``base``, or the
         file does not exist.
     """
-    rel = node.str(key)
+    rel = node.str(key) if value is None else value
     if not rel or "\0" in rel:
         raise node.error(key, rel, "must name a file relative to this file's folder")
     if Path(rel).is_absolute():
@@ -264,7 +299,7 @@ class Node:
     # ------------------------------------------------------------------ helpers
     def key_path(self, key: str) -> str:
         """The dotted path of ``key`` in this table, as shown in messages."""
-        shown = _key_text(key) if "[" not in key else key
+        shown = key if _INDEXED.fullmatch(str(key)) else _key_text(str(key))   # "max_torque[1]" as it is
         return f"{self.path}.{shown}" if self.path else shown
 
     def where(self, key: str) -> str:
@@ -286,6 +321,9 @@ class Node:
         return ProblemFileError(f"{self.file}: {self.key_path(key)}: required key is missing{extra}")
 
     def has(self, key: str) -> bool:
+        """Whether ``key`` is present; asking counts it as a key of this table (for messages)."""
+        if key not in self._asked:
+            self._asked.append(key)
         return key in self.data
 
     def keys(self) -> list[str]:
@@ -301,24 +339,29 @@ class Node:
             raise self.missing(key)
         return default
 
-    def finish(self) -> None:
-        """Raise for the first key of this table that no accessor read."""
-        import difflib
-        known = sorted(set(self._asked) | self._used)
+    def unknown(self, key: str, known: Iterable[str]) -> ProblemFileError:
+        """The one-line error for the unknown ``key``: the nearest known key and every known one."""
+        return unknown_key_error(f"{self.file}: {self.key_path(key)}", key, known)
+
+    def finish(self, known: Iterable[str] | None = None) -> None:
+        """Raise for the first key of this table that no accessor read.
+
+        Parameters
+        ----------
+        known : iterable of str, optional
+            Every key this table allows (its schema), listed in the message; default: the keys
+            the loader asked for.
+        """
+        known = tuple(known) if known is not None else tuple(dict.fromkeys([*self._asked, *self._used]))
         for key in self.data:
             if key not in self._used:
-                close = difflib.get_close_matches(str(key), known, n=1)
-                hint = f"did you mean {close[0]!r}?" if close else f"known here: {', '.join(known) or 'none'}"
-                raise ProblemFileError(f"{self.file}: {self.key_path(key)}: unknown key ({hint})")
+                raise self.unknown(key, known)
 
     def allow(self, *keys: str) -> None:
         """Raise at once for a key of this table that is not in ``keys`` (with a suggestion)."""
-        import difflib
         for key in self.data:
             if key not in keys:
-                close = difflib.get_close_matches(str(key), keys, n=1)
-                hint = f"did you mean {close[0]!r}?" if close else f"known here: {', '.join(keys)}"
-                raise ProblemFileError(f"{self.file}: {self.key_path(key)}: unknown key ({hint})")
+                raise self.unknown(key, keys)
 
     def ignore(self, *keys: str) -> None:
         """Mark keys as read without using them (e.g. comments, metadata)."""

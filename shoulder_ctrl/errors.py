@@ -7,6 +7,33 @@ Messages are one line and name the quantity, its value and the rule it breaks.
 
 from __future__ import annotations
 
+#: the longest message the command line prints, characters (values in it are cut at ~80 each)
+MAX_MESSAGE_CHARS = 1000
+
+_ESCAPES = {"\n": "\\n", "\r": "\\r", "\t": "\\t"}
+
+
+def printable(text: object, limit: int = MAX_MESSAGE_CHARS) -> str:
+    """``text`` made safe for a terminal: one printable line of at most ``limit`` characters.
+
+    The one place a message is made safe: newlines, tabs, NUL, escape sequences and every other
+    non-printable character (``str.isprintable``) are written as ``repr`` writes them (``\\n``,
+    ``\\x1b``, ``\\u202e``), and a longer text is cut with ``... (N characters)``.
+
+    Parameters
+    ----------
+    text : object
+        A message (``str(text)`` is used).
+    limit : int
+        The largest length of the result.
+    """
+    text = str(text)
+    out = "".join(ch if ch.isprintable() else _ESCAPES.get(ch) or repr(ch)[1:-1] for ch in text)
+    if len(out) > limit:
+        tail = f"... ({len(out)} characters)"
+        out = out[:max(limit - len(tail), 0)] + tail
+    return out
+
 
 class ShoulderCtrlError(Exception):
     """Base class of all errors raised on purpose by shoulder_ctrl."""

@@ -177,6 +177,29 @@ class Problem:
 
 #: top-level tables that later stages read themselves (validated by those stages)
 EXTENSION_TABLES = ("path", "timing", "selection")
+#: largest |angle| a motion or path may reach, rad (a few hundred turns; beyond, sin and cos of a float
+#: lose their digits and a 300-digit constant would pass as an angle)
+MAX_ANGLE = 1000.0
+
+# the keys of each table (their one definition: every "unknown key" message lists them)
+ROOT_KEYS = ("name", "description", "gravity", "mechanism", "mass_model", "payload", "actuators",
+             "motion", "criteria", "sensors", "drives", *EXTENSION_TABLES)
+MECHANISM_KEYS = ("base_axes", "platform_axes", "working_mode")
+BODY_KEYS = ("mass", "com", "inertia")
+MASS_MODEL_KEYS = {"rods": ("kind", "l1", "l2", "l3", "rod_density", "platform_density"),
+                   "rigid": ("kind", "frame_link", "connecting_link", "platform")}
+ACTUATOR_KEYS = ("max_torque", "max_speed", "rotor_inertia", "gear_ratio", "viscous_friction", "coulomb_friction",
+                 "coulomb_smoothing", "max_acceleration", "no_load_speed")
+MOTION_KEYS = {"expression": ("kind", "alpha", "beta", "gamma", "duration"),
+               "table": ("kind", "csv", "t", "alpha", "beta", "gamma", "duration")}
+SENSOR_KEYS = ("counts_per_rev", "delay_ticks", "velocity_cutoff")
+#: table path -> its keys (a kind-dependent table lists the union); ``[criteria]``, ``[path]``,
+#: ``[timing]``, ``[selection]`` and ``[drives]`` are defined by criteria.DEFAULT_CRITERIA,
+#: paths.path_from_table, timing.options.TIMING_KEYS, motors.study.SELECTION_KEYS and drives
+SCHEMA = {"": ROOT_KEYS, "mechanism": MECHANISM_KEYS, "payload": BODY_KEYS, "actuators": ACTUATOR_KEYS,
+          "sensors": SENSOR_KEYS, "mass_model": tuple(dict.fromkeys(MASS_MODEL_KEYS["rods"] + MASS_MODEL_KEYS["rigid"])),
+          "mass_model.platform": BODY_KEYS, "mass_model.frame_link": BODY_KEYS, "mass_model.connecting_link": BODY_KEYS,
+          "motion": tuple(dict.fromkeys(MOTION_KEYS["expression"] + MOTION_KEYS["table"]))}
 
 
 def load_problem(path: str | Path) -> Problem:
@@ -196,8 +219,7 @@ def load_problem(path: str | Path) -> Problem:
     if root.has("problem") and root.has("controller") and not root.has("mechanism"):
         raise ProblemFileError(f"{path}: this is a scenario file, not a problem: a problem has [mechanism], "
                                "[mass_model] and [actuators] (see problems/*.toml)")
-    root.allow("name", "description", "gravity", "mechanism", "mass_model", "payload", "actuators",
-               "motion", "criteria", "sensors", "drives", *EXTENSION_TABLES)
+    root.allow(*ROOT_KEYS)
     name = root.name("name", Path(path).stem)
     description = root.str("description", "", allow_empty=True)
     gravity = root.vector("gravity", 3, np.array([0.0, 0.0, -9.81]), ge=-100, le=100)   # m/s^2
@@ -212,16 +234,16 @@ def load_problem(path: str | Path) -> Problem:
         if np.linalg.norm(np.cross(U[i], V0[i])) < 1e-6:
             raise mech_node.error(f"platform_axes[{i}]", V0[i].tolist(),
                                   f"must not be parallel to base_axes[{i}] (limb {i + 1} would start singular)")
-    mech_node.finish()
+    mech_node.finish(MECHANISM_KEYS)
 
     mass_node = root.table("mass_model")
     frames, conns, platform = _mass_model(mass_node)
-    mass_node.finish()
+    mass_node.finish(MASS_MODEL_KEYS[mass_node.data["kind"]])
     payload = None
     if root.has("payload"):
         pay = root.table("payload")
         payload = _rigid_body(pay, "payload")
-        pay.finish()
+        pay.finish(BODY_KEYS)
     from .drives import drives_from_actuators, parse_drives, problem_actuators
     if root.has("drives"):
         drives = parse_drives(root, Path(path))
@@ -233,10 +255,13 @@ def load_problem(path: str | Path) -> Problem:
     criteria = {}
     if root.has("criteria"):
         from .criteria import validate_criteria
+        from .criteria import DEFAULT_CRITERIA
         crit = root.table("criteria")
+        crit.allow(*DEFAULT_CRITERIA)
+        for key in crit.keys():          # type and finiteness here (messages made safe), the rules there
+            crit.float(key)
         criteria = validate_criteria(crit.data, where=f"{crit.file}: {crit.path}")
-        crit.ignore(*crit.data)
-        crit.finish()
+        crit.finish(DEFAULT_CRITERIA)
     sensing = _sensing(root.table("sensors")) if root.has("sensors") else Sensing()
     if any(d.counts_per_rev is not None for d in drives):
         if root.has("sensors") and "counts_per_rev" in root.data["sensors"]:
@@ -263,13 +288,27 @@ def _validate_extensions(problem: Problem) -> None:
     raw = problem.raw
     if "path" in raw:
         from .paths import problem_path
-        problem_path(problem)
+        path = problem_path(problem)
+        grid = np.linspace(0.0, 1.0, 1001)
+        node = Node(raw["path"], str(problem.path), "path")
+        _check_angles(node, ["alpha", "beta", "gamma"] if path.kind == "expression" else ["waypoints"] * 3,
+                      np.asarray(path.evaluate(grid)[0]), grid, "s")
     if "timing" in raw:
         from .timing.options import timing_options
         timing_options(problem)
     if "selection" in raw:
         from .motors.study import study_settings
         study_settings(problem)
+
+
+def _check_angles(node: Node, keys: list, psi: np.ndarray, grid: np.ndarray, var: str) -> None:
+    """Refuse an angle expression whose value leaves [-MAX_ANGLE, MAX_ANGLE] rad on the check grid."""
+    for j, key in enumerate(keys):
+        bad = ~(np.abs(psi[:, j]) <= MAX_ANGLE)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise node.error(key, node.data.get(key), f"reaches {psi[k, j]:.3g} rad at {var} = {grid[k]:g}: an angle "
+                             f"must lie in [-{MAX_ANGLE:g}, {MAX_ANGLE:g}] rad")
 
 
 def _axes(node: Node, key: str) -> np.ndarray:
@@ -316,11 +355,11 @@ def _per_limb(node: Node, key: str) -> tuple:
         bodies = []
         for i, t in enumerate(tables):
             bodies.append(_rigid_body(t, f"{key}{i + 1}"))
-            t.finish()
+            t.finish(BODY_KEYS)
         return tuple(bodies)
     t = node.table(key)
     body = _rigid_body(t, key)
-    t.finish()
+    t.finish(BODY_KEYS)
     return (body,) * 3
 
 
@@ -344,7 +383,7 @@ def _mass_model(node: Node):
     conns = _per_limb(node, "connecting_link")
     pl = node.table("platform")
     platform = _rigid_body(pl, "platform")
-    pl.finish()
+    pl.finish(BODY_KEYS)
     return frames, conns, platform
 
 
@@ -353,7 +392,7 @@ def _sensing(node: Node) -> Sensing:
     counts = node.vector("counts_per_rev", 3, np.full(3, DEFAULT_COUNTS_PER_REV), broadcast=True, ge=0, le=2.0 ** 32)
     delay = node.int("delay_ticks", DEFAULT_DELAY_TICKS, ge=0, le=100)
     cutoff = node.float("velocity_cutoff", None, ge=MIN_VELOCITY_CUTOFF_HZ, lt=SENSING_NYQUIST_HZ)   # Hz
-    node.finish()
+    node.finish(SENSOR_KEYS)
     return Sensing(tuple(float(c) for c in counts), delay, cutoff)
 
 
@@ -381,7 +420,7 @@ def _actuators(node: Node) -> Actuators:
                 raise node.error(f"no_load_speed[{i}]", float(act.no_load_speed[i]),
                                  f"must be > max_speed[{i}] = {act.max_speed[i]:g} rad/s (the envelope gives zero "
                                  "torque at the no-load speed, so the speed bound must lie below it)")
-    node.finish()
+    node.finish(ACTUATOR_KEYS)
     return act
 
 
@@ -390,11 +429,13 @@ def _motion(node: Node, base: Path) -> Motion:
     if kind == "expression":
         texts = {key: node.str(key) for key in ("alpha", "beta", "gamma")}
         duration = node.float("duration", gt=0, le=MAX_DURATION)
+        grid = np.linspace(0.0, duration, MOTION_CHECK_POINTS)
         try:
-            parse_motion(texts, "t", np.linspace(0.0, duration, MOTION_CHECK_POINTS))
+            fun = parse_motion(texts, "t", grid)
         except ExpressionError as exc:
             raise node.error(exc.key, texts[exc.key], str(exc)) from None
-        node.finish()
+        _check_angles(node, list(texts), np.asarray(fun.map(len(grid))(grid)[0]).T, grid, "t")
+        node.finish(MOTION_KEYS["expression"])
         return Motion("expression", duration, tuple(texts.values()))
     if node.has("csv"):
         target = resolve_inside(node, "csv", base.parent)
@@ -416,8 +457,10 @@ def _motion(node: Node, base: Path) -> Motion:
         raise fail("times must be strictly increasing")
     if not table[-1, 0] - table[0, 0] <= MAX_DURATION:
         raise fail(f"the samples span {table[-1, 0] - table[0, 0]:g} s: at most {MAX_DURATION:g} s")
+    if not np.abs(table[:, 1:]).max() <= MAX_ANGLE:
+        raise fail(f"every angle must lie in [-{MAX_ANGLE:g}, {MAX_ANGLE:g}] rad")
     duration = node.float("duration", float(table[-1, 0] - table[0, 0]), gt=0, le=MAX_DURATION)
-    node.finish()
+    node.finish(MOTION_KEYS["table"])
     table = table.copy()
     table[:, 0] -= table[0, 0]
     return Motion("table", duration, (), table)

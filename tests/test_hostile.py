@@ -20,7 +20,7 @@ import pytest
 
 import hostile_corpus as hc
 from shoulder_ctrl.config import MAX_SHOWN, _fmt, read_toml, safe_stem
-from shoulder_ctrl.errors import ProblemFileError, ShoulderCtrlError
+from shoulder_ctrl.errors import MAX_MESSAGE_CHARS, ProblemFileError, ShoulderCtrlError, printable
 from shoulder_ctrl.motion import ExpressionError, parse_motion
 from shoulder_ctrl.problem import load_problem
 from shoulder_ctrl.scenario import load_scenario
@@ -45,7 +45,11 @@ def check_case(case: hc.Case, folder: Path) -> str:
     except ShoulderCtrlError as exc:
         msg = str(exc)
         assert "\n" not in msg and "\r" not in msg, f"{case.label}: message is not one line: {msg!r}"
-        assert len(msg) <= 300, f"{case.label}: message has {len(msg)} characters: {msg[:120]!r}..."
+        # the list of every key a table allows comes from its schema, not from the input: it counts
+        # towards the printer's bound, the rest of the message towards 300 characters
+        own = msg.split("known here: ")[0]
+        assert len(own) <= 300, f"{case.label}: message has {len(own)} characters: {msg[:120]!r}..."
+        assert len(msg) <= MAX_MESSAGE_CHARS and msg == printable(msg), f"{case.label}: not printable: {msg!r}"
         assert Path(case.entry).name in msg, f"{case.label}: message does not name the file: {msg}"
         assert not case.key or case.key in msg, f"{case.label}: message does not name {case.key}: {msg}"
         assert case.expect != "load", f"{case.label}: must load, but: {msg}"
@@ -214,8 +218,31 @@ def test_typos_get_a_did_you_mean(tmp_path):
         load_problem(p)
     p.write_text(text.replace("max_speed = 6.0", "max_speed = 6.0\nmax_acceleraton = 3"))
     with pytest.raises(ProblemFileError, match=r"actuators.max_acceleraton: unknown key \(did you mean "
-                                               r"'max_acceleration'\?\)"):
+                                               r"'max_acceleration'\? known here: (.*)\)$") as info:
         load_problem(p)
+    from shoulder_ctrl.problem import ACTUATOR_KEYS
+    assert info.value.args[0].split("known here: ")[1][:-1].split(", ") == sorted(ACTUATOR_KEYS)
+
+
+@pytest.mark.parametrize("table, typo, nearest", [("timing", "torque_headrom", "torque_headroom"),
+                                                   ("timing", "max_jerkk", "max_jerk"),
+                                                   ("selection", "thermal_binz", "thermal_bins"),
+                                                   ("sensors", "delay_tick", "delay_ticks")])
+def test_unknown_keys_list_every_key_of_the_table(tmp_path, table, typo, nearest):
+    """Issue 19: the [timing] typo torque_headrom listed only the keys the loader had read so far."""
+    from shoulder_ctrl.motors.study import SELECTION_KEYS
+    from shoulder_ctrl.problem import SENSOR_KEYS
+    from shoulder_ctrl.timing.options import TIMING_KEYS
+    keys = {"timing": TIMING_KEYS, "selection": SELECTION_KEYS, "sensors": SENSOR_KEYS}[table]
+    text = (ROOT / "problems" / "zhang2015_shoulder.toml").read_text()
+    p = tmp_path / "p.toml"
+    p.write_text(text.replace(f"[{table}]", f"[{table}]\n{typo} = 1", 1) if f"[{table}]" in text
+                 else text + f"\n[{table}]\n{typo} = 1\n")
+    with pytest.raises(ProblemFileError) as info:
+        load_problem(p)
+    msg = str(info.value)
+    assert msg.startswith(f"{p}: {table}.{typo}: unknown key (did you mean {nearest!r}? known here: ")
+    assert msg.split("known here: ")[1][:-1].split(", ") == sorted(keys)
 
 
 def test_scenario_and_problem_are_told_apart():

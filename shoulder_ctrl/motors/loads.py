@@ -10,7 +10,6 @@ and the largest joint-space inertia over the cycle.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -136,33 +135,44 @@ def cycle_from_motion(motion, name: str, *, dt: float = 1e-3, dwell: float = 0.0
     return DutyCycle(name, t, w, psi, dpsi, ddpsi, duration, float(dwell), tuple(notes))
 
 
-def read_cycle_csv(path: str | Path, *, dt: float = 1e-3, dwell: float = 0.0) -> DutyCycle:
+def read_cycle_csv(path: str | Path, *, dt: float = 1e-3, dwell: float = 0.0, where: str | None = None) -> DutyCycle:
     """A duty cycle from a CSV file with columns t, alpha, beta, gamma (rad, s).
 
     The samples are joined by a C2 cubic spline (natural ends), as a problem file's table motion.
+
+    Parameters
+    ----------
+    path : str or Path
+    dt, dwell : float
+        s.
+    where : str, optional
+        How messages name the file: the key that named it (``p.toml: selection.cycles[0] = 'a.csv'``);
+        default ``--cycle PATH`` (the command line's option).
+
+    Raises
+    ------
+    InputError
+        One line naming the file, the line and the rule; the file's content is never quoted.
     """
+    from ..config import read_csv_table
+    from ..errors import ProblemFileError
     from ..motion import Motion
     path = Path(path)
+    where = where or f"--cycle {path}"
     if not path.is_file():
-        raise InputError(f"--cycle {path}: file not found")
+        raise InputError(f"{where}: file not found")
     need = ["t", "alpha", "beta", "gamma"]
-    with path.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        if reader.fieldnames is None or any(k not in reader.fieldnames for k in need):
-            raise InputError(f"--cycle {path}: must have columns {', '.join(need)} (found {reader.fieldnames})")
-        rows = []
-        for line, row in enumerate(reader, start=2):
-            try:
-                rows.append([float(row[k]) for k in need])
-            except (TypeError, ValueError):
-                raise InputError(f"--cycle {path}: line {line}: every value of {', '.join(need)} must be a number") from None
-    table = np.array(rows, float).reshape(-1, 4)
+    try:
+        _, table = read_csv_table(path, need, where=where)
+    except ProblemFileError as exc:
+        raise InputError(str(exc)) from None
     if len(table) < 4:
-        raise InputError(f"--cycle {path}: {len(table)} samples: a cycle needs at least 4")
-    if np.any(np.diff(table[:, 0]) <= 0) or not np.all(np.isfinite(table)):
-        raise InputError(f"--cycle {path}: column t must be finite and strictly increasing")
+        raise InputError(f"{where}: {len(table)} samples: a cycle needs at least 4")
+    if np.any(np.diff(table[:, 0]) <= 0):
+        k = int(np.argmax(np.diff(table[:, 0]) <= 0))
+        raise InputError(f"{where}: line {k + 3}: column t must be strictly increasing")
     table[:, 0] -= table[0, 0]
-    check_cycle_size(float(table[-1, 0]), dt, f"--cycle {path}")      # before any spline or grid is built
+    check_cycle_size(float(table[-1, 0]), dt, where)      # before any spline or grid is built
     motion = Motion("table", float(table[-1, 0]), (), table)
     return cycle_from_motion(motion, path.name, dt=dt, dwell=dwell)
 

@@ -14,10 +14,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
-from ..config import Node, resolve_inside
+from ..config import Node, _fmt, resolve_inside
 from ..errors import InfeasibleError, InputError, ProblemFileError, SolverError
 from .catalog import load_catalog
-from .loads import DutyCycle, cycle_from_motion
+from .loads import DutyCycle, cycle_from_motion, read_cycle_csv
 from .options import MAX_AMBIENT_C, OBJECTIVES, SizingOptions
 from .pareto import CodesignOptions, codesign
 from .selection import SelectionResult, select
@@ -32,6 +32,16 @@ MAX_DWELL_S = 86_400.0
 #: ``[selection] catalog`` value naming the shipped catalogue (any other value is a file
 #: relative to the problem's folder)
 SHIPPED_CATALOG = "shipped"
+#: the most bins of the thermal model's loss profile per cycle: its work holds (samples x bins)
+#: floats, 0.8 GB at MAX_CYCLE_SAMPLES; the thermal time constants are seconds, so a bin of a
+#: thousandth of the period resolves them
+MAX_THERMAL_BINS = 1000
+#: the most duty cycles a study sizes on (each is a full evaluation of every candidate)
+MAX_CYCLES = 20
+#: every key of a problem's ``[selection]`` table (its one definition; messages list them all)
+SELECTION_KEYS = ("catalog", "cycles", "dt", "dwell", "objective", "ambient_temperature_C", "copper_coefficient",
+                  "magnet_coefficient", "max_inertia_ratio", "supply_voltage_V", "direct_drive", "thermal_bins",
+                  "codesign", "codesign_method", "codesign_candidates", "codesign_refine")
 
 
 @dataclass(frozen=True)
@@ -56,6 +66,9 @@ class StudySettings:
     dwell: float = 0.0
     sizing: SizingOptions = field(default_factory=SizingOptions)
     codesign: CodesignOptions | None = None
+    #: (cycle, message start) of each CSV cycle the problem file names: its confined path and the key
+    #: that names it (``p.toml: selection.cycles[0] = 'a.csv'``), for messages that blame that key
+    cycle_keys: tuple = ()
 
 
 def default_cycles(problem) -> tuple:
@@ -83,10 +96,11 @@ def study_settings(problem, *, catalog=None, cycles=None, objective=None, dt=Non
     if not isinstance(raw, dict):
         raise ProblemFileError(f"{problem.path}: selection = {raw!r}: must be a table")
     node = Node(raw, str(problem.path), "selection")
+    node.allow(*SELECTION_KEYS)
     cat_path = None
     if node.has("catalog") and node.str("catalog") != SHIPPED_CATALOG:   # confined like a CSV reference
         cat_path = resolve_inside(node, "catalog", Path(problem.path).parent)
-    cyc = tuple(node.strings("cycles", default=None) or ()) or None
+    cyc, cycle_keys = _file_cycles(node, Path(problem.path).parent)
     base = SizingOptions()
     kw = {}
     for key, lo in (("ambient_temperature_C", {"gt": -273.15, "le": MAX_AMBIENT_C}), ("copper_coefficient", {"ge": 0}),
@@ -103,18 +117,19 @@ def study_settings(problem, *, catalog=None, cycles=None, objective=None, dt=Non
     if node.has("direct_drive"):
         kw["direct_drive"] = node.bool("direct_drive")
     if node.has("thermal_bins"):
-        kw["thermal_bins"] = node.int("thermal_bins", ge=4)
+        kw["thermal_bins"] = node.int("thermal_bins", ge=4, le=MAX_THERMAL_BINS)
     f_dt = node.float("dt", 1e-3, ge=MIN_DT_S, le=MAX_DT_S)
     f_dwell = node.float("dwell", 0.0, ge=0, le=MAX_DWELL_S)
     do_codesign = node.bool("codesign", False)
     ckw = {}
     if node.has("codesign_method"):
-        ckw["method"] = node.str("codesign_method")
+        from ..timing.options import METHODS      # checked here, before any sizing work
+        ckw["method"] = node.str("codesign_method", choices=METHODS)
     if node.has("codesign_candidates"):
         ckw["candidates"] = node.str("codesign_candidates", choices=("mass-known", "all"))
     if node.has("codesign_refine"):
         ckw["refine"] = node.int("codesign_refine", ge=0, le=20)
-    node.finish()
+    node.finish(SELECTION_KEYS)
     if objective is not None:
         kw["objective"] = objective
     if ambient is not None:
@@ -140,7 +155,42 @@ def study_settings(problem, *, catalog=None, cycles=None, objective=None, dt=Non
     if not cycles_:
         raise InputError(f"{problem.path}: no duty cycle: the problem has neither [path] nor [motion]; give --cycle FILE.csv")
     return StudySettings(Path(catalog) if catalog else cat_path, cycles_, float(f_dt), float(f_dwell), sizing,
-                         CodesignOptions(**ckw) if do_codesign else None)
+                         CodesignOptions(**ckw) if do_codesign else None, () if cycles else cycle_keys)
+
+
+def _file_cycles(node: Node, base: Path) -> tuple:
+    """The ``cycles`` of ``[selection]``: each 'motion', 'plan' / 'plan:METHOD' or a CSV file confined to
+    the problem's folder (as ``catalog``).
+
+    Returns
+    -------
+    cycles : tuple of str or None
+        None when the key is absent; a CSV entry becomes its resolved path.
+    keys : tuple of (str, str)
+        (resolved path, message start naming ``selection.cycles[i]``) of each CSV entry.
+    """
+    if not node.has("cycles"):
+        return None, ()
+    specs = node.strings("cycles")
+    if not 1 <= len(specs) <= MAX_CYCLES:
+        raise node.error("cycles", specs, f"must list 1 to {MAX_CYCLES} cycles")
+    from ..timing.options import METHODS
+    out, keys = [], []
+    for i, spec in enumerate(specs):
+        key = f"cycles[{i}]"
+        text = spec.strip()
+        if text == "motion" or text == "plan" or (text.startswith("plan:") and text[5:] in METHODS):
+            out.append(text)
+        elif text.startswith("plan:"):
+            raise node.error(key, spec, "the method must be one of " + ", ".join(METHODS))
+        elif text.lower().endswith(".csv"):
+            target = str(resolve_inside(node, key, base, value=text))
+            out.append(target)
+            keys.append((target, f"{node.file}: {node.key_path(key)} = {_fmt(spec)}"))
+        else:
+            raise node.error(key, spec, "must be 'motion', 'plan:METHOD' (e.g. plan:topp) or a .csv file "
+                             "relative to the problem file's folder")
+    return tuple(out), tuple(keys)
 
 
 def run_study(problem, settings: StudySettings, *, scheduler=None, progress=False,
@@ -161,7 +211,9 @@ def run_study(problem, settings: StudySettings, *, scheduler=None, progress=Fals
     """
     catalog = load_catalog(settings.catalog)
     ready = {c.name: c for c in context_cycles}
-    cycles = [ready.get(spec, spec) for spec in settings.cycles]
+    named = dict(settings.cycle_keys)
+    cycles = [ready.get(spec) or (read_cycle_csv(spec, dt=settings.dt, dwell=settings.dwell, where=named[spec])
+                                  if spec in named else spec) for spec in settings.cycles]
     result = select(problem, catalog, cycles, settings.sizing, scheduler=scheduler, progress=progress,
                     dt=settings.dt, dwell=settings.dwell, workers=workers)
     if settings.codesign is not None:

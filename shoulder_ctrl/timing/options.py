@@ -51,15 +51,37 @@ def default_method(problem, options=()) -> str:
     return opts.get("method", "smooth" if drive else "topp")
 
 
+#: every key of a problem's ``[timing]`` table (its one definition; messages list them all)
+TIMING_KEYS = ("method", *DEFAULTS, *SMOOTH_KEYS, "rest_to_rest_acceleration")
+
+#: the longest ramp a drive-limit key may impose, s: ``max_torque_rate`` must take the feed-forward's
+#: torque budget (torque_headroom x max_torque) from zero to full within this, and ``max_jerk`` must
+#: bring a joint from rest to max_speed within it (2 sqrt(max_speed / max_jerk)); a slower ramp
+#: stretches the smooth plan over tens of seconds and its NLP runs for minutes to fail
+MAX_RAMP_S = 10.0
+#: the largest torque_rate_weight, (N*m/s)^-2 s, and ruckig_jerk_factor, 1/s (ruckig refuses more; its
+#: least is 1 / MAX_RAMP_S: the jerk then takes MAX_RAMP_S to build the acceleration)
+MAX_TORQUE_RATE_WEIGHT, MAX_RUCKIG_JERK_FACTOR = 1e3, 1e6
+
+
 def timing_options(problem) -> dict:
-    """Options of the problem's ``[timing]`` table (validated; unknown keys rejected)."""
+    """Options of the problem's ``[timing]`` table (validated; unknown keys rejected).
+
+    Raises
+    ------
+    ProblemFileError
+        An unknown key (listing :data:`TIMING_KEYS`), a value out of its bounds, both
+        ``zero_end_acceleration`` and ``rest_to_rest_acceleration``, or a drive limit whose ramp is
+        longer than :data:`MAX_RAMP_S`.
+    """
     from ..config import Node
     raw = problem.raw.get("timing")
     if raw is None:
         return {}
     if not isinstance(raw, dict):
-        raise ProblemFileError(f"{problem.path}: timing = {raw!r}: must be a table")
+        raise ProblemFileError(f"{problem.path}: timing = {_shown(raw)}: must be a table")
     node = Node(raw, str(problem.path), "timing")
+    node.allow(*TIMING_KEYS)
     out = {}
     if node.has("method"):
         out["method"] = node.str("method", choices=METHODS)
@@ -72,18 +94,39 @@ def timing_options(problem) -> dict:
         if node.has(key):
             out[key] = node.bool(key)
     for key, kw in (("check_rate", {"gt": 0, "le": 1e5}), ("tolerance", {"gt": 0, "lt": 0.1}),
-                    ("torque_rate_weight", {"ge": 0}), ("ruckig_jerk_factor", {"gt": 0}),
+                    ("torque_rate_weight", {"ge": 0, "le": MAX_TORQUE_RATE_WEIGHT}),
+                    ("ruckig_jerk_factor", {"ge": 1.0 / MAX_RAMP_S, "le": MAX_RUCKIG_JERK_FACTOR}),
                     ("via_speed", {"ge": 0, "le": 1})):
         if node.has(key):
             out[key] = node.float(key, **kw)
     if node.has("torque_headroom"):
         out["torque_headroom"] = node.float("torque_headroom", gt=0, le=1)
+    act = problem.mechanism.actuators
+    budget = [out.get("torque_headroom", 1.0) * float(t) for t in act.max_torque]
     for key in ("max_torque_rate", "max_jerk"):
         if node.has(key):
-            out[key] = [float(v) for v in node.vector(key, 3, gt=0, broadcast=True)]
+            value = node.vector(key, 3, gt=0, le=1e9, broadcast=True)
+            for j in range(3):
+                ramp = (budget[j] / value[j] if key == "max_torque_rate" else
+                        2.0 * (float(act.max_speed[j]) / value[j]) ** 0.5)
+                if not ramp <= MAX_RAMP_S:
+                    least = budget[j] / MAX_RAMP_S if key == "max_torque_rate" else 4 * float(act.max_speed[j]) / MAX_RAMP_S ** 2
+                    what = (f"takes joint {j + 1}'s torque budget {budget[j]:.4g} N*m from zero to full"
+                            if key == "max_torque_rate" else f"takes joint {j + 1} from rest to max_speed")
+                    unit = "N*m/s" if key == "max_torque_rate" else "rad/s^3"
+                    raise node.error(key, node.data[key], f"{what} in {ramp:.3g} s: must be >= "
+                                     f"{least:.4g} {unit} (a ramp of at most {MAX_RAMP_S:g} s keeps the plan bounded)")
+            out[key] = [float(v) for v in value]
+    if node.has("zero_end_acceleration") and node.has("rest_to_rest_acceleration"):
+        raise node.error("rest_to_rest_acceleration", node.data["rest_to_rest_acceleration"],
+                         "is another name of zero_end_acceleration, which is also given: give one of them")
     for key in ("zero_end_acceleration", "rest_to_rest_acceleration"):
         if node.has(key):
             out["zero_end_acceleration"] = node.bool(key)
-    node.finish()
+    node.finish(TIMING_KEYS)
     return out
 
+
+def _shown(value) -> str:
+    from ..config import _fmt
+    return _fmt(value)
