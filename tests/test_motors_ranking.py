@@ -233,7 +233,7 @@ def test_a_cycle_csv_spanning_3e6_s_is_refused_naming_the_file(tmp_path):
         mo.read_cycle_csv(csv, dt=math.inf)
 
 
-def test_progress_reports_counts_and_elapsed_time_per_step(paper_problem, capsys):
+def test_progress_reports_counts_and_elapsed_time_per_step(paper_problem, capsys, monkeypatch):
     calls = []
     mo.select(paper_problem, mo.load_catalog(), ["motion"], mo.SizingOptions(chunk_size=100), dt=2e-2,
               progress=lambda *a: calls.append(a))
@@ -244,7 +244,9 @@ def test_progress_reports_counts_and_elapsed_time_per_step(paper_problem, capsys
     sizing = steps["sizing 204 candidates x 1 cycle(s)"]
     assert [d for d, _, _ in sizing] == [1, 2, 3] and all(t == 3 for _, t, _ in sizing)
     assert all(e >= 0 for _, _, e in sizing) and sizing == sorted(sizing, key=lambda x: x[2])
-    # progress=True with stderr not a terminal (pytest captures it): one line per step
+    # progress=True with stderr not a terminal (pytest captures it): one line per step (and one per
+    # PROGRESS_LINE_S of a long step, which a loaded machine could reach: not counted here)
+    monkeypatch.setattr("shoulder_ctrl.motors.runner.PROGRESS_LINE_S", math.inf)
     mo.select(paper_problem, mo.load_catalog(), ["motion"], mo.SizingOptions(chunk_size=128), dt=2e-2, progress=True)
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and err[0].startswith("duty cycles and joint loads (motion): 1/1 in ")
