@@ -155,7 +155,7 @@ class Controller:
     def pending_compilations(self) -> list:
         """What :meth:`torque` compiles on its first call, not compiled yet, so a caller can compile it
         with other Functions at once: ``[(ident, build, install)]`` (``build()`` the casadi.Function,
-        ``install(compiled)`` keeps it; see :func:`shoulder_ctrl.simulation.plant.compile_pending`)."""
+        ``install(compiled)`` keeps it; see :func:`shoulder_ctrl.simulation.cache.compile_pending`)."""
         if self._law_c is not None or self.law is None:
             return []
 

@@ -271,7 +271,7 @@ def test_laws_prepared_together_share_one_library_and_equal_their_own_chunks(pap
     from shoulder_ctrl.controllers import PDFeedforward, default_gains
     from shoulder_ctrl.simulation import SensorSettings
     from shoulder_ctrl.simulation.loop import prepare
-    from shoulder_ctrl.simulation.plant import SwitchCase
+    from shoulder_ctrl.simulation.cache import SwitchCase
     s = SimulationSettings(duration=0.6, initial_offset=(0.05, -0.02, 0.03),
                            sensors=SensorSettings("encoders", counts_per_rev=4096, delay_ticks=1, velocity_cutoff=150.0))
     results = []

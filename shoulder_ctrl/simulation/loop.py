@@ -32,7 +32,8 @@ from ..codegen import compiled
 from ..controllers import Controller, Estimate, ReferencePoint
 from ..errors import ConvergenceError, InputError, SingularPostureError
 from ..model import check_measures
-from .plant import SwitchCase, _cached, _pending, _substep_compiled, _substep_pending, _zoh_tick, compile_pending
+from .cache import SwitchCase, _cached, _pending, compile_pending
+from .plant import _substep_compiled, _substep_pending, _zoh_tick
 from .qp_compiled import run_qp_compiled
 from .result import SimulationResult
 from .sensors import _EncoderSensor, _ExactSensor, _sensor_pending, _state_functions
@@ -214,7 +215,7 @@ def prepare(model, runs, also=()) -> None:
         Each run's controller, settings and plant (None: ``model``). Entries already compiled in this
         process are skipped; the QP law's own loop (:mod:`.qp_compiled`) is left to its first run.
     also : iterable of (ident, build, install)
-        More pending compilations (see :func:`~shoulder_ctrl.simulation.plant.compile_pending`),
+        More pending compilations (see :func:`~shoulder_ctrl.simulation.cache.compile_pending`),
         compiled in the same batch after the chunks.
     """
     chunks, rest, encoder_laws = [], [], {}

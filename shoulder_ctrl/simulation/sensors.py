@@ -21,7 +21,7 @@ from ..batch import FastCall
 from ..codegen import compiled
 from ..controllers import Estimate
 from .angles import _wrap
-from .plant import _cached, _pending
+from .cache import _cached, _pending
 from .settings import SensorSettings
 
 

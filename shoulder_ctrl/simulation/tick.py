@@ -51,8 +51,8 @@ import numpy as np
 from ..codegen import compiled
 from ..controllers import Controller
 from ..errors import InputError
-from .plant import (EXPAND_MAX_SUBSTEPS, _cached, _law_key, _pending, _pending_cases, _rk4_tick, _saturate,
-                    _delivered, actuate, state_size)
+from .cache import _cached, _law_key, _pending, _pending_cases
+from .plant import EXPAND_MAX_SUBSTEPS, _delivered, _rk4_tick, _saturate, actuate, state_size
 from .sensors import encoder_reading, estimator_step, exact_sense
 from .settings import SimulationSettings
 
@@ -222,7 +222,7 @@ def chunks_pending(plant, model, controllers, shape: TickShape, chunk: int) -> l
 
 def compiled_chunk(plant, model, controller: Controller, shape: TickShape, chunk: int):
     """:func:`composed_tick` over ``chunk`` ticks, compiled, cached per plant (a casadi.Function, or a
-    :class:`~.plant.SwitchCase` of several laws compiled together by :func:`chunks_pending`)."""
+    :class:`~.cache.SwitchCase` of several laws compiled together by :func:`chunks_pending`)."""
     key, build = chunk_entry(plant, model, controller, shape, chunk)
     return _cached(plant, key, lambda: compiled(build()))
 

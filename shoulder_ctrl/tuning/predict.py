@@ -40,7 +40,7 @@ _LINEARISATION = "_tuning_linearisation"
 
 def linearisation_pending(model) -> list:
     """:func:`joint_linearisation`'s compiled Function for ``model``, still to compile: ``[(ident, build,
-    install)]`` as :func:`shoulder_ctrl.simulation.plant.compile_pending` takes it, or [] when compiled."""
+    install)]`` as :func:`shoulder_ctrl.simulation.cache.compile_pending` takes it, or [] when compiled."""
     if _LINEARISATION in model.__dict__:
         return []
 
