@@ -83,13 +83,43 @@ def guarded(fn):
     """Turn library errors into a one-line message on stderr and the error's exit code."""
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        try:
-            _check_outputs(kwargs)
-            return fn(*args, **kwargs)
-        except ShoulderCtrlError as exc:
-            typer.echo(f"error: {exc}", err=True)
-            raise typer.Exit(exc.exit_code)
+        import warnings
+        with warnings.catch_warnings(record=True) as caught:    # filters kept (-W error still raises)
+            try:
+                _check_outputs(kwargs)
+                result = fn(*args, **kwargs)
+            except ShoulderCtrlError as exc:
+                _error(exc, exc.exit_code)
+            except OSError as exc:       # a full disk, a folder removed under the run: one line, exit 1
+                _error(_os_error_text(exc), 1)
+            except Exception as exc:
+                if isinstance(exc, typer.Exit) or type(exc).__name__ == "Exit":
+                    _warnings(caught)
+                raise
+        _warnings(caught)
+        return result
     return wrapper
+
+
+def _error(message, code: int):
+    """Print ``error: message`` (made safe by :func:`~shoulder_ctrl.errors.printable`) and exit."""
+    from .errors import printable
+    typer.echo(f"error: {printable(message)}", err=True)
+    raise typer.Exit(code)
+
+
+def _os_error_text(exc: OSError) -> str:
+    """An operating-system error as one line: what failed on which file, never a traceback."""
+    what = exc.strerror or type(exc).__name__
+    name = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+    return f"cannot complete the run:{name}: {what}"
+
+
+def _warnings(caught) -> None:
+    """After a run that ended without an error: each distinct warning as one printable line."""
+    from .errors import printable
+    for text in dict.fromkeys(f"{w.category.__name__}: {w.message}" for w in caught):
+        typer.echo(f"warning: {printable(text, 200)}", err=True)
 
 
 def _echo_table(title: str, header: list[str], rows: list[list]) -> None:
@@ -437,9 +467,8 @@ def main(argv: Optional[list[str]] = None) -> int:
             return 0
         ctx = getattr(exc, "ctx", None)
         where = f"shoulder-ctrl {ctx.info_name}" if ctx is not None and ctx.parent is not None else "shoulder-ctrl"
-        message = " ".join(exc.format_message().split())
-        if len(message) > 300:
-            message = message[:300] + "..."
+        from .errors import printable
+        message = printable(" ".join(exc.format_message().split()), 300)
         typer.echo(f"error: {message} (see '{where} --help')", err=True)
         return 2
     except (typer.Abort, KeyboardInterrupt):
