@@ -344,7 +344,8 @@ def test_plan_torque_figure_names_limit_and_budget(main_job):
     import matplotlib.pyplot as plt
     problem = main_job["problem"]
     limit = np.asarray(problem.mechanism.actuators.max_torque, float)
-    headroom = main_job["run"].stages[1].summary["details"]["torque_headroom"]
+    plan = next(s for s in main_job["run"].stages if s.name == "plan")
+    headroom = plan.summary["details"]["torque_headroom"]
     assert headroom < 1
     fig = _draw(main_job, "plan_torque.png")
     try:
@@ -398,7 +399,6 @@ def test_operating_points_notes_limits_off_scale(main_job):
 def test_encoder_chatter_note_is_the_measured_chatter(main_job):
     """The simulation section states the PD torque step of one encoder count differenced at the control
     rate times kd; the PD run's commanded torque at standstill jumps by that much (from its CSV)."""
-    from shoulder_ctrl.report.index import StageReport  # noqa: F401  (the section's text)
     sim = next(s for s in main_job["run"].stages if s.name == "simulate")
     m = re.search(r"one encoder count at the joint .*? times kd = \S+ N\*m\*s/rad gives ([0-9.eE+/-]+) N\*m",
                   sim.markdown)
