@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import HANG_S
+
 PACKAGE = Path(__file__).resolve().parents[1] / "shoulder_ctrl"
 #: modules allowed to draw figures, write Markdown or write files: the renderers and the CLI on top
 RENDERERS = ("report/", "cli.py")
@@ -76,7 +78,7 @@ def test_cli_help_imports_no_numeric_library():
     code = ("import sys; from shoulder_ctrl.cli import main; rc = main(['--help']); "
             "heavy = [m for m in ('numpy', 'casadi', 'scipy', 'matplotlib', 'toppra', 'control', 'osqp', 'dask') "
             "if m in sys.modules]; print('HEAVY', heavy); sys.exit(rc)")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_S)
     assert res.returncode == 0, res.stderr
     assert "HEAVY []" in res.stdout, res.stdout[-300:]
 
@@ -84,10 +86,10 @@ def test_cli_help_imports_no_numeric_library():
 def test_version_and_short_help():
     from shoulder_ctrl import __version__
     res = subprocess.run([sys.executable, "-m", "shoulder_ctrl.cli", "--version"], capture_output=True, text=True,
-                         timeout=60)
+                         timeout=HANG_S)
     assert res.returncode == 0 and res.stdout.strip() == f"shoulder-ctrl {__version__}"
     res = subprocess.run([sys.executable, "-m", "shoulder_ctrl.cli", "plan", "-h"], capture_output=True, text=True,
-                         timeout=60)
+                         timeout=HANG_S)
     assert res.returncode == 0 and "--method" in res.stdout
 
 
@@ -99,7 +101,7 @@ def test_version_and_short_help():
 ])
 def test_usage_errors_are_one_line_exit_2(argv, option):
     res = subprocess.run([sys.executable, "-m", "shoulder_ctrl.cli", *argv], capture_output=True, text=True,
-                         timeout=60, cwd=PACKAGE.parent)
+                         timeout=HANG_S, cwd=PACKAGE.parent)
     assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and option in lines[0], res.stderr

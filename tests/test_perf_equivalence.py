@@ -20,6 +20,8 @@ from shoulder_ctrl.errors import SingularPostureError
 from shoulder_ctrl.simulation import SimulationSettings, simulate
 from shoulder_ctrl.simulation.tick import TickShape, compiled_chunk
 
+from conftest import HANG_S
+
 REL = 1e-12
 
 
@@ -327,7 +329,7 @@ def test_toppra_without_pyplot_at_import_still_plots():
             "assert hasattr(plt, 'subplots') and plt.__file__.endswith('pyplot.py')\n"
             "fig, ax = plt.subplots(); ax.plot([0, 1]); fig.canvas.draw()\n"
             "print('ok')\n")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_S)
     assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
 
 
@@ -351,11 +353,11 @@ def test_control_without_scipy_stats_at_import_still_works():
             "import scipy.stats\n"
             "assert scipy.stats.scoreatpercentile([1, 2, 3, 4], 50) == 2.5\n"
             "print(list(peaks))\n")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_S)
     assert res.returncode == 0, res.stderr[-2000:]
     plain = subprocess.run([sys.executable, "-c", "import numpy as np, scipy.signal as sg\n"
                             "print(list(sg.find_peaks_cwt(np.sin(np.linspace(0, 20, 200)), [5])))"],
-                           capture_output=True, text=True, timeout=120)
+                           capture_output=True, text=True, timeout=HANG_S)
     assert res.stdout.strip().splitlines()[-1] == plain.stdout.strip()
 
 
@@ -371,5 +373,5 @@ def test_a_dependency_needing_more_of_a_stand_in_is_imported_plainly(tmp_path):
             "assert abs(mod.PDF0 - 0.3989422804014327) < 1e-15, mod.PDF0\n"
             "assert not isinstance(sys.modules['scipy.stats'], LazyFunctions)\n"
             "print('ok')\n")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_S)
     assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
