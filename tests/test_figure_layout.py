@@ -351,12 +351,13 @@ def test_plan_torque_figure_names_limit_and_budget(main_job):
     try:
         for j, ax in enumerate(fig.axes[:3]):
             labels = {line.get_label(): line for line in ax.get_lines()}
-            lim = [v for k, v in labels.items() if k.startswith("limit")]
-            bud = [v for k, v in labels.items() if k.startswith("budget")]
+            lim = [v for k, v in labels.items() if k.startswith("limit max_torque")]
+            bud = [v for k, v in labels.items() if k.startswith("torque budget")]
             assert len(lim) == 1 and len(bud) == 1, list(labels)
             assert np.isclose(lim[0].get_ydata()[0], limit[j], rtol=1e-12)
             assert np.isclose(bud[0].get_ydata()[0], headroom * limit[j], rtol=1e-12)
-            assert f"{limit[j]:.4g}" in lim[0].get_label() and f"{headroom * limit[j]:.4g}" in bud[0].get_label()
+            assert f"+-{limit[j]:.4g} N*m" in lim[0].get_label()
+            assert f"+-{headroom * limit[j]:.4g} N*m\n({headroom:g} x max_torque)" in bud[0].get_label()
     finally:
         plt.close(fig)
 

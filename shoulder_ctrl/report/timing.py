@@ -169,7 +169,7 @@ def write_outputs(result: TimingResult, model, out_dir, *, rate: float = 1000.0,
         limit = np.broadcast_to(np.asarray(limit, float), (3,))
         budget = np.broadcast_to(np.asarray(budget, float), (3,))
         has_budget = not np.allclose(budget, limit, rtol=1e-12)
-        d = {"name": name, "unit": unit, "quantity": quantity, "limit": limit,
+        d = {"name": name, "unit": unit, "quantity": quantity, "limit": limit, "key": f"max_{name}",
              "budget": budget if has_budget else None,
              "title": f"{result.method}: feed-forward joint {name} against "
                       f"{'the budget and ' if has_budget else ''}the limit (T = {result.duration_s:.4f} s)",
@@ -188,17 +188,18 @@ def draw_limit_figure(d: dict):
     the problem's limit dashed, the plan's budget dash-dotted when it has one (``d["budget"]``, a
     fraction of the limit), and the speed-torque envelope dotted, when given as a third series; the
     legends beside the rows."""
-    fig, ax = new_figure(3, 1, sharex=True, figsize=(9.5, 8.4), right=2.0)
-    unit, lim, budget = d["unit"], d["limit"], d.get("budget")
+    fig, ax = new_figure(3, 1, sharex=True, figsize=(9.9, 8.4), right=2.4)
+    unit, lim, budget, key = d["unit"], d["limit"], d.get("budget"), d.get("key", "")
     for j, ser in enumerate(d["series"]):
         a = ax[j, 0]
         a.plot(ser[0], ser[1], lw=1.2, label=f"joint {j + 1}")
         if np.isfinite(lim[j]):
-            a.axhline(lim[j], color="k", ls="--", lw=0.8, label=f"limit +-{lim[j]:.4g} {unit}")
+            a.axhline(lim[j], color="k", ls="--", lw=0.8, label=f"limit {key} +-{lim[j]:.4g} {unit}")
             a.axhline(-lim[j], color="k", ls="--", lw=0.8)
         if budget is not None and np.isfinite(budget[j]):
-            pct = f" ({100 * budget[j] / lim[j]:.3g} %)" if np.isfinite(lim[j]) and lim[j] > 0 else ""
-            a.axhline(budget[j], color="tab:orange", ls="-.", lw=0.9, label=f"budget +-{budget[j]:.4g} {unit}{pct}")
+            part = f"\n({budget[j] / lim[j]:.3g} x {key})" if np.isfinite(lim[j]) and lim[j] > 0 else ""
+            a.axhline(budget[j], color="tab:orange", ls="-.", lw=0.9,
+                      label=f"{d['name']} budget +-{budget[j]:.4g} {unit}{part}")
             a.axhline(-budget[j], color="tab:orange", ls="-.", lw=0.9)
         if len(ser) > 2:
             a.plot(ser[0], ser[2], color="r", ls=":", lw=1.0, label="envelope at |dtheta|")
