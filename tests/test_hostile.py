@@ -445,3 +445,55 @@ def test_cli_option_sample(tmp_path):
 def test_cli_option_corpus(tmp_path):
     """Every hostile command line of :func:`hostile_corpus.cli_cases` (~160, several minutes)."""
     _run_cli(CLI_CASES, tmp_path)
+
+
+# ----------------------------------------------------------------------------- generated code (issue 19)
+HOSTILE_C_NAME = 'x */ int injected_token(void) { return system("touch pwned"); } /* \\ ??/ é'
+
+
+def test_comment_text_is_inert_in_any_comment():
+    from shoulder_ctrl.export.c_sources import MAX_COMMENT_CHARS, comment_text
+    for text in (HOSTILE_C_NAME, "*/*/*/", "/*/", "a\nb\rc\0d\\", "*" * 10 + "/" * 10, "x" * 5000):
+        out = comment_text(text)
+        assert "*/" not in out and "/*" not in out and "??" not in out and "\\" not in out
+        assert len(out) <= MAX_COMMENT_CHARS
+        assert all(0x20 <= ord(ch) < 0x7f for ch in out)
+    assert comment_text("paper_pd_feedforward (t in s)") == "paper_pd_feedforward (t in s)"
+
+
+def _strip_c_comments(text: str) -> str:
+    """The C text outside /* */ comments and string literals (what the compiler reads as code)."""
+    import re
+    return re.sub(r'/\*.*?\*/|"(?:\\.|[^"\\])*"', " ", text, flags=re.S)
+
+
+def test_export_of_a_hostile_name_compiles_without_the_injected_code(tmp_path):
+    """The scenario's name reaches shc.h / shc.c only as inert comment text: the C compiles and holds
+    no symbol from the name, and every number in the header is a plain literal (no np.float64(...))."""
+    import re
+    import shutil
+    from shoulder_ctrl.export import export_controller
+    sc = tmp_path / "s.toml"
+    src = (ROOT / "sims" / "paper_encoders_4096.toml").read_text()       # encoders: counts go into shc.h
+    sc.write_text(f"name = {hc._value(HOSTILE_C_NAME)}\n"
+                  + "\n".join(ln for ln in src.splitlines() if not ln.startswith("name ="))
+                  .replace('"../problems/', f'"{(ROOT / "problems").as_posix()}/'))
+    result = export_controller(sc, tmp_path / "out")
+    header, source = ((tmp_path / "out" / f"shc.{e}").read_text() for e in ("h", "c"))
+    for text in (header, source, (tmp_path / "out" / "Makefile").read_text()):
+        assert "injected_token" not in _strip_c_comments(text) and "??/" not in text
+        assert "np.float64" not in text
+    assert "np.float64" not in (tmp_path / "out" / "README.md").read_text()
+    assert "injected_token" in header            # the name is there, but only inside a comment
+    assert "encoders (4096, 4096, 4096 counts/rev" in header
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler")
+    obj = tmp_path / "shc.o"
+    res = subprocess.run([cc, "-std=c99", "-c", "-Werror=implicit-function-declaration", str(tmp_path / "out" / "shc.c"),
+                          "-I", str(tmp_path / "out"), "-o", str(obj)], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    nm = subprocess.run(["nm", str(obj)], capture_output=True, text=True)
+    if nm.returncode == 0:
+        assert "injected_token" not in nm.stdout and not re.search(r"\bsystem\b", nm.stdout)
+    assert not (tmp_path / "pwned").exists() and result.success

@@ -459,6 +459,30 @@ ${fault_text} torque; it never writes NaN. The FK warm start keeps the last good
 ''')
 
 
+#: the characters a text from an input file may keep inside a generated comment (printable ASCII
+#: without the backslash, whose line splicing and trigraphs C and make interpret)
+_COMMENT_CHARS = frozenset(chr(c) for c in range(0x20, 0x7f)) - {"\\"}
+#: the longest text written into one generated comment, characters
+MAX_COMMENT_CHARS = 400
+
+
+def comment_text(text: object) -> str:
+    """``text`` made inert inside a generated ``/* ... */`` comment, a Makefile ``#`` line or the README.
+
+    Every text that reaches generated code from an input (the scenario's name, the motion's
+    expressions, descriptions) passes here: one line of printable ASCII (any other character,
+    a newline, NUL or backslash becomes ``?``), ``*/`` and ``/*`` broken apart (``* /``, ``/ *``)
+    so a comment can neither end nor nest, ``??`` too (no trigraph), at most
+    :data:`MAX_COMMENT_CHARS` characters.
+    """
+    out = "".join(ch if ch in _COMMENT_CHARS else "?" for ch in str(text))
+    while "*/" in out or "/*" in out or "??" in out:     # "??/" is a backslash to a C99 compiler (a trigraph)
+        out = out.replace("*/", "* /").replace("/*", "/ *").replace("??", "? ?")
+    if len(out) > MAX_COMMENT_CHARS:
+        out = out[:MAX_COMMENT_CHARS - 3] + "..."
+    return out
+
+
 def c_double(v: float) -> str:
     """A C literal that reads back as exactly ``v`` (17 significant digits)."""
     v = float(v)
@@ -485,9 +509,10 @@ def render_sources(spec) -> dict[str, str]:
     up = P.upper()
     qp = spec.law == "qp_computed_torque"
     fault_text = "the last torque (held)" if spec.fault_hold else "zero"
-    common = dict(P=P, P_UP=up, scenario=spec.scenario, law_text=spec.law_text, ref_text=spec.ref_text,
-                  est_text=spec.est_text, dt=f"{spec.dt:g}", rate=f"{1.0 / spec.dt:g}",
-                  tau_max=", ".join(f"{v:g}" for v in spec.tau_max),
+    common = dict(P=P, P_UP=up, scenario=comment_text(spec.scenario), law_text=comment_text(spec.law_text),
+                  ref_text=comment_text(spec.ref_text), est_text=comment_text(spec.est_text),
+                  dt=f"{float(spec.dt):g}", rate=f"{1.0 / float(spec.dt):g}",
+                  tau_max=", ".join(f"{float(v):g}" for v in spec.tau_max),
                   sat_text="saturated" if spec.saturate else "not saturated", fault_text=fault_text)
     header = _HEADER.substitute(
         common, dt_c=c_double(spec.dt), duration_c=c_double(spec.duration), fk_tol=c_double(spec.fk_tol),

@@ -262,7 +262,8 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
         include_dirs += ["osqp", "osqp/inc/public", "osqp/inc/private"]
 
     encoders = not sensors.is_exact
-    est = (f"encoders ({sensors.counts_per_rev} counts/rev, read by the caller), rates by backward "
+    counts = ", ".join(f"{float(c):.17g}" for c in np.atleast_1d(sensors.counts_per_rev))
+    est = (f"encoders ({counts} counts/rev, read by the caller), rates by backward "
            f"difference{'' if cutoff is None else f' through a {cutoff:g} Hz first-order low-pass'}, "
            "psi by warm-started Newton FK" if encoders else
            "the scenario simulates exact state (use <prefix>_step_state); <prefix>_step estimates from "
