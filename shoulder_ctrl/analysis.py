@@ -71,6 +71,11 @@ class AnalysisResult:
         }
 
 
+#: the most samples of an analysis grid (duration / dt): 1e6 took 85 s and 1.9 GB (issue 19); this
+#: keeps a run within seconds and a few hundred MB (the paper's 5 s at 1 ms is 5000)
+MAX_ANALYSIS_SAMPLES = 200_000
+
+
 def analyze(problem: Problem, dt: float = 1e-3, duration: float | None = None) -> AnalysisResult:
     """Evaluate the problem's motion on the grid t = 0, dt, ..., duration.
 
@@ -102,8 +107,10 @@ def analyze(problem: Problem, dt: float = 1e-3, duration: float | None = None) -
         raise InputError(f"--dt = {dt:g} s, --duration = {duration:g} s: must be finite")
     if dt > duration:
         raise InputError(f"--dt = {dt:g} s: must be at most --duration = {duration:g} s (a grid of two samples)")
-    if duration / dt > 5e6:
-        raise InputError(f"--dt = {dt:g} s with --duration = {duration:g} s: more than 5e6 samples")
+    if not duration / dt <= MAX_ANALYSIS_SAMPLES:
+        raise InputError(f"--duration = {duration:g} s at --dt = {dt:g} s is {duration / dt:.3g} samples: at most "
+                         f"{MAX_ANALYSIS_SAMPLES:.3g} (a larger --dt or a shorter --duration; each sample keeps "
+                         "two 3x3 inertia matrices, written out and drawn)")
     t = np.arange(0.0, duration + 1e-9 * dt, dt)
     psi, dpsi, ddpsi = problem.motion.sample(t)
     m = problem.model

@@ -176,9 +176,20 @@ def test_worker_count_from_the_environment(monkeypatch, raw, n):
     assert F._workers_from_env() == n
 
 
-@pytest.mark.parametrize("raw", ["two", "-1", "65", "1.5"])
+@pytest.mark.parametrize("raw", ["two", "-1", "1.5", "9" * 400])
 def test_unusable_worker_count_warns_once_and_draws_in_the_caller(monkeypatch, raw):
     monkeypatch.setenv("SHOULDER_CTRL_FIGURE_WORKERS", raw)
-    with pytest.warns(RuntimeWarning, match=r"SHOULDER_CTRL_FIGURE_WORKERS = .*must be an integer in \[0, 64\]") as rec:
+    with pytest.warns(RuntimeWarning, match=r"SHOULDER_CTRL_FIGURE_WORKERS = .*must be an integer in \[0, 4\]; "
+                                            r"drawing figures in this process") as rec:
         assert F._workers_from_env() == 0
-    assert len(rec) == 1 and repr(raw) in str(rec[0].message)
+    assert len(rec) == 1 and repr(raw[:40]) in str(rec[0].message) and len(str(rec[0].message)) < 200
+
+
+@pytest.mark.parametrize("raw", ["5", "64", "65"])
+def test_a_large_worker_count_is_capped_with_one_warning(monkeypatch, raw):
+    """Issue 19: 64 workers made 65 processes and 8.2 GB; the count is capped at MAX_WORKERS."""
+    monkeypatch.setenv("SHOULDER_CTRL_FIGURE_WORKERS", raw)
+    with pytest.warns(RuntimeWarning, match=rf"SHOULDER_CTRL_FIGURE_WORKERS = '{raw}': must be an integer in "
+                                            r"\[0, 4\] \(each worker is a process\); using 4") as rec:
+        assert F._workers_from_env() == F.MAX_WORKERS == 4
+    assert len(rec) == 1

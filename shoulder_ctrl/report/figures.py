@@ -43,16 +43,26 @@ MAX_POINTS = 2000
 #: worker processes of :func:`background_figures` (``SHOULDER_CTRL_FIGURE_WORKERS``, default 1;
 #: 0 draws in the caller). One worker uses the second core of a two-core machine while the caller
 #: computes; more compete with the computation for the cores (benchmarks/bench_run.py)
+#: the most figure workers: each is a Python process with matplotlib (~130 MB); 64 made 65 processes
+#: and 8.2 GB (issue 19)
+MAX_WORKERS = 4
+
+
 def _workers_from_env() -> int:
-    """``SHOULDER_CTRL_FIGURE_WORKERS`` as a count; an unusable value draws in the caller, with one warning."""
+    """``SHOULDER_CTRL_FIGURE_WORKERS`` as a count, at most :data:`MAX_WORKERS`; an unusable value draws in
+    the caller, a larger one is capped, each with one warning naming the variable."""
+    import warnings
     raw = os.environ.get("SHOULDER_CTRL_FIGURE_WORKERS", "1").strip() or "1"
     try:
         n = int(raw)
     except ValueError:
         n = -1
-    if not 0 <= n <= 64:
-        import warnings
-        warnings.warn(f"SHOULDER_CTRL_FIGURE_WORKERS = {raw!r}: must be an integer in [0, 64]; "
+    if n > MAX_WORKERS and len(raw) <= 20:
+        warnings.warn(f"SHOULDER_CTRL_FIGURE_WORKERS = {raw!r}: must be an integer in [0, {MAX_WORKERS}] (each "
+                      f"worker is a process); using {MAX_WORKERS}", RuntimeWarning, stacklevel=2)
+        return MAX_WORKERS
+    if not 0 <= n <= MAX_WORKERS:
+        warnings.warn(f"SHOULDER_CTRL_FIGURE_WORKERS = {raw[:40]!r}: must be an integer in [0, {MAX_WORKERS}]; "
                       "drawing figures in this process", RuntimeWarning, stacklevel=2)
         return 0
     return n
