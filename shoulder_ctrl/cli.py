@@ -9,9 +9,15 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import os
 import sys
 from pathlib import Path
 from typing import Optional
+
+from . import interrupts
+
+if __name__ == "__main__" or os.path.basename(sys.argv[0] if sys.argv else "") == "shoulder-ctrl":
+    interrupts.install(armed=False)      # before the slower imports: a signal there is recorded, main() ends it
 
 import typer
 
@@ -87,7 +93,8 @@ def guarded(fn):
         with warnings.catch_warnings(record=True) as caught:    # filters kept (-W error still raises)
             try:
                 _check_outputs(kwargs)
-                result = fn(*args, **kwargs)
+                with _all_or_nothing():          # an interrupt or a failure leaves --out as it was
+                    result = fn(*args, **kwargs)
             except ShoulderCtrlError as exc:
                 _error(exc, exc.exit_code)
             except OSError as exc:       # a full disk, a folder removed under the run: one line, exit 1
@@ -99,6 +106,12 @@ def guarded(fn):
         _warnings(caught)
         return result
     return wrapper
+
+
+def _all_or_nothing():
+    """The command's files go into place together at its end (with its exit code 1 too), or none."""
+    from .report.writers import all_or_nothing
+    return all_or_nothing(keep=(typer.Exit,))
 
 
 def _error(message, code: int):
@@ -267,10 +280,12 @@ def simulate(scenario: Path = typer.Argument(..., help="scenario file (TOML), e.
         raise InputError(f"--method = {method!r}: must be auto, compiled or python")
     sc = load_scenario(scenario)
     with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                  TimeRemainingColumn(), console=Console(stderr=True), transient=True) as bar:
+                  TimeRemainingColumn(), console=Console(stderr=True), transient=True,
+                  disable=not sys.stderr.isatty()) as bar:      # piped: no bar, not even its blank line
         task = bar.add_task(f"simulating {sc.name}", total=None)
         result = run_scenario(sc, method=method,
-                              progress=lambda done, total: bar.update(task, completed=done, total=total))
+                              progress=lambda done, total: (interrupts.point("simulate:progress"),
+                                                            bar.update(task, completed=done, total=total)))
     write_outputs(result, out, sc.name, json_path=json_path)
     s = result.summary()
     _echo_table(f"{sc.name}: rms error {s['rms_error_deg']:.4g} deg, max {s['max_error_deg']:.4g} deg",
@@ -315,6 +330,7 @@ def tune(problem: Path = typer.Argument(..., help="problem file (TOML)"),
     held: list[str] = []      # until the design has accepted the target, so a bad value stays one line
 
     def step(name: str) -> None:
+        interrupts.point(f"tune:{name}")
         line = f"tune: {name} ({time.monotonic() - start:.1f} s)"
         if name in ("loading the problem", "workspace survey", "PD design per joint"):
             held.append(line)
@@ -451,15 +467,9 @@ def main(argv: Optional[list[str]] = None) -> int:
     stderr naming the option, with exit code 2, like every other input error.
     """
     usage_error = _usage_error_class()
-    import signal
-
-    def _terminate(signum, frame):       # SIGTERM unwinds like Ctrl-C: temporary files are removed
-        raise KeyboardInterrupt
+    interrupted = False
     try:
-        signal.signal(signal.SIGTERM, _terminate)
-    except ValueError:                   # not the main thread (embedded use): leave signals alone
-        pass
-    try:
+        interrupts.install()   # SIGINT and SIGTERM unwind (temporary files removed), then one line below
         code = app(args=argv, prog_name="shoulder-ctrl", standalone_mode=False)
     except usage_error as exc:
         if type(exc).__name__ == "NoArgsIsHelpError":       # bare command: its help, as --help would
@@ -472,12 +482,18 @@ def main(argv: Optional[list[str]] = None) -> int:
         typer.echo(f"error: {message} (see '{where} --help')", err=True)
         return 2
     except (typer.Abort, KeyboardInterrupt):
-        typer.echo("error: interrupted", err=True)
-        return 130
+        interrupted = True              # (typer itself turns an interrupt into exit code 130, silently)
     except Exception as exc:            # typer.Exit is a RuntimeError in typer 0.29, a click Exit before
         if isinstance(exc, typer.Exit) or type(exc).__name__ == "Exit":
-            return int(getattr(exc, "exit_code", 0) or 0)
-        raise
+            code = int(getattr(exc, "exit_code", 0) or 0)
+        elif interrupts.requested() is None:
+            raise
+        else:                           # a consequence of the interrupt (e.g. a killed child's pipe)
+            interrupted = True
+    if interrupted or interrupts.requested() is not None:     # SIGINT 130, SIGTERM 143: one line
+        import signal
+        typer.echo(f"error: {interrupts.Interrupted(interrupts.requested() or signal.SIGINT)}", err=True)
+        return interrupts.exit_code()
     return code if isinstance(code, int) else 0
 
 

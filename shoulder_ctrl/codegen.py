@@ -63,7 +63,6 @@ import json
 import os
 import shutil
 import stat
-import subprocess
 import tempfile
 import time
 import warnings
@@ -72,6 +71,8 @@ from pathlib import Path
 import casadi as ca
 
 from .errors import InputError, printable
+
+from . import interrupts
 
 #: compiler flags of every library. -O1, not -O2: the generated functions are long straight-line
 #: code, which gcc compiles about a third faster at -O1 and which runs as fast (measured on the
@@ -205,8 +206,11 @@ def compiled_many(funs) -> list:
     jobs = [(idx, funs[idx[0]], Path(lib)) for lib, idx in todo.items()]
     if len(jobs) > 1:
         from concurrent.futures import ThreadPoolExecutor
-        with ThreadPoolExecutor(max_workers=min(len(jobs), os.cpu_count() or 1)) as pool:
+        pool = ThreadPoolExecutor(max_workers=min(len(jobs), os.cpu_count() or 1))
+        try:
             loaded = list(pool.map(lambda job: _load(job[1], job[2], cc), jobs))
+        finally:      # an interrupt: the queued jobs are dropped, the running compilers were killed
+            pool.shutdown(wait=True, cancel_futures=True)
     else:
         loaded = [_load(fun, lib, cc) for _, fun, lib in jobs]
     for (idx, _, _), f in zip(jobs, loaded):
@@ -221,6 +225,7 @@ _loaded: dict[str, ca.Function] = {}
 
 def _load(fun: ca.Function, lib: Path, cc: str) -> ca.Function:
     """The external Function of ``fun``'s verified library ``lib`` (built first when needed)."""
+    interrupts.check()       # a queued job after an interrupt: nothing more to build
     try:
         if not _verified(lib, lib.with_suffix(".json")):
             with _build_lock(lib):          # another process building it: wait, then find it verified
@@ -328,8 +333,7 @@ def _cached_library(fun: ca.Function, cc: str, lib: Path | None = None) -> Path:
         t0 = time.perf_counter()
         out = tmp / "lib.so"
         try:
-            proc = subprocess.run([cc, *CFLAGS, src.name, "-o", out.name, "-lm"], cwd=tmp,
-                                  capture_output=True, text=True)
+            proc = interrupts.run([cc, *CFLAGS, src.name, "-o", out.name, "-lm"], cwd=tmp, text=True)
         except OSError as exc:
             raise _CacheUnusable(f"cannot run the C compiler {cc}: {exc.strerror or exc}") from None
         if proc.returncode != 0:

@@ -20,6 +20,7 @@ from typing import Callable
 
 import time
 
+from . import interrupts
 from .problem import Problem, load_problem
 from .report import StageReport, write_report
 from .report.index import skipped_stage
@@ -194,6 +195,7 @@ def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[...
                 if progress:
                     progress(k + 1, len(STAGES), name, None, None)
                 t0 = time.perf_counter()
+                interrupts.point(f"stage:{name}")
                 rep = stage(problem, tmp, context)
                 reports.append(rep)
                 if progress:

@@ -86,12 +86,16 @@ def test_staged_folder_replaces_whole_or_leaves_the_old_one(tmp_path):
     assert oct(os.stat(out).st_mode & 0o777) == "0o755"
 
 
-def test_interrupted_run_leaves_no_partial_files(tmp_path):
+@pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)], ids=["SIGTERM", "SIGINT"])
+def test_interrupted_run_leaves_no_partial_files(tmp_path, sig, code):
+    """The signal reaches the job's whole process group (a terminal's Ctrl-C) while the plan's figures
+    are with the worker: exit 128 + signal, one line, the worker stopped and reaped, the earlier report
+    kept (tests/test_interrupts.py: every stage, command and solver)."""
     out = tmp_path / "report"
     out.mkdir()
     (out / "index.md").write_text("earlier report")
     proc = subprocess.Popen([sys.executable, "-m", "shoulder_ctrl.cli", "run", str(PAPER_PROBLEM), "--out", str(out)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     seen = []
     for line in proc.stderr:               # inside the stages: the plan's figures are with the worker
         seen.append(line)
@@ -101,10 +105,10 @@ def test_interrupted_run_leaves_no_partial_files(tmp_path):
     children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")       # Linux (CONFIG_PROC_CHILDREN)
     workers = [int(p) for p in children.read_text().split()] if children.exists() else []
     assert workers or not children.exists()             # the figure worker runs beside the stages
-    proc.send_signal(signal.SIGTERM)
+    os.killpg(proc.pid, sig)
     _, err = proc.communicate(timeout=HANG_S)
-    assert proc.returncode != 0
-    assert "Traceback" not in err
+    assert proc.returncode == code, err[-2000:]
+    assert [s for s in err.splitlines() if not s.startswith("[")] == [f"error: interrupted by {sig.name}"], err
     for pid in workers:                                  # stopped with the run, not orphaned
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)

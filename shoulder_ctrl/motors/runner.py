@@ -13,6 +13,7 @@ from typing import Callable
 
 import numpy as np
 
+from .. import interrupts
 from ..errors import InputError
 from .catalog import CandidateSet
 from .checks import evaluate_chunk
@@ -58,10 +59,9 @@ class _Runner:
                     comm = await asyncio.wait_for(connect(str(scheduler), timeout=timeout), timeout)
                     comm.abort()
 
-                pool = ThreadPoolExecutor(1)
                 why = "cannot connect to a Dask scheduler"
                 try:
-                    pool.submit(asyncio.run, handshake()).result(timeout + 5)
+                    _in_daemon_thread(lambda: asyncio.run(handshake()), timeout + 5)
                     self.client = Client(str(scheduler), timeout=f"{timeout}s")
                 except (TimeoutError, asyncio.TimeoutError):
                     raise InputError(f"--scheduler {scheduler}: {why} (no Dask handshake within {timeout} s)") from None
@@ -70,8 +70,6 @@ class _Runner:
                 except Exception as exc:  # MemoryError, garbage: the peer speaks another protocol
                     raise InputError(f"--scheduler {scheduler}: {why} (its reply is not a Dask handshake: "
                                      f"{type(exc).__name__})") from None
-                finally:
-                    pool.shutdown(wait=False)
                 self._own_client = True
         self.workers = workers or min(4, os.cpu_count() or 1)
 
@@ -93,10 +91,15 @@ class _Runner:
             from distributed import as_completed
             feat = self.client.scatter(features, broadcast=True)
             futures = [self.client.submit(evaluate_chunk, feat, pr, options, pure=False) for pr in params]
-            for _ in as_completed(futures):
-                if progress:
-                    progress(1)
-            parts = self.client.gather(futures)
+            try:
+                interrupts.point("dask")
+                for _ in as_completed(futures):
+                    if progress:
+                        progress(1)
+                parts = self.client.gather(futures)
+            except BaseException:         # an interrupt: the scheduler drops the blocks
+                self.client.cancel(futures)
+                raise
         elif self.workers == 1 or len(blocks) == 1:
             parts = []
             for pr in params:
@@ -104,14 +107,45 @@ class _Runner:
                 if progress:
                     progress(1)
         else:
-            with ThreadPoolExecutor(self.workers) as pool:
-                futures = [pool.submit(evaluate_chunk, features, pr, options) for pr in params]
+            pool = ThreadPoolExecutor(self.workers)
+            try:
+                futures = [pool.submit(_evaluate_in_thread, features, pr, options) for pr in params]
                 parts = []
                 for f in futures:
                     parts.append(f.result())
                     if progress:
                         progress(1)
+            finally:                      # an interrupt: queued blocks dropped, running ones stop at their start
+                pool.shutdown(wait=True, cancel_futures=True)
         return _concat(parts)
+
+
+def _evaluate_in_thread(features: dict, params: dict, options: SizingOptions) -> dict:
+    """:func:`evaluate_chunk` in a worker thread, which a signal never reaches: it checks the flag."""
+    interrupts.check()
+    interrupts.point("sizing")
+    return evaluate_chunk(features, params, options)
+
+
+def _in_daemon_thread(fn: Callable, timeout: float):
+    """``fn()`` in a daemon thread, waited for ``timeout`` s (TimeoutError after): an interrupt of the
+    caller leaves it behind without holding the process's exit (a pool's thread would)."""
+    import threading
+    box: dict = {}
+
+    def target():
+        try:
+            box["value"] = fn()
+        except BaseException as exc:       # noqa: BLE001  (handed to the caller)
+            box["error"] = exc
+    thread = threading.Thread(target=target, daemon=True, name="shoulder_ctrl-dask-handshake")
+    thread.start()
+    thread.join(timeout)
+    if thread.is_alive():
+        raise TimeoutError(f"no answer within {timeout:g} s")
+    if "error" in box:
+        raise box["error"]
+    return box.get("value")
 
 
 class _Progress:

@@ -23,6 +23,8 @@ from concurrent.futures import Future
 from pathlib import Path
 from typing import Callable
 
+from .. import interrupts
+
 
 class WorkerDied(RuntimeError):
     """A figure worker process exited before it answered (its figure is drawn in the caller)."""
@@ -54,7 +56,16 @@ class FigurePool:
         self._queue: deque = deque()
         self._lock = threading.Condition()
         self._closed = False
-        self._procs = [self._start() for _ in range(n)]
+        self._procs: list[subprocess.Popen] = []
+        try:
+            for _ in range(n):
+                self._procs.append(self._start())
+                interrupts.point("figures")
+        except BaseException:            # interrupted while starting: no worker outlives the caller
+            for p in self._procs:
+                p.kill()
+                p.wait()
+            raise
         self._threads = [threading.Thread(target=self._feed, args=(p,), daemon=True,
                                           name=f"shoulder_ctrl-figures-{k}") for k, p in enumerate(self._procs)]
         for t in self._threads:
@@ -65,7 +76,10 @@ class FigurePool:
         env = dict(os.environ, MPLBACKEND="Agg")
         root = str(Path(__file__).resolve().parents[2])      # the folder holding this shoulder_ctrl/
         boot = f"import sys; sys.path.insert(0, {root!r}); from shoulder_ctrl.report.worker import _serve; _serve()"
-        return subprocess.Popen([sys.executable, "-c", boot], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
+        # a process group of its own: a terminal's Ctrl-C reaches the caller only (even while the
+        # worker is still starting), which stops and reaps the worker (close(cancel=True))
+        return subprocess.Popen([sys.executable, "-c", boot], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env,
+                                process_group=0)
 
     def submit(self, draw: Callable, data, path: Path) -> Future:
         """Queue ``draw(data)`` into the PNG ``path``; the Future's result is ``path``."""

@@ -11,29 +11,77 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from contextlib import contextmanager
+from contextvars import ContextVar
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
+from .. import interrupts
+
 #: mode of every file written by this package
 FILE_MODE = 0o644
+
+
+#: the open :func:`all_or_nothing` block's written files: [(.part path, final path)], or None
+_BATCH: ContextVar[list | None] = ContextVar("shoulder_ctrl_write_batch", default=None)
 
 
 def _atomic_write(path: Path, write: Callable[[Path], None]) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
-    os.close(fd)
+    interrupts.point(f"write:{path.name}")
+    tmp = None
+    batch = _BATCH.get()
     try:
+        with interrupts.deferred():     # a signal cannot fall between creating the .part file and naming it
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+            os.close(fd)
+            if batch is not None:
+                batch.append((tmp, path))
         os.chmod(tmp, FILE_MODE)
         write(Path(tmp))
-        os.replace(tmp, path)
+        if batch is None:
+            os.replace(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
+        if batch is not None and tmp is not None:
+            batch.remove((tmp, path))
         raise
     return path
+
+
+@contextmanager
+def all_or_nothing(keep: tuple = ()):
+    """Within the block, the files this module writes stay under their hidden ``.part`` names; at the
+    block's end they are renamed into place together (a signal meanwhile waits), so an output folder
+    holds either all the new files or the earlier ones: an exception (an interrupt, a full disk)
+    removes them instead. An exception of a type in ``keep`` (e.g. the command line's exit with
+    code 1 after a complete output) still puts them in place. A file is not readable under its
+    final name before the block ends."""
+    batch: list = []
+    token = _BATCH.set(batch)
+    commit = False
+    try:
+        yield
+        commit = True
+    except BaseException as exc:
+        commit = isinstance(exc, keep) if keep else False
+        raise
+    finally:
+        _BATCH.reset(token)
+        with interrupts.deferred():
+            if commit and interrupts.requested() is None:
+                for tmp, path in batch:
+                    os.replace(tmp, path)
+            else:
+                for tmp, _ in batch:
+                    try:
+                        os.unlink(tmp)
+                    except OSError:
+                        pass
 
 
 def to_jsonable(obj: Any) -> Any:
@@ -164,20 +212,32 @@ class StagedFolder:
                     shutil.rmtree(old, ignore_errors=True)
             except OSError:
                 pass
-        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".tmp", dir=parent))
-        os.chmod(self.tmp, 0o755)
+        try:
+            with interrupts.deferred():   # a signal cannot fall between creating the folder and naming it
+                self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".tmp", dir=parent))
+            os.chmod(self.tmp, 0o755)
+        except BaseException:             # __exit__ is not called when __enter__ raises
+            if self.tmp is not None:
+                import shutil
+                shutil.rmtree(self.tmp, ignore_errors=True)
+            raise
+        self._batch = _BATCH.set(None)    # the folder is all or nothing already: files go in at once
         return self.tmp
 
     def __exit__(self, exc_type, exc, tb) -> bool:
         import shutil
-        if exc_type is not None:
-            shutil.rmtree(self.tmp, ignore_errors=True)
-            return False
-        old = None
-        if self.out.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".tmp", dir=self.out.parent))
-            os.replace(self.out, old / "previous")
-        os.replace(self.tmp, self.out)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        _BATCH.reset(self._batch)
+        # a signal during the renames and removals waits for their end (never no report at all, no
+        # half-removed hidden folder); one received before keeps the earlier report
+        with interrupts.deferred():
+            if exc_type is not None or interrupts.requested() is not None:
+                shutil.rmtree(self.tmp, ignore_errors=True)
+                return False
+            old = None
+            if self.out.exists():
+                old = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".tmp", dir=self.out.parent))
+                os.replace(self.out, old / "previous")
+            os.replace(self.tmp, self.out)
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
         return False

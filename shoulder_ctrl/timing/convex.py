@@ -10,6 +10,7 @@ import time
 import casadi as ca
 import numpy as np
 
+from .. import interrupts
 from ..errors import InfeasibleError
 from ..paths import Path
 from ..trajectory import PathTrajectory
@@ -124,7 +125,7 @@ def _solve(cm, cg, s, limits: Limits, act, sd_start, sd_end, opts):
     T = ca.sum1(2 * ds / (sq[:-1] + sq[1:]))
     ubx = np.minimum(xb[1:-1, 1], 1e8)
     x0 = 0.5 * np.minimum(ubx, np.percentile(ubx, 10))
-    solver = ca.nlpsol("convex_topp", "ipopt", {"x": bvar, "f": T, "g": ca.vertcat(*gs)}, opts)
+    solver = interrupts.nlpsol("convex_topp", "ipopt", {"x": bvar, "f": T, "g": ca.vertcat(*gs)}, opts)
     sol = solver(x0=x0, lbx=0.0, ubx=ubx, lbg=np.concatenate(lo), ubg=np.concatenate(hi))
     stats = solver.stats()
     bsol = np.concatenate([[sd_start**2], np.asarray(sol["x"]).ravel(), [sd_end**2]])

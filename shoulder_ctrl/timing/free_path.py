@@ -9,6 +9,7 @@ import weakref
 import casadi as ca
 import numpy as np
 
+from .. import interrupts
 from ..errors import InfeasibleError, InputError, SolverError
 from ..paths import Path, point_to_point, problem_path
 from .check import check_trajectory, tightened_scale
@@ -100,7 +101,7 @@ class _CollocationNLP:
         built = NodeNLP(blocks, 1 + 6 * m + 3 * n, n_g, n_p)
         opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
                 "ipopt.tol": 1e-8, "ipopt.max_iter": 500, **built.options}
-        self.solver = ca.nlpsol("min_time_p2p", "ipopt", built.nlp, opts)
+        self.solver = interrupts.nlpsol("min_time_p2p", "ipopt", built.nlp, opts)
 
     def bounds(self, max_torque, max_speed, envelope_torque=None):
         """Constraint bounds; ``envelope_torque`` (3,) N*m (np.inf: none) for an envelope NLP."""

@@ -26,6 +26,7 @@ import time
 
 import numpy as np
 
+from .. import interrupts
 from ..errors import SolverError
 from ..paths import Path
 from ..trajectory import PathTrajectory
@@ -194,6 +195,7 @@ def _toppra_solve(co, s, limits: Limits, act, sd_start=0.0, sd_end=0.0, friction
             g_all = np.concatenate([g, g_e])
         con = _CoefficientConstraint(a_all, b_all, c_all, F_all, g_all, xbound)
         inst = TOPPRA([con], _ToppraPath(_DummyPath()), gridpoints=s, solver_wrapper="seidel")
+        interrupts.point("toppra")       # its seidel LPs are solved one grid point at a time from Python
         sdd, sd_new, _, K = inst.compute_parameterization(sd_start, sd_end, return_data=True)
         if sd_new is None or np.any(~np.isfinite(sd_new)):
             return None, K

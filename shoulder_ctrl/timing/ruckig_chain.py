@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from .. import interrupts
 from ..errors import InfeasibleError, InputError, SolverError
 from ..paths import Path, problem_path
 from .check import check_trajectory
@@ -30,6 +31,7 @@ def _ruckig_segment(start, v0, a0, goal, v1, a1, vmax, amax, jmax, min_duration=
         inp.minimum_duration = float(min_duration)
     otg = Ruckig(3)
     traj = RTrajectory(3)
+    interrupts.point("ruckig")           # each segment is milliseconds of native code: a signal waits for it
     try:
         res = otg.calculate(inp, traj)
     except Exception as exc:             # ruckig.RuckigError (an Exception): a multi-line dump of its input

@@ -57,6 +57,7 @@ import casadi as ca
 import numpy as np
 from scipy.interpolate import PPoly
 
+from .. import interrupts
 from ..errors import InfeasibleError, InputError
 from ..paths import Path
 from ..trajectory import Trajectory
@@ -245,11 +246,11 @@ class _Transcription:
                     # QAMD (see the module docstring)
                     "ipopt.mumps_pivot_order": 6, **self.derivatives}
             opts.update(ipopt_options or {})
-            self.solver = ca.nlpsol("smooth_topp", "ipopt", self.nlp, opts)
+            self.solver = interrupts.nlpsol("smooth_topp", "ipopt", self.nlp, opts)
             opts.update({"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-6,
                          "ipopt.warm_start_bound_push": 1e-9, "ipopt.warm_start_mult_bound_push": 1e-9,
                          "ipopt.mu_strategy": "monotone"})
-            self.warm_solver = ca.nlpsol("smooth_topp_warm", "ipopt", self.nlp, opts)
+            self.warm_solver = interrupts.nlpsol("smooth_topp_warm", "ipopt", self.nlp, opts)
         big = 1e8
         per_kind = {"torque": limits.max_torque, "speed": limits.max_speed, "acceleration": limits.max_acceleration,
                     "torque_rate": limits.max_torque_rate, "jerk": limits.max_jerk,

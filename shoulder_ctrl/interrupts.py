@@ -1,0 +1,302 @@
+"""Interrupts: SIGINT and SIGTERM stop every command promptly, and cleanly.
+
+The command line calls :func:`install`: both signals then set one process-wide flag (the first
+signal's number, :func:`requested`) and raise :class:`Interrupted` (a ``KeyboardInterrupt``) in
+the main thread, so ``finally`` blocks and context managers clean up (the staged report folder,
+the figure workers, ``.part`` files) on the way out. Native code cannot be unwound that way, so:
+
+* every CasADi NLP solver is made by :func:`nlpsol`: an iteration callback stops IPOPT at its next
+  iteration once the flag is set (in any thread), and the call raises :class:`Interrupted` instead
+  of returning IPOPT's ``User_Requested_Stop`` as a solver failure (which the planners would
+  otherwise answer with a fallback start). While the main thread is inside such a solve the
+  signal handler only sets the flag, so CasADi never sees a Python exception in its own interrupt
+  check (it would print ``WARNING("KeyboardInterruptException")`` and carry on);
+* child processes started through :func:`run` (the C compilers) are killed by the handler, and a
+  child killed by a signal raises :class:`Interrupted`, not a compiler failure;
+* :func:`check` raises :class:`Interrupted` when the flag is set: called between solves, in
+  worker threads (which a signal never reaches) and before work is handed on;
+* :func:`deferred` holds the exception back over a few lines that must not be cut in half
+  (swapping a report folder into place).
+
+Only the first signal raises; later ones set nothing new, so the clean-up they interrupt is not
+cut short (SIGKILL still ends the process at once).
+
+For tests, ``SHOULDER_CTRL_TEST_SIGNAL_AT=PATTERN`` (an ``fnmatch`` pattern) makes the process
+send itself ``SHOULDER_CTRL_TEST_SIGNAL`` (``INT``, the default, or ``TERM``) once, at the first
+:func:`point` whose name matches (to its whole process group when it leads one, as a terminal's
+Ctrl-C does): ``ipopt:<solver>`` (inside an IPOPT iteration), ``toppra``, ``ruckig`` (before a
+solve), ``compile`` (a C compiler running), ``stage:<name>`` (a stage of the main job starting),
+``figures`` (a figure worker just started, still importing), ``sizing`` (a candidate block in a
+worker thread), ``dask`` (blocks submitted to a Dask scheduler), ``tune:<step>``,
+``simulate:progress``, ``write:<file name>`` (a file about to be written). It prints
+``test: SIGINT at <point>`` on stderr first.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import threading
+from fnmatch import fnmatchcase
+
+#: the signals :func:`install` handles
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+#: environment variables of the test hook (:func:`point`)
+TEST_AT_ENV, TEST_SIGNAL_ENV = "SHOULDER_CTRL_TEST_SIGNAL_AT", "SHOULDER_CTRL_TEST_SIGNAL"
+
+
+class Interrupted(KeyboardInterrupt):
+    """The process received SIGINT or SIGTERM (``signum``); the command line exits with 128 + signum."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = int(signum)
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
+
+    def __str__(self) -> str:
+        return f"interrupted by {signal.Signals(self.signum).name}"
+
+
+_signum: int | None = None          # the first signal received (the flag)
+_raised = False                     # Interrupted has been raised for it
+_native = 0                         # depth of main-thread native solves (the handler only sets the flag)
+_deferred = 0                       # depth of deferred() blocks
+_children: set[subprocess.Popen] = set()     # started by run() and still running
+_armed = False                      # the handler may raise
+
+
+def requested() -> int | None:
+    """The number of the first SIGINT / SIGTERM received since :func:`install`, or None."""
+    return _signum
+
+
+def exit_code(default: int = signal.SIGINT) -> int:
+    """128 + the signal received (130 for SIGINT, 143 for SIGTERM); ``default`` when none was."""
+    return 128 + (_signum or default)
+
+
+def _in_main_thread() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+def _handler(signum, frame) -> None:
+    global _signum, _raised
+    if _signum is None:
+        _signum = signum
+    _kill_children()
+    if _armed and not _raised and not _native and not _deferred:
+        _raised = True
+        raise Interrupted(_signum)
+
+
+def install(*, armed: bool = True) -> None:
+    """Handle SIGINT and SIGTERM as described in the module docstring (main thread only: elsewhere,
+    e.g. an embedding application's worker thread, signals are left alone).
+
+    ``armed=False`` only records a signal (the command line installs the handlers before its
+    slower imports, where an exception would be a traceback); a later ``install()`` arms them and
+    raises for a signal already received.
+    """
+    global _armed
+    if not _in_main_thread():
+        return
+    for sig in SIGNALS:
+        signal.signal(sig, _handler)
+    _armed = armed
+    if armed:
+        check()
+
+
+def reset() -> None:
+    """Forget a received signal (tests calling the command line in-process several times)."""
+    global _signum, _raised
+    _signum, _raised = None, False
+
+
+def check() -> None:
+    """Raise :class:`Interrupted` if a signal was received (in any thread)."""
+    global _raised
+    if _signum is not None:
+        if _in_main_thread():
+            _raised = True
+        raise Interrupted(_signum)
+
+
+@contextlib.contextmanager
+def native():
+    """Around a call into native code that checks for interrupts itself (CasADi's solvers): in the
+    main thread the handler only sets the flag meanwhile; :func:`check` runs on the way out."""
+    global _native
+    main = _in_main_thread()
+    if main:
+        _native += 1
+    try:
+        yield
+    finally:
+        if main:
+            _native -= 1
+    check()
+
+
+@contextlib.contextmanager
+def deferred():
+    """Hold a signal received within the block back until its end (keep the block short)."""
+    global _deferred
+    main = _in_main_thread()
+    if main:
+        _deferred += 1
+    try:
+        yield
+    finally:
+        if main:
+            _deferred -= 1
+    if main and _deferred == 0 and not _raised:
+        check()
+
+
+# ---------------------------------------------------------------------------------- solvers
+def nlpsol(name: str, plugin: str, nlp: dict, opts: dict | None = None) -> "Solver":
+    """``casadi.nlpsol(name, plugin, nlp, opts)`` that stops at an interrupt (see :class:`Solver`)."""
+    return Solver(name, plugin, nlp, opts)
+
+
+class Solver:
+    """A CasADi NLP solver whose call raises :class:`Interrupted` when a signal arrives during it.
+
+    An iteration callback (``iteration_callback``) asks IPOPT to stop at its next iteration once
+    the flag is set; the call then raises instead of returning IPOPT's ``User_Requested_Stop``.
+    Calls and :meth:`stats` are those of the CasADi Function (``solver(x0=..., lbg=...)``).
+    """
+
+    def __init__(self, name: str, plugin: str, nlp: dict, opts: dict | None = None):
+        import casadi as ca
+        x = nlp["x"]
+        nx = x.numel()
+        ng = nlp["g"].numel() if "g" in nlp else 0
+        self._callback = _IterationCheck(name, nx, ng)      # kept alive as long as the solver
+        self.function = ca.nlpsol(name, plugin, nlp, {**(opts or {}), "iteration_callback": self._callback})
+
+    def __call__(self, **kwargs):
+        check()
+        with native():
+            return self.function(**kwargs)
+
+    def stats(self) -> dict:
+        return self.function.stats()
+
+
+def _iteration_check_class():
+    import casadi as ca
+
+    class IterationCheck(ca.Callback):
+        """IPOPT's iteration callback: 1 (stop) once an interrupt is requested."""
+
+        def __init__(self, name: str, nx: int, ng: int):
+            ca.Callback.__init__(self)
+            self.solver_name, self.nx, self.ng = name, nx, ng
+            self.construct(f"{name}_interrupt_check", {})
+
+        def get_n_in(self):
+            return ca.nlpsol_n_out()
+
+        def get_n_out(self):
+            return 1
+
+        def get_name_in(self, i):
+            return ca.nlpsol_out(i)
+
+        def get_name_out(self, i):
+            return "stop"
+
+        def get_sparsity_in(self, i):
+            n = {"x": self.nx, "lam_x": self.nx, "g": self.ng, "lam_g": self.ng, "f": 1}.get(ca.nlpsol_out(i))
+            return ca.Sparsity.dense(n, 1) if n is not None else ca.Sparsity(0, 0)
+
+        def eval(self, arg):
+            point(f"ipopt:{self.solver_name}")
+            return [1.0 if _signum is not None else 0.0]
+
+    return IterationCheck
+
+
+_IterationCheckClass = None
+
+
+def _IterationCheck(name: str, nx: int, ng: int):
+    global _IterationCheckClass
+    if _IterationCheckClass is None:
+        _IterationCheckClass = _iteration_check_class()
+    return _IterationCheckClass(name, nx, ng)
+
+
+# ---------------------------------------------------------------------------- child processes
+def run(cmd, **kwargs) -> subprocess.CompletedProcess:
+    """``subprocess.run(cmd, capture_output=True, **kwargs)`` whose child is killed at an interrupt.
+
+    Raises
+    ------
+    Interrupted
+        When a signal was received, or the child was ended by SIGINT, SIGTERM or SIGKILL.
+    """
+    check()
+    data = kwargs.pop("input", None)
+    # a process group of its own, killed whole: the compiler driver's own children (cc1, as, ld)
+    # must not outlive it
+    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE if data is not None else subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, process_group=0, **kwargs)
+    _children.add(proc)
+    try:
+        if _signum is not None:          # the handler ran before the child was listed
+            _kill(proc)
+        point("compile")
+        out, err = proc.communicate(data)
+    except BaseException:
+        _kill(proc)
+        proc.wait()
+        raise
+    finally:
+        _children.discard(proc)
+    check()
+    if proc.returncode in (-signal.SIGINT, -signal.SIGTERM, -signal.SIGKILL):
+        raise Interrupted(_signum or -proc.returncode)
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+
+
+def _kill_children() -> None:
+    for proc in list(_children):         # a copy under the GIL: threads may add and remove meanwhile
+        _kill(proc)
+
+
+def _kill(proc: subprocess.Popen) -> None:
+    """SIGKILL to ``proc``'s process group (its pid), unless it was reaped (no stray signal to a reused id)."""
+    if proc.returncode is not None:
+        return
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except OSError:                      # already gone
+        pass
+
+
+# ------------------------------------------------------------------------------- test hook
+_fired = False
+
+
+def point(name: str) -> None:
+    """A named moment where a test may have this process signal itself (see the module docstring)."""
+    global _fired
+    pattern = os.environ.get(TEST_AT_ENV)
+    if not pattern or _fired or not fnmatchcase(name, pattern):
+        return
+    _fired = True
+    sig = {"INT": signal.SIGINT, "TERM": signal.SIGTERM}[os.environ.get(TEST_SIGNAL_ENV, "INT").upper()]
+    import sys
+    print(f"test: SIG{sig.name[3:]} at {name}", file=sys.stderr, flush=True)   # the test's time mark
+    if os.getpgrp() == os.getpid():      # leading its own process group, as a shell's job: the whole
+        os.killpg(0, sig)                # group, as a terminal's Ctrl-C (children in it get it too)
+    else:
+        os.kill(os.getpid(), sig)
