@@ -137,7 +137,7 @@ def test_faults_give_status_and_zero_torque_never_nan(out_root):
     # garbage: not finite
     for theta in ([np.nan, 0.1, 0.2], [0.1, np.inf, 0.2]):
         status, tau = lib.step(0.001, theta)
-        assert status == 1 and np.array_equal(tau, np.zeros(3))
+        assert status == 1 | 128 and np.array_equal(tau, np.zeros(3))     # BAD_INPUT, latched
     # garbage: a set of angles far from the warm start, and angles of an Euler-singular posture
     for theta in ([3.0, -2.9, 1.7], model.np.ik(np.array([0.3, np.pi / 2, 0.2]))):
         lib.reset(psi0, theta, np.zeros(3))

@@ -64,6 +64,17 @@ def build_shared_library(result, cc: str | None = None) -> Path:
 _D3 = ctypes.c_double * 3
 
 
+class ContextHead(ctypes.Structure):
+    """The leading fields of ``<prefix>_ctx`` (the header's order), up to the counters: read-only view."""
+
+    _fields_ = [("psi_est", _D3), ("dpsi_est", _D3), ("theta_prev", _D3), ("dtheta_f", _D3), ("tau_cmd", _D3),
+                ("tau_out", _D3), ("psi_ref", ctypes.c_double * 9), ("fk_residual", ctypes.c_double),
+                ("psi_good", _D3), ("dpsi_good", _D3), ("primed", ctypes.c_int), ("qp_fresh", ctypes.c_int),
+                ("status", ctypes.c_int), ("qp_iterations", ctypes.c_int), ("since_good", ctypes.c_int),
+                ("latched", ctypes.c_int), ("good_run", ctypes.c_int), ("ticks", ctypes.c_longlong),
+                ("faults", ctypes.c_longlong), ("qp_failures", ctypes.c_longlong), ("rejected", ctypes.c_longlong)]
+
+
 class ExportedLibrary:
     """One context of a compiled export, called through ctypes.
 
@@ -122,6 +133,12 @@ class ExportedLibrary:
         out = (_D3(), _D3(), _D3())
         self._reference(self._ctx, float(t), *out)
         return tuple(np.array(o[:]) for o in out)
+
+    def state(self) -> dict:
+        """The context's estimator and fault fields (:class:`ContextHead`): arrays (3,) and ints."""
+        head = ContextHead.from_buffer(self._ctx)
+        return {name: (np.array(getattr(head, name)[:]) if isinstance(getattr(head, name), ctypes.Array)
+                       else int(getattr(head, name))) for name, _ in ContextHead._fields_}
 
     def last_command(self) -> np.ndarray:
         """The last command before saturation (the context's ``tau_cmd``), (3,) N*m."""

@@ -54,7 +54,12 @@ extern "C" {
 #define ${P_UP}_STATUS_NONFINITE   8   /* the law gave a non-finite torque: fault torque */
 #define ${P_UP}_STATUS_QP_FAILED  16   /* OSQP did not solve: saturated computed torque (no fault) */
 #define ${P_UP}_STATUS_SATURATED  32   /* information: a command exceeded its limit and was clipped */
-#define ${P_UP}_FAULT_MASK (${P_UP}_STATUS_BAD_INPUT | ${P_UP}_STATUS_FK_FAILED | ${P_UP}_STATUS_SINGULAR | ${P_UP}_STATUS_NONFINITE)
+#define ${P_UP}_STATUS_IMPLAUSIBLE 64  /* reading outside the joint range or moved too far since the last
+                                          accepted one (see ${P}_step): rejected, fault torque */
+#define ${P_UP}_STATUS_LATCHED   128   /* information: a fault bit is latched in ctx.latched (until
+                                          ${P_UP}_FAULT_CLEAR_TICKS good ticks in a row, or ${P}_reset) */
+#define ${P_UP}_FAULT_MASK (${P_UP}_STATUS_BAD_INPUT | ${P_UP}_STATUS_FK_FAILED | ${P_UP}_STATUS_SINGULAR | ${P_UP}_STATUS_NONFINITE | ${P_UP}_STATUS_IMPLAUSIBLE)
+#define ${P_UP}_FAULT_CLEAR_TICKS ${fault_clear_ticks}   /* good ticks in a row that clear a latched fault */
 #define ${P_UP}_FK_TOL ${fk_tol}          /* largest accepted FK residual, rad */
 
 /* work arrays of the CasADi-generated functions (largest sz_arg, sz_res, sz_iw, sz_w) */
@@ -73,13 +78,19 @@ typedef struct {
     double tau_out[3];     /* last torque handed out, N*m */
     double psi_ref[9];     /* last reference point: psi (rad), dpsi (rad/s), ddpsi (rad/s^2) */
     double fk_residual;    /* last FK residual, rad */
+    double psi_good[3];    /* estimate from the last accepted reading, rad (the FK warm start) */
+    double dpsi_good[3];   /* its rates, rad/s */
     int primed;            /* 0: the next ${P}_step takes its reading as the previous one */
     int qp_fresh;          /* 1: the next QP starts cold (as after OSQP's setup) */
     int status;            /* status of the last step */
     int qp_iterations;     /* OSQP iterations of the last step (QP law; 0: no solve, the computed torque was within the limits) */
+    int since_good;        /* readings rejected since the last accepted one (theta_prev) */
+    int latched;           /* fault bits latched since the last clear (0: none) */
+    int good_run;          /* good ticks in a row since the last fault (while latched) */
     long long ticks;       /* steps since reset */
     long long faults;      /* steps since reset with a fault bit */
     long long qp_failures; /* steps since reset where OSQP did not solve */
+    long long rejected;    /* readings rejected since reset (not finite, implausible, FK failed) */
     const double *arg[${P_UP}_SZ_ARG];
     double *res[${P_UP}_SZ_RES];
     long long iw[${P_UP}_SZ_IW];
@@ -102,10 +113,16 @@ int ${P}_reset(${P}_ctx *ctx, const double psi_guess[3], const double theta_prev
 
 /* One control tick from encoder angles.
  *   t                  time since the start of the reference, s (t = k * ${P_UP}_DT)
- *   theta_measured[3]  actuated joint angles at the joints (motor angle / gear ratio), rad
+ *   theta_measured[3]  actuated joint angles at the joints (motor angle / gear ratio), rad, in
+ *                      [-pi, pi] (the encoder's wrapped angles)
  *   tau_out[3]         joint torque to apply, N*m, saturated at the limits
- * Runs: rate estimate, FK warm-started at the last estimate, reference at t, law, saturation.
- * Returns the status bits. */
+ * Runs: plausibility, rate estimate, FK warm-started at the last good estimate, reference at t,
+ * law, saturation. A reading is rejected (never enters the estimator) when not finite
+ * (BAD_INPUT), outside [${theta_min}, ${theta_max}] rad or more than ${jump_text} from the last
+ * accepted reading (IMPLAUSIBLE), or when the FK fails (FK_FAILED); the estimate is then the last
+ * good one propagated at its rates and tau_out the fault torque (${fault_text}). The next
+ * accepted reading's rate divides by the ticks elapsed since the last accepted one.
+ * Returns the status bits (LATCHED while a fault is latched: torque is the law's again). */
 int ${P}_step(${P}_ctx *ctx, double t, const double theta_measured[3], double tau_out[3]);
 
 /* One control tick on a known state (an external estimator, or a simulation with exact state):
@@ -146,6 +163,12 @@ static const int FAULT_HOLD = ${fault_hold};
 static const double SERIAL_TOL = ${serial_tol};
 static const double PARALLEL_TOL = ${parallel_tol};
 static const double EULER_TOL = ${euler_tol};
+/* the estimator's plausibility rules (see ${P}_step) */
+static const double ALPHA = ${alpha};            /* velocity filter factor per tick (1: raw differences) */
+static const double THETA_MIN = ${theta_min_c}, THETA_MAX = ${theta_max_c};   /* accepted readings, rad */
+static const double JUMP_SPEED[3] = {${jump_speed_c}};   /* rad/s: ${speed_margin} x max_speed */
+static const double JUMP_SLACK[3] = {${jump_slack_c}};   /* rad: ${jump_counts} encoder counts + 1e-9 */
+static const double TWO_PI = 6.283185307179586;
 ${ref_tables}
 size_t ${P}_ctx_size(void) { return sizeof(${P}_ctx); }
 
@@ -203,6 +226,21 @@ static int singular(${P}_ctx *c, const double *psi) {
     return !(inverse_condition(A) >= PARALLEL_TOL);
 }
 
+/* a tick's status with the latch: fault bits stay in c->latched until FAULT_CLEAR_TICKS good ticks
+ * in a row (or reset); while they do, the status carries STATUS_LATCHED */
+static int finish(${P}_ctx *c, int status) {
+    if (status & ${P_UP}_FAULT_MASK) {
+        c->latched |= status & ${P_UP}_FAULT_MASK;
+        c->good_run = 0;
+    } else if (c->latched && ++c->good_run >= ${P_UP}_FAULT_CLEAR_TICKS) {
+        c->latched = 0;
+        c->good_run = 0;
+    }
+    if (c->latched) status |= ${P_UP}_STATUS_LATCHED;
+    c->status = status;
+    return status;
+}
+
 static int fault(${P}_ctx *c, int status, double tau_out[3]) {
     int i;
     for (i = 0; i < 3; i++) {
@@ -210,9 +248,35 @@ static int fault(${P}_ctx *c, int status, double tau_out[3]) {
         tau_out[i] = isfinite(v) ? v : 0.0;
         c->tau_out[i] = tau_out[i];
     }
-    c->status = status;
     c->faults++;
-    return status;
+    return finish(c, status);
+}
+
+/* a rejected reading: it never enters the estimator (theta_prev, dtheta_f and the FK warm start
+ * keep the last accepted reading's); the estimate is the last good one propagated at its rates */
+static int reject(${P}_ctx *c, int status, double tau_out[3]) {
+    int i;
+    double h;
+    c->since_good++;
+    c->rejected++;
+    h = (double)c->since_good * ${P_UP}_DT;
+    for (i = 0; i < 3; i++) {
+        c->psi_est[i] = c->psi_good[i] + c->dpsi_good[i] * h;
+        c->dpsi_est[i] = c->dpsi_good[i];
+    }
+    return fault(c, status, tau_out);
+}
+
+/* 1 when a finite reading is implausible: outside [THETA_MIN, THETA_MAX], or farther than
+ * JUMP_SPEED * h + JUMP_SLACK from the last accepted reading (h: the time since it, s) */
+static int implausible(const ${P}_ctx *c, const double *theta, double h) {
+    int i;
+    for (i = 0; i < 3; i++) {
+        if (!(theta[i] >= THETA_MIN && theta[i] <= THETA_MAX)) return 1;
+        if (c->primed && !(fabs(remainder(theta[i] - c->theta_prev[i], TWO_PI)) <= JUMP_SPEED[i] * h + JUMP_SLACK[i]))
+            return 1;
+    }
+    return 0;
 }
 
 ${qp_code}
@@ -235,8 +299,7 @@ ${law_call}
         tau_out[i] = v;
         c->tau_out[i] = v;
     }
-    c->status = status;
-    return status;
+    return finish(c, status);
 }
 
 int ${P}_reset(${P}_ctx *c, const double psi_guess[3], const double theta_prev[3], const double dtheta_prev[3]) {
@@ -244,6 +307,8 @@ int ${P}_reset(${P}_ctx *c, const double psi_guess[3], const double theta_prev[3
     for (i = 0; i < 3; i++) {
         c->psi_est[i] = psi_guess ? psi_guess[i] : 0.0;
         c->dpsi_est[i] = 0.0;
+        c->psi_good[i] = c->psi_est[i];
+        c->dpsi_good[i] = 0.0;
         c->theta_prev[i] = theta_prev ? theta_prev[i] : 0.0;
         c->dtheta_f[i] = dtheta_prev ? dtheta_prev[i] : 0.0;
         c->tau_cmd[i] = 0.0;
@@ -255,7 +320,8 @@ int ${P}_reset(${P}_ctx *c, const double psi_guess[3], const double theta_prev[3
     c->status = 0;
     c->qp_iterations = 0;
     c->fk_residual = 0.0;
-    c->ticks = c->faults = c->qp_failures = 0;
+    c->since_good = c->latched = c->good_run = 0;
+    c->ticks = c->faults = c->qp_failures = c->rejected = 0;
     return 0;
 }
 
@@ -265,23 +331,33 @@ int ${P}_init(${P}_ctx *c) {
 }
 
 int ${P}_step(${P}_ctx *c, double t, const double theta_measured[3], double tau_out[3]) {
-    double psi[3], dpsi[3], dth[3], resid;
+    double psi[3], dpsi[3], dth[3], resid, elapsed, h, alpha;
     c->ticks++;
-    if (!isfinite(t) || !finite3(theta_measured)) return fault(c, ${P_UP}_STATUS_BAD_INPUT, tau_out);
+    if (!isfinite(t) || !finite3(theta_measured)) return reject(c, ${P_UP}_STATUS_BAD_INPUT, tau_out);
+    elapsed = (double)(c->since_good + 1);            /* ticks since the last accepted reading */
+    h = elapsed * ${P_UP}_DT;
+    if (implausible(c, theta_measured, h)) return reject(c, ${P_UP}_STATUS_IMPLAUSIBLE, tau_out);
     if (!c->primed) {
         memcpy(c->theta_prev, theta_measured, sizeof(c->theta_prev));
         c->primed = 1;
     }
-    c->arg[0] = theta_measured; c->arg[1] = c->theta_prev; c->arg[2] = c->dtheta_f; c->arg[3] = c->psi_est;
+    /* the filter over the elapsed ticks: 1 - (1 - ALPHA)^elapsed (ALPHA itself after one tick) */
+    alpha = c->since_good == 0 ? ALPHA : 1.0 - pow(1.0 - ALPHA, elapsed);
+    c->arg[0] = theta_measured; c->arg[1] = c->theta_prev; c->arg[2] = c->dtheta_f; c->arg[3] = c->psi_good;
+    c->arg[4] = &h; c->arg[5] = &alpha;
     c->res[0] = psi; c->res[1] = dpsi; c->res[2] = dth; c->res[3] = &resid;
     CALL(${P}_cg_estimate, c);
-    memcpy(c->theta_prev, theta_measured, sizeof(c->theta_prev));
-    if (finite3(dth)) memcpy(c->dtheta_f, dth, sizeof(dth));
     c->fk_residual = resid;
-    if (!(resid <= ${P_UP}_FK_TOL) || !finite3(psi) || !finite3(dpsi))
-        return fault(c, ${P_UP}_STATUS_FK_FAILED, tau_out);
+    if (!(resid <= ${P_UP}_FK_TOL) || !finite3(psi) || !finite3(dpsi) || !finite3(dth))
+        return reject(c, ${P_UP}_STATUS_FK_FAILED, tau_out);
+    /* accepted: the reading enters the estimator */
+    memcpy(c->theta_prev, theta_measured, sizeof(c->theta_prev));
+    memcpy(c->dtheta_f, dth, sizeof(dth));
     memcpy(c->psi_est, psi, sizeof(psi));
     memcpy(c->dpsi_est, dpsi, sizeof(dpsi));
+    memcpy(c->psi_good, psi, sizeof(psi));
+    memcpy(c->dpsi_good, dpsi, sizeof(dpsi));
+    c->since_good = 0;
     return command(c, t, psi, dpsi, theta_measured, dth, tau_out);
 }
 
@@ -296,8 +372,10 @@ const char *${P}_status_text(int status) {
     if (status & ${P_UP}_STATUS_FK_FAILED) return "forward kinematics did not converge";
     if (status & ${P_UP}_STATUS_SINGULAR) return "posture near a singularity";
     if (status & ${P_UP}_STATUS_NONFINITE) return "law gave a non-finite torque";
+    if (status & ${P_UP}_STATUS_IMPLAUSIBLE) return "reading implausible (out of range or moved too far): rejected";
     if (status & ${P_UP}_STATUS_QP_FAILED) return "QP not solved: saturated computed torque";
     if (status & ${P_UP}_STATUS_SATURATED) return "command saturated";
+    if (status & ${P_UP}_STATUS_LATCHED) return "a fault is latched (ctx.latched)";
     return "ok";
 }
 ${plant_code}''')
@@ -404,13 +482,23 @@ int ${P}_plant_tick(${P}_ctx *c, const double x[9], const double u[6], double x_
 ''')
 
 _MAKEFILE = Template('''# Builds lib${P}.a and lib${P}.so (C99, libm only${qp_make_note}).
+# `make strict` builds with -Werror: our own code (${P}.c, ${P}.h) is warning-free; the generated
+# code (CasADi's ${P}_casadi.c${qp_make_note}) keeps its output as generated, its known warnings
+# silenced by GEN_FLAGS on those files only.
 CC ?= cc
 CFLAGS ?= -O2 -fno-math-errno
-CFLAGS += -std=c99 -fPIC ${includes}
+WARNINGS ?= -Wall -Wextra -pedantic
+ALL_CFLAGS = -std=c99 -fPIC ${includes} $$(WARNINGS) $$(CFLAGS)
 SRCS = ${sources}
+GEN_SRCS = ${gen_sources}
+GEN_FLAGS = ${gen_flags}
 OBJS = $$(SRCS:.c=.o)
 
 all: lib${P}.a lib${P}.so
+
+strict:
+\t$$(MAKE) clean
+\t$$(MAKE) all WARNINGS="-Wall -Wextra -pedantic -Werror"
 
 lib${P}.a: $$(OBJS)
 \tar rcs $$@ $$^
@@ -418,13 +506,15 @@ lib${P}.a: $$(OBJS)
 lib${P}.so: $$(OBJS)
 \t$$(CC) -shared -o $$@ $$^ -lm
 
+$$(GEN_SRCS:.c=.o): EXTRA_FLAGS = $$(GEN_FLAGS)
+
 %.o: %.c
-\t$$(CC) $$(CFLAGS) -c $$< -o $$@
+\t$$(CC) $$(ALL_CFLAGS) $$(EXTRA_FLAGS) -c $$< -o $$@
 
 clean:
 \trm -f $$(OBJS) lib${P}.a lib${P}.so
 
-.PHONY: all clean
+.PHONY: all strict clean
 ''')
 
 _README = Template('''# ${P}: exported controller of scenario `${scenario}`
@@ -442,20 +532,39 @@ Build: `make` (gives `lib${P}.a` and `lib${P}.so`), or compile the sources
 
 ```c
 #include "${P}.h"
+
+/* the firmware's own I/O (declared here, defined by you) */
+void read_encoders(double theta[3]);       /* joint angles, rad, in [-pi, pi] */
+void write_torques(const double tau[3]);   /* N*m at the joints */
+void report(const char *text);
+
 static ${P}_ctx ctx;
-${P}_init(&ctx);
-${P}_reset(&ctx, psi_home, NULL, NULL);          /* psi_home: FK warm start, rad */
-for (long k = 0; ; k++) {                       /* every ${dt} s */
-    read_encoders(theta);                       /* joint angles, rad */
-    int st = ${P}_step(&ctx, k * ${P_UP}_DT, theta, tau);
-    if (st & ${P_UP}_FAULT_MASK) report(${P}_status_text(st));   /* tau is ${fault_text} */
-    write_torques(tau);                         /* N*m */
+
+void control_loop(void) {
+    static const double psi_home[3] = {0.0, 0.0, 0.0};   /* FK warm start, rad */
+    double theta[3], tau[3];
+    long k;
+    ${P}_init(&ctx);
+    ${P}_reset(&ctx, psi_home, NULL, NULL);
+    for (k = 0; ; k++) {                   /* every ${dt} s */
+        int st;
+        read_encoders(theta);
+        st = ${P}_step(&ctx, (double)k * ${P_UP}_DT, theta, tau);
+        if (st & ${P_UP}_FAULT_MASK) report(${P}_status_text(st));   /* tau is ${fault_text} */
+        write_torques(tau);
+    }
 }
 ```
 
-On a forward-kinematics failure (residual above ${P_UP}_FK_TOL), a posture near a singularity,
-a non-finite input or a non-finite law output, `${P}_step` returns the status bit and writes
-${fault_text} torque; it never writes NaN. The FK warm start keeps the last good estimate.
+A reading is rejected, and never enters the estimator, when it is not finite, outside
+[-pi, pi] rad, or farther from the last accepted reading than ${jump_text}
+(`${P_UP}_STATUS_IMPLAUSIBLE`); so is one whose forward kinematics fails (residual above
+${P_UP}_FK_TOL). On a rejected reading, a posture near a singularity or a non-finite law output,
+`${P}_step` returns the status bit and writes ${fault_text} torque; it never writes NaN. The
+estimate is then the last good one propagated at its rates, and the next accepted reading's rate
+divides by the ticks elapsed since the last accepted one. A fault stays latched
+(`${P_UP}_STATUS_LATCHED`, `ctx.latched`) until ${P_UP}_FAULT_CLEAR_TICKS (${fault_clear_ticks})
+good ticks in a row or `${P}_reset`; torque is the law's again from the first good tick.
 ''')
 
 
@@ -472,8 +581,7 @@ def comment_text(text: object) -> str:
     Every text that reaches generated code from an input (the scenario's name, the motion's
     expressions, descriptions) passes here: one line of printable ASCII (any other character,
     a newline, NUL or backslash becomes ``?``), ``*/`` and ``/*`` broken apart (``* /``, ``/ *``)
-    so a comment can neither end nor nest, ``??`` too (no trigraph), at most
-    :data:`MAX_COMMENT_CHARS` characters.
+    so a comment can neither end nor nest, ``??`` too (no trigraph), at most :data:`MAX_COMMENT_CHARS` characters.
     """
     out = "".join(ch if ch in _COMMENT_CHARS else "?" for ch in str(text))
     while "*/" in out or "/*" in out or "??" in out:     # "??/" is a backslash to a C99 compiler (a trigraph)
@@ -481,6 +589,18 @@ def comment_text(text: object) -> str:
     if len(out) > MAX_COMMENT_CHARS:
         out = out[:MAX_COMMENT_CHARS - 3] + "..."
     return out
+
+
+#: flags that silence the known warnings of the generated code under -Wall -Wextra -pedantic (CasADi:
+#: unused work-array parameters; OSQP's embedded sources: unused parameters and functions, a missing
+#: parenthesis, empty if bodies, partly initialised structs), on those files only
+GEN_FLAGS = ("-Wno-unused-parameter",)
+GEN_FLAGS_OSQP = ("-Wno-unused-function", "-Wno-parentheses", "-Wno-empty-body", "-Wno-missing-field-initializers")
+
+
+def _c_bound(v: float) -> str:
+    """A C initialiser for a bound that may be infinite (HUGE_VAL, from math.h)."""
+    return "HUGE_VAL" if float(v) == np.inf else c_double(v)
 
 
 def c_double(v: float) -> str:
@@ -514,8 +634,14 @@ def render_sources(spec) -> dict[str, str]:
                   dt=f"{float(spec.dt):g}", rate=f"{1.0 / float(spec.dt):g}",
                   tau_max=", ".join(f"{float(v):g}" for v in spec.tau_max),
                   sat_text="saturated" if spec.saturate else "not saturated", fault_text=fault_text)
+    from .exporter import JUMP_COUNTS, SPEED_MARGIN
+    common.update(fault_clear_ticks=int(spec.fault_clear_ticks),
+                  jump_text=(f"{SPEED_MARGIN:g} x max_speed x the time since it + {JUMP_COUNTS:g} encoder counts"
+                             if np.isfinite(spec.jump_speed).all() else
+                             "the joint's JUMP_SPEED x the time since it + 2 encoder counts (no limit where max_speed is infinite)"))
     header = _HEADER.substitute(
         common, dt_c=c_double(spec.dt), duration_c=c_double(spec.duration), fk_tol=c_double(spec.fk_tol),
+        theta_min=f"{spec.theta_range[0]:.10g}", theta_max=f"{spec.theta_range[1]:.10g}",
         after_text=("sampled beyond it" if spec.ref_kind == "expression" else "then the final posture at rest"),
         sz_arg=spec.sizes.arg, sz_res=spec.sizes.res, sz_iw=spec.sizes.iw, sz_w=spec.sizes.w,
         plant_decl=_PLANT_DECL.substitute(common) if spec.with_plant else "")
@@ -529,14 +655,20 @@ def render_sources(spec) -> dict[str, str]:
         common, qp_note="and OSQP's generated solver (osqp/)" if qp else "",
         qp_include=(f'#include "osqp.h"\n#include "{P}_workspace.h"\n' if qp else ""),
         tau_max_c=", ".join(c_double(v) for v in spec.tau_max), saturate=int(spec.saturate),
-        fault_hold=int(spec.fault_hold), serial_tol=c_double(spec.serial_tol),
+        fault_hold=int(spec.fault_hold), serial_tol=c_double(spec.serial_tol), alpha=c_double(spec.alpha),
+        theta_min_c=c_double(spec.theta_range[0]), theta_max_c=c_double(spec.theta_range[1]),
+        jump_speed_c=", ".join(_c_bound(v) for v in spec.jump_speed),
+        jump_slack_c=", ".join(c_double(v) for v in spec.jump_slack), speed_margin=f"{SPEED_MARGIN:g}",
+        jump_counts=f"{JUMP_COUNTS:g}",
         parallel_tol=c_double(spec.parallel_tol), euler_tol=c_double(spec.euler_tol), ref_tables=tables,
         ref_eval=ref_eval, qp_code=_QP_CODE.substitute(common, rho=c_double(spec.rho)) if qp else "",
         law_call=(_QP_CALL if qp else _LAW_CALL).substitute(common),
         plant_code=_PLANT_CODE.substitute(common) if spec.with_plant else "")
     includes = " ".join(f"-I{d}" for d in spec.include_dirs)
     sources = " ".join(spec.sources)
-    makefile = _MAKEFILE.substitute(common, includes=includes, sources=sources,
+    gen = [f for f in spec.sources if f != f"{P}.c"]
+    makefile = _MAKEFILE.substitute(common, includes=includes, sources=sources, gen_sources=" ".join(gen),
+                                    gen_flags=" ".join(GEN_FLAGS + (GEN_FLAGS_OSQP if qp else ())),
                                     qp_make_note=", plus OSQP's generated sources" if qp else "")
     readme = _README.substitute(common, sources=sources,
                                 qp_readme=" and OSQP's generated sources in `osqp/`" if qp else "",

@@ -18,6 +18,25 @@ from .functions import (WorkSizes, estimator_function, law_functions, posture_fu
                         work_sizes)
 from .reference import ReferenceSpec, reference_spec
 
+#: the readings' range, rad: the encoder's angles wrapped to [-pi, pi] (the model's joints have no stops),
+#: widened by 1e-9 rad for rounding
+THETA_RANGE = (-math.pi - 1e-9, math.pi + 1e-9)
+#: a reading moves at most SPEED_MARGIN x max_speed from the last accepted one (the closed loop may
+#: exceed the plan's speed limit under feedback; twice it still rejects a 0.3 rad glitch at 1 kHz
+#: for any max_speed below 150 rad/s) ...
+SPEED_MARGIN = 2.0
+#: ... plus JUMP_COUNTS encoder counts at the joint (each reading is within one count of the true angle)
+#: and JUMP_FLOOR_RAD (rounding), rad
+JUMP_COUNTS, JUMP_FLOOR_RAD = 2.0, 1e-9
+#: a latched fault clears after this long of consecutive good ticks, s (and on <prefix>_reset)
+FAULT_CLEAR_S = 0.05
+
+
+def fault_clear_ticks(dt: float) -> int:
+    """Good ticks that clear a latched fault: ceil(FAULT_CLEAR_S / dt), at least 1 (50 at 1 kHz)."""
+    return max(1, math.ceil(FAULT_CLEAR_S / dt - 1e-9))
+
+
 _LAW_TEXT = {
     "pd_feedforward": "joint-space PD + inverse-dynamics feedforward (PDFeedforward)",
     "computed_torque": "task-space computed torque (ComputedTorque)",
@@ -49,6 +68,15 @@ class CSpec:
         The model's singularity thresholds.
     rho : float
         OSQP's initial rho (QP law).
+    alpha : float
+        The velocity filter's factor per tick (1: raw differences).
+    theta_range : tuple of 2 float
+        The accepted readings' range, rad (every joint).
+    jump_speed, jump_slack : tuple of 3 float
+        A reading is plausible when it differs from the last accepted one by at most
+        jump_speed (rad/s) times the elapsed time plus jump_slack (rad).
+    fault_clear_ticks : int
+        Good ticks after which a latched fault clears.
     sources, include_dirs : tuple of str
         C files and include folders, relative to the export folder.
     """
@@ -78,6 +106,11 @@ class CSpec:
     rho: float
     sources: tuple
     include_dirs: tuple
+    alpha: float = 1.0
+    theta_range: tuple = (-math.pi, math.pi)
+    jump_speed: tuple = (math.inf, math.inf, math.inf)
+    jump_slack: tuple = (0.0, 0.0, 0.0)
+    fault_clear_ticks: int = 1
 
 
 @dataclass(frozen=True)
@@ -228,7 +261,7 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
     ref_fun = ref.function
     ref_fun = ca.Function(cg + ("reference" if ref.kind == "expression" else "path"), ref_fun.sx_in(),
                           ref_fun(*ref_fun.sx_in()), ref_fun.name_in(), ref_fun.name_out())
-    functions = [estimator_function(model, dt, alpha, cg), posture_function(model, cg), ref_fun]
+    functions = [estimator_function(model, cg), posture_function(model, cg), ref_fun]
     qp = kind == "qp_computed_torque"
     if qp:
         qp_pre = qp_pre_function(controller, cg)
@@ -278,7 +311,11 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
                  tau_max=tuple(tau_max), saturate=bool(settings.saturate), fault_hold=fault == "hold",
                  with_plant=with_plant, ref_kind=ref.kind, t_knots=ref.t_knots, s=ref.s, sdot=ref.sdot,
                  sddot=ref.sddot, sizes=sizes, serial_tol=model_mod.SERIAL_TOL, parallel_tol=model_mod.PARALLEL_TOL,
-                 euler_tol=model_mod.EULER_TOL, rho=rho, sources=tuple(sources), include_dirs=tuple(include_dirs))
+                 euler_tol=model_mod.EULER_TOL, rho=rho, sources=tuple(sources), include_dirs=tuple(include_dirs),
+                 alpha=alpha, theta_range=THETA_RANGE, fault_clear_ticks=fault_clear_ticks(dt),
+                 jump_speed=tuple(SPEED_MARGIN * np.asarray(model.mechanism.actuators.max_speed, float) * np.ones(3)),
+                 jump_slack=tuple(JUMP_COUNTS * model.mechanism.actuators.encoder_resolution(sensors.counts_per_rev)
+                                  + JUMP_FLOOR_RAD))
     texts.update(render_sources(spec))
     files = [write_text(out_dir / name, text) for name, text in sorted(texts.items())]
     manifest = {"scenario": sc.name, "scenario_file": str(sc.path), "prefix": prefix, "controller": controller.describe(),
@@ -286,7 +323,9 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
                 "saturate": bool(settings.saturate), "encoders": encoders, "velocity_alpha": alpha,
                 "fault": fault, "with_plant": with_plant, "sources": sources, "include_dirs": include_dirs,
                 "work": {"arg": sizes.arg, "res": sizes.res, "iw": sizes.iw, "w": sizes.w},
-                "initial_state": {"psi": psi0, "dpsi": dpsi0}}
+                "initial_state": {"psi": psi0, "dpsi": dpsi0},
+                "plausibility": {"theta_range_rad": list(spec.theta_range), "jump_speed_rad_s": list(spec.jump_speed),
+                                 "jump_slack_rad": list(spec.jump_slack), "fault_clear_ticks": spec.fault_clear_ticks}}
     files.append(write_json(out_dir / "export.json", manifest))
     message = f"exported {kind} of {sc.name} as {prefix}_step ({len(files)} files in {out_dir})"
     return ExportResult(True, message, out_dir, prefix, kind, ref.kind, encoders, dt, tau_max, tuple(files),

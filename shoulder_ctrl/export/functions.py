@@ -7,8 +7,9 @@ saturation, the status checks and, for the QP law, the OSQP calls.
 ==================  ==========================================  ==================================
 Function            inputs -> outputs                           built from
 ==================  ==========================================  ==================================
-``estimate``        theta_m, theta_prev, dtheta_f, psi_prev     the encoder estimator of the
-                    -> psi, dpsi, dtheta_f_next, fk_residual    simulator's composed tick
+``estimate``        theta_m, theta_prev, dtheta_f, psi_prev,    the encoder estimator of the
+                    h, alpha                                    simulator's composed tick
+                    -> psi, dpsi, dtheta_f_next, fk_residual    over the elapsed time h
                                                                 (``estimator_step``): filtered differences,
                                                                 ``model.fk`` (warm-started Newton),
                                                                 dpsi = K(psi)^-1 dtheta
@@ -53,29 +54,32 @@ def work_sizes(functions: list[ca.Function]) -> WorkSizes:
                      max(1, *(f.sz_iw() for f in functions)), max(1, *(f.sz_w() for f in functions)))
 
 
-def estimator_function(model, dt: float, alpha: float, prefix: str = "") -> ca.Function:
-    """The encoder estimator of one tick, as the simulator's encoder tick computes it.
+def estimator_function(model, prefix: str = "") -> ca.Function:
+    """The encoder estimator of one accepted reading, as the simulator's encoder tick computes it.
 
-    ``estimate(theta_m, theta_prev, dtheta_f, psi_prev) -> (psi, dpsi, dtheta_f_next, fk_residual)``:
-    dtheta_f_next = dtheta_f + alpha (wrap(theta_m - theta_prev) / dt - dtheta_f) (rad/s),
-    psi = fk(theta_m, psi_prev) (rad), dpsi = K(psi)^-1 dtheta_f_next (rad/s), fk_residual =
-    max_i |wrap(ik(psi)_i - theta_m_i)| (rad).
+    ``estimate(theta_m, theta_prev, dtheta_f, psi_prev, h, alpha) -> (psi, dpsi, dtheta_f_next,
+    fk_residual)``: dtheta_f_next = dtheta_f + alpha (wrap(theta_m - theta_prev) / h - dtheta_f)
+    (rad/s), psi = fk(theta_m, psi_prev) (rad), dpsi = K(psi)^-1 dtheta_f_next (rad/s),
+    fk_residual = max_i |wrap(ik(psi)_i - theta_m_i)| (rad) (the simulator's ``estimator_step``).
+
+    ``theta_prev`` is the last accepted reading and ``h`` the time since it, s: the control period
+    times the ticks elapsed (more than one after rejected readings); ``alpha`` the low-pass factor
+    over h, 1 - exp(-2 pi f_c h) (1: raw differences). On a tick that follows an accepted one the
+    C step passes h = dt and the simulator's alpha, so it computes what the simulator computes.
 
     Parameters
     ----------
     model : ShoulderModel
-    dt : float
-        Control period, s.
-    alpha : float
-        Low-pass factor per tick, 1 - exp(-2 pi f_c dt) (1: raw differences).
     prefix : str
         Prepended to the Function's name (the C symbol).
     """
     from ..simulation.sensors import estimator_step
     theta_m, prev, dtheta_f, psi_prev = (ca.MX.sym(n, 3) for n in ("theta_m", "theta_prev", "dtheta_f", "psi_prev"))
-    psi, dpsi, dtheta_n, resid = estimator_step(model, theta_m, prev, dtheta_f, psi_prev, dt, alpha)
-    return ca.Function(f"{prefix}estimate", [theta_m, prev, dtheta_f, psi_prev], [psi, dpsi, dtheta_n, resid],
-                       ["theta_m", "theta_prev", "dtheta_f", "psi_prev"], ["psi", "dpsi", "dtheta_f_next", "fk_residual"])
+    h, alpha = ca.MX.sym("h"), ca.MX.sym("alpha")
+    psi, dpsi, dtheta_n, resid = estimator_step(model, theta_m, prev, dtheta_f, psi_prev, h, alpha)
+    return ca.Function(f"{prefix}estimate", [theta_m, prev, dtheta_f, psi_prev, h, alpha], [psi, dpsi, dtheta_n, resid],
+                       ["theta_m", "theta_prev", "dtheta_f", "psi_prev", "h", "alpha"],
+                       ["psi", "dpsi", "dtheta_f_next", "fk_residual"])
 
 
 def law_functions(model, controller, prefix: str = "") -> list[ca.Function]:
