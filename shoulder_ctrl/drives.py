@@ -329,6 +329,9 @@ def drive_from_catalog(catalog, motor_id: str, gearhead_id: str | None = None, *
     if not math.isfinite(motor.get("peak_torque_Nm")):
         notes.append("motor.peak_torque_Nm not given: the stall torque is the peak")
     if options.get("supply_voltage") == "nominal":
+        if kw["nominal_voltage"] is None:
+            raise InputError(f"motor {motor.id!r} of {catalog.path}: nominal_voltage_V: not given, but the voltage "
+                             "envelope at the nominal voltage needs it (give supply_voltage)")
         options = {**options, "supply_voltage": kw["nominal_voltage"]}
     return Drive(**kw, **options, notes=tuple(notes))
 
@@ -497,8 +500,10 @@ def _drive(node, base) -> Drive:
         try:
             return drive_from_catalog(catalog, motor_id, gear_id, **kw)
         except InputError as exc:
-            key = "motor" if str(exc).startswith("motor") else "gearhead"
-            raise node.error(key, motor_id if key == "motor" else gear_id, str(exc)) from None
+            text = str(exc)
+            key = ("gearhead" if text.startswith("gearhead") else "motor" if text.startswith("motor") else
+                   "supply_voltage" if node.has("supply_voltage") else "voltage_envelope")
+            raise node.error(key, node.data[key], text) from None
     for key in ("gearhead", "catalog"):
         if node.has(key):
             raise node.error(key, node.data[key], "needs motor = \"<catalogue id>\" (or give the drive by its numbers)")

@@ -400,3 +400,37 @@ def test_decision_drives_gain_the_drive_model_numbers(tmp_path, catalog):
     given = load_problem(write(tmp_path, problem_text(f'[drives]\nmotor = "{MOTOR}"\ngearhead = "{GEAR}"', timing=False)))
     flags = [e["planned_with"] for e in decide(given, {"motors": Motors(picks)}, []).drives]
     assert flags == [True, False, False]
+
+
+def test_plan_keeps_the_voltage_line(tmp_path, catalog):
+    """With a low supply voltage the plan stays under N eta k_t (U - k_t N |dtheta|) / R (written out here from
+    the catalogue row, checked at 2 kHz on the model's inverse dynamics), and the line binds."""
+    from shoulder_ctrl import timing
+    m = catalog.motor(MOTOR)
+    p = load_problem(write(tmp_path, problem_text(f'[drives]\nmotor = "{MOTOR}"\ngearhead = "{GEAR}"\n'
+                                                  'supply_voltage = 3.0', timing=False)))
+    res = timing.plan(p, "topp")
+    assert res.success, res.message
+    kt, R, N, eta = m.get("torque_constant_Nm_A"), m.get("terminal_resistance_ohm"), p.drives[0].ratio, 0.75
+    t = np.linspace(0.0, res.trajectory.duration, int(2000 * res.trajectory.duration) + 1)
+    psi, dpsi, ddpsi = res.trajectory.sample(t)
+    tau = p.model.np.inverse_dynamics(psi, dpsi, ddpsi)
+    w = np.abs(p.model.np.joint_rates(psi, dpsi))
+    line = N * eta * kt * (3.0 - kt * N * w) / R
+    assert np.all(w < 3.0 / (kt * N))                                 # below the no-load speed
+    use = np.abs(tau) / np.minimum(line, 3.75)
+    assert use.max() <= 1 + 2e-3                                      # the planner's fine re-check tolerance
+    assert (np.abs(tau) / line).max() > 0.98                          # the voltage line binds
+
+
+def test_voltage_envelope_needs_the_motor_constants(tmp_path):
+    """A catalogue motor without k_t and R cannot carry the voltage line: one line naming the key; a catalogue
+    id beside the problem file is found there."""
+    (tmp_path / "cat.toml").write_text('[[motor]]\nid = "m1"\nmanufacturer = "x"\nsource = "test"\n'
+                                       'nominal_voltage_V = 24.0\nstall_torque_Nm = 0.5\nmax_speed_rad_s = 500.0\n'
+                                       'rotor_inertia_kgm2 = 1e-5\n')
+    ok = load_problem(write(tmp_path, problem_text('[drives]\nmotor = "m1"\ncatalog = "cat.toml"')))
+    assert ok.drives[0].motor_id == "m1" and ok.actuators.max_torque[0] == 0.5
+    p = write(tmp_path, problem_text('[drives]\nmotor = "m1"\ncatalog = "cat.toml"\nvoltage_envelope = true'))
+    with pytest.raises(ProblemFileError, match=r"drives\.voltage_envelope = True: .*needs torque_constant and resistance"):
+        load_problem(p)
