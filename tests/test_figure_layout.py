@@ -78,14 +78,15 @@ def _drawn_ticks(axis):
     return out
 
 
-def figure_texts(fig, renderer) -> list[tuple[str, object, object]]:
-    """Every text the figure draws: ``(description, bbox in display pixels, artist)``; a legend counts
-    as one box (its own texts are inside it)."""
+def figure_texts(fig, renderer) -> list[tuple[str, object, object, int | None]]:
+    """Every text the figure draws: ``(description, bbox in display pixels, artist, index of the axes
+    it belongs to or None)``; a legend counts as one box (its own texts are inside it)."""
     items = []
 
     def add(kind, t):
         if t is not None and t.get_visible() and t.get_text().strip():
-            items.append((f"{kind} {_describe(t)}", t.get_window_extent(renderer), t))
+            owner = int(kind.split()[1]) if kind.startswith("axes ") else None
+            items.append((f"{kind} {_describe(t)}", t.get_window_extent(renderer), t, owner))
 
     if fig._suptitle is not None:
         add("suptitle", fig._suptitle)
@@ -109,9 +110,9 @@ def figure_texts(fig, renderer) -> list[tuple[str, object, object]]:
             add(f"axes {k} text", t)
     for k, ax in enumerate(fig.axes):
         if ax.get_legend() is not None and ax.get_legend().get_visible():
-            items.append((f"legend of axes {k}", ax.get_legend().get_window_extent(renderer), ax.get_legend()))
+            items.append((f"legend of axes {k}", ax.get_legend().get_window_extent(renderer), ax.get_legend(), k))
     for k, leg in enumerate(fig.legends):
-        items.append((f"figure legend {k}", leg.get_window_extent(renderer), leg))
+        items.append((f"figure legend {k}", leg.get_window_extent(renderer), leg, None))
     return items
 
 
@@ -181,15 +182,19 @@ def layout_problems(fig) -> list[str]:
     canvas = fig.bbox
     problems = []
     texts = figure_texts(fig, renderer)
-    for name, box, _ in texts:
+    panels = [(k, ax) for k, ax in enumerate(fig.axes) if ax.get_visible() and ax.axison]
+    for name, box, _, owner in texts:
         if not _inside(box, canvas):
             problems.append(f"{name} leaves the canvas: {box.bounds} outside {canvas.bounds}")
+        for k, ax in panels:                 # nothing of one panel (or of the figure) on another's plot area
+            if k != owner and _overlap(box, ax.bbox, 0.5):
+                problems.append(f"{name} lies on the plot area of axes {k}")
     for i in range(len(texts)):
         for j in range(i + 1, len(texts)):
             if _overlap(texts[i][1], texts[j][1]):
                 problems.append(f"{texts[i][0]} overlaps {texts[j][0]}")
     from matplotlib.legend import Legend
-    for name, box, artist in texts:
+    for name, box, artist, _ in texts:
         covers = isinstance(artist, Legend) or (name.startswith("axes") and " text " in name
                                                  and not isinstance(artist, Annotation))
         if not covers:
@@ -204,6 +209,48 @@ def layout_problems(fig) -> list[str]:
                 problems.append(f"line {line.get_label()!r} of axes {k} is drawn outside its axes "
                                 f"(x {ax.get_xlim()}, y {ax.get_ylim()})")
     return problems
+
+
+def test_the_checks_find_the_defects_issue_19_reported():
+    """Each check fails on a figure with the defect (so a passing figure means something): a legend
+    over a peak, a title cut at the canvas, a limit drawn beyond its axis, a text on a limit line,
+    two labels on each other."""
+    import matplotlib.pyplot as plt
+    from shoulder_ctrl.report.figures import legend_outside, new_figure
+    t = np.linspace(0, 5, 500)
+    cases = {}
+    fig, ax = new_figure()                                    # fig4: the legend over the peak near t = 4.9 s
+    ax[0, 0].plot(t, 4 * np.sin(2 * np.pi * t / 1.05 - 0.2), label="joint 2")
+    ax[0, 0].legend(loc="upper right")
+    cases["legend"] = (fig, "legend of axes 0 covers line 'joint 2'")
+    fig, ax = new_figure()                                    # the title cut at "...against the limi"
+    ax[0, 0].plot(t, t)
+    ax[0, 0].set_title("sim_qp_computed_torque (qp_computed_torque): commanded and delivered joint torques "
+                       "against the limits", fontsize=10)
+    cases["title"] = (fig, "title 'sim_qp_computed_torque")
+    fig, ax = new_figure()                                    # a speed limit named beyond the axis
+    ax[0, 0].plot(t, 600 * np.sin(t))
+    ax[0, 0].set_ylim(-660, 660)
+    ax[0, 0].axhline(1047, label="max motor speed 1047 rad/s")
+    cases["off scale"] = (fig, "line 'max motor speed 1047 rad/s' of axes 0 is drawn outside")
+    fig, ax = new_figure()                                    # the clipping text on the -0.3 N*m limit line
+    ax[0, 0].plot(t, 0.2 * np.sin(t))
+    ax[0, 0].axhline(-0.3, label="limit")
+    ax[0, 0].set_ylim(-0.33, 0.33)
+    ax[0, 0].text(0.01, 0.04, "max |tau_cmd - tau| = 0 N*m", transform=ax[0, 0].transAxes, fontsize=7)
+    cases["text"] = (fig, "text 'max |tau_cmd - tau| = 0 N*m' covers line 'limit'")
+    fig, ax = new_figure(2, 1, hspace=0.1)                    # an x label on the next panel's title
+    for a in ax[:, 0]:
+        a.plot(t, t)
+        a.set(title="offset at home, nominal", xlabel="time t (s)")
+    cases["labels"] = (fig, "axes 0 x label 'time t (s)' lies on the plot area of axes 1")
+    try:
+        for name, (fig, expected) in cases.items():
+            found = layout_problems(fig)
+            assert any(expected in p for p in found), (name, found)
+    finally:
+        for fig, _ in cases.values():
+            plt.close(fig)
 
 
 # ----------------------------------------------------------------------------- the main job's figures
