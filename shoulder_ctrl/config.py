@@ -355,6 +355,11 @@ class Node:
         known = tuple(known) if known is not None else tuple(dict.fromkeys([*self._asked, *self._used]))
         for key in self.data:
             if key not in self._used:
+                if key in known:         # a key of the table that this kind of table does not read
+                    kind = self.data.get("kind")
+                    with_ = f" with {self.key_path('kind')} = {_fmt(kind)}" if isinstance(kind, str) else \
+                        " with the other keys given"
+                    raise ProblemFileError(f"{self.file}: {self.key_path(key)}: this key is not used{with_}")
                 raise self.unknown(key, known)
 
     def allow(self, *keys: str) -> None:

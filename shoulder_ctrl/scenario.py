@@ -78,6 +78,22 @@ from .problem import MAX_DURATION, Problem, _rigid_body, load_problem
 from .simulation import Disturbance, SensorSettings, SimulationResult, SimulationSettings, simulate
 from .controllers import CONTROLLER_KINDS
 
+#: the keys of each table of a scenario file (their one definition: "unknown key" messages list them)
+SCHEMA = {
+    "": ("name", "description", "problem", "duration", "extra_time", "reference", "controller", "control",
+         "sensors", "actuators", "mismatch", "initial", "disturbance", "criteria"),
+    "reference": ("kind", "method", "file"),
+    "controller": ("kind", "kp", "kd", "bandwidth", "damping", "weight", "eps"),
+    "control": ("rate", "substeps", "sampling", "method"),
+    "sensors": ("kind", "counts_per_rev", "noise_std", "delay_ticks", "velocity_cutoff", "seed"),
+    "actuators": ("lag", "saturate"),
+    "mismatch": ("payload_scale", "payload"),
+    "mismatch.payload": ("mass", "com", "inertia"),
+    "initial": ("offset", "rate_offset"),
+    "disturbance": ("torque", "start", "duration"),
+    "criteria": ("max_error_deg", "rms_error_deg", "final_error_deg"),
+}
+
 _CSV_COLS = ["t", "alpha", "beta", "gamma"]
 _CSV_D = ["dalpha", "dbeta", "dgamma"]
 _CSV_DD = ["ddalpha", "ddbeta", "ddgamma"]
@@ -201,6 +217,13 @@ def load_scenario(path: str | Path) -> Scenario:
     """
     path = Path(path)
     root = read_toml(path)
+    if not root.has("problem") and root.has("mechanism"):
+        raise ProblemFileError(f"{path}: this is a problem file, not a scenario: a scenario names its "
+                               "problem with problem = \"...\" (see sims/*.toml)")
+    root.allow(*SCHEMA[""])
+    for key in SCHEMA:                   # each table's keys before any work (loading the problem)
+        if key and "." not in key and isinstance(root.data.get(key), dict):
+            root.table(key).allow(*SCHEMA[key])
     name = root.name("name", path.stem)
     description = root.str("description", "", allow_empty=True)
     if not root.has("problem") and root.has("mechanism"):
@@ -210,7 +233,13 @@ def load_scenario(path: str | Path) -> Scenario:
     prob_path = (path.parent / prob_rel)
     if not prob_path.is_file():
         raise root.error("problem", prob_rel, f"file not found ({prob_path})")
-    problem = load_problem(prob_path)
+    try:
+        problem = load_problem(prob_path)
+    except ProblemFileError as exc:      # the file itself is unusable: the key that names it is to blame
+        own = str(exc).removeprefix(f"{prob_path}: ")
+        if own.startswith(("not valid TOML", "cannot be read", "file is ", "this is a scenario")):
+            raise root.error("problem", prob_rel, f"must name a problem file (TOML): {own}") from None
+        raise
     duration = root.float("duration", None, gt=0, le=MAX_DURATION)
     extra_time = root.float("extra_time", 0.0, ge=0, le=MAX_DURATION)
     if duration is not None and extra_time:
@@ -227,7 +256,7 @@ def load_scenario(path: str | Path) -> Scenario:
         elif kind == "csv":
             ref["file"] = resolve_inside(rn, "file", path.parent)
             csv_duration = read_csv_reference(ref["file"], rn, "file").duration     # validate now
-        rn.finish()
+        rn.finish(SCHEMA["reference"])
     if ref["kind"] == "motion" and problem.motion is None:
         raise ProblemFileError(f"{path}: reference.kind = 'motion': the problem {prob_rel} has no [motion]")
 
@@ -249,7 +278,7 @@ def load_scenario(path: str | Path) -> Scenario:
     if kind == "qp_computed_torque":
         ctrl["weight"] = cn.str("weight", "identity", choices=("identity", "mass"))
         ctrl["eps"] = cn.float("eps", 1e-7, gt=0, lt=1e-2)
-    cn.finish()
+    cn.finish(SCHEMA["controller"])
 
     rate, substeps, sampling, method = 1000.0, 1, "zoh", "auto"
     if root.has("control"):
@@ -258,7 +287,7 @@ def load_scenario(path: str | Path) -> Scenario:
         substeps = c.int("substeps", substeps, ge=1, le=1000)
         sampling = c.str("sampling", sampling, choices=("zoh", "continuous"))
         method = c.str("method", method, choices=("auto", "compiled", "python"))
-        c.finish()
+        c.finish(SCHEMA["control"])
 
     sensors = SensorSettings()
     if root.has("sensors"):
@@ -274,14 +303,14 @@ def load_scenario(path: str | Path) -> Scenario:
                 delay_ticks=s.int("delay_ticks", 0, ge=0, le=1000),
                 velocity_cutoff=s.float("velocity_cutoff", None, gt=0, le=1e5),   # Hz
                 seed=s.int("seed", 0, ge=0))
-        s.finish()
+        s.finish(SCHEMA["sensors"])
 
     lag, saturate = 0.0, True
     if root.has("actuators"):
         a = root.table("actuators")
         lag = a.float("lag", 0.0, ge=0, le=10.0)
         saturate = a.bool("saturate", True)
-        a.finish()
+        a.finish(SCHEMA["actuators"])
 
     plant_payload, mismatch = None, {}
     if root.has("mismatch"):
@@ -298,24 +327,24 @@ def load_scenario(path: str | Path) -> Scenario:
         elif mn.has("payload"):
             pn = mn.table("payload")
             plant_payload = _rigid_body(pn, "payload")
-            pn.finish()
+            pn.finish(SCHEMA["mismatch.payload"])
             mismatch = {"payload": {"mass": plant_payload.mass, "com": plant_payload.com.tolist(),
                                     "inertia": plant_payload.inertia.tolist()}}
-        mn.finish()
+        mn.finish(SCHEMA["mismatch"])
 
     offset, rate_offset = np.zeros(3), np.zeros(3)
     if root.has("initial"):
         i = root.table("initial")
         offset = i.vector("offset", 3, offset, ge=-np.pi, le=np.pi)                  # rad
         rate_offset = i.vector("rate_offset", 3, rate_offset, ge=-100, le=100)      # rad/s
-        i.finish()
+        i.finish(SCHEMA["initial"])
 
     disturbance = None
     if root.has("disturbance"):
         d = root.table("disturbance")
         disturbance = Disturbance(tuple(d.vector("torque", 3, ge=-1e5, le=1e5)), d.float("start", ge=0, le=MAX_DURATION),
                                   d.float("duration", ge=0, le=MAX_DURATION))
-        d.finish()
+        d.finish(SCHEMA["disturbance"])
 
     criteria = {}
     if root.has("criteria"):
@@ -323,8 +352,8 @@ def load_scenario(path: str | Path) -> Scenario:
         for key in ("max_error_deg", "rms_error_deg", "final_error_deg"):
             if cr.has(key):
                 criteria[key] = cr.float(key, gt=0, le=180)
-        cr.finish()
-    root.finish()
+        cr.finish(SCHEMA["criteria"])
+    root.finish(SCHEMA[""])
 
     span = duration if duration is not None else (
         problem.motion.duration + extra_time if ref["kind"] == "motion" else
