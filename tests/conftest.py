@@ -5,6 +5,32 @@ import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+
+def pytest_addoption(parser):
+    parser.addini("workers", "test processes when -n is not given (pytest-xdist, --dist loadfile); "
+                  "0, -n 0 or -p no:xdist run the tests in this process", default="0")
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_cmdline_main(config):
+    """The ini's ``workers`` as ``-n`` when the command line gives none and more than one test file
+    may run (whole files go to a worker: one file gains nothing). Not ``addopts = "-n 2"``:
+    ``-p no:xdist`` must keep working, and xdist's options are unknown without it."""
+    if not config.pluginmanager.hasplugin("xdist") or hasattr(config, "workerinput"):
+        return                                  # no xdist, or inside one of its workers
+    if config.option.numprocesses is not None or config.option.tx or config.option.collectonly \
+            or config.getoption("usepdb", False):
+        return
+    files = {arg.split("::")[0] for arg in config.args}
+    if len(files) == 1 and os.path.isfile(next(iter(files))):
+        return
+    workers = int(config.getini("workers"))
+    if workers > 0:
+        config.option.numprocesses = workers
+        if config.option.dist == "no":
+            config.option.dist = "loadfile"
+
+
 ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = ROOT / "problems"
 PAPER_PROBLEM = PROBLEMS / "zhang2015_shoulder.toml"
