@@ -103,7 +103,7 @@ def safe_stem(name: str) -> str:
     return stem or "unnamed"
 
 
-def unknown_key_error(where: str, key: Any, known: Iterable[str]) -> ProblemFileError:
+def unknown_key_error(where: str, key: Any, known: Iterable[str], what: str = "") -> ProblemFileError:
     """``where: unknown key (did you mean 'x'? known here: a, b, c)``.
 
     Parameters
@@ -114,13 +114,15 @@ def unknown_key_error(where: str, key: Any, known: Iterable[str]) -> ProblemFile
         The unknown key.
     known : iterable of str
         Every key allowed there (the table's schema); all are listed, the nearest suggested.
+    what : str, optional
+        The kind of table (``"motor"``: ``unknown motor key``).
     """
     import difflib
     known = [str(k) for k in known]
     close = difflib.get_close_matches(str(key), known, n=1, cutoff=0.6)
     hint = f"did you mean {close[0]!r}? " if close else ""
     listed = ", ".join(sorted(known)) or "none"
-    return ProblemFileError(f"{where}: unknown key ({hint}known here: {listed})")
+    return ProblemFileError(f"{where}: unknown {what + ' ' if what else ''}key ({hint}known here: {listed})")
 
 
 def _toml_error(path: Path, text: str, exc: tomllib.TOMLDecodeError) -> ProblemFileError:
@@ -339,9 +341,9 @@ class Node:
             raise self.missing(key)
         return default
 
-    def unknown(self, key: str, known: Iterable[str]) -> ProblemFileError:
+    def unknown(self, key: str, known: Iterable[str], what: str = "") -> ProblemFileError:
         """The one-line error for the unknown ``key``: the nearest known key and every known one."""
-        return unknown_key_error(f"{self.file}: {self.key_path(key)}", key, known)
+        return unknown_key_error(f"{self.file}: {self.key_path(key)}", key, known, what)
 
     def finish(self, known: Iterable[str] | None = None) -> None:
         """Raise for the first key of this table that no accessor read.
@@ -362,11 +364,11 @@ class Node:
                     raise ProblemFileError(f"{self.file}: {self.key_path(key)}: this key is not used{with_}")
                 raise self.unknown(key, known)
 
-    def allow(self, *keys: str) -> None:
+    def allow(self, *keys: str, what: str = "") -> None:
         """Raise at once for a key of this table that is not in ``keys`` (with a suggestion)."""
         for key in self.data:
             if key not in keys:
-                raise self.unknown(key, keys)
+                raise self.unknown(key, keys, what)
 
     def ignore(self, *keys: str) -> None:
         """Mark keys as read without using them (e.g. comments, metadata)."""

@@ -116,7 +116,7 @@ def _bad(tmp_path, text):
 
 @pytest.mark.parametrize("old, new, match", [
     ("nominal_torque_Nm = 0.1", "nominal_torque_nm = 0.1",
-     r"motor\[0\]\.nominal_torque_nm: unknown motor key \(did you mean 'nominal_torque_Nm'\?\)"),
+     r"motor\[0\]\.nominal_torque_nm: unknown motor key \(did you mean 'nominal_torque_Nm'\? known here: "),
     ("stall_torque_Nm = 1.0", 'stall_torque_Nm = "1.0"', r"motor\[0\]\.stall_torque_Nm = '1\.0': must be a number, not str"),
     ("terminal_resistance_ohm = 1.0", "terminal_resistance_ohm = -0.5",
      r"motor\[0\]\.terminal_resistance_ohm = -0\.5: must be > 0"),

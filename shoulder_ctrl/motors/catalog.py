@@ -179,11 +179,8 @@ class Catalog:
 
 
 def _check_known(node: Node, allowed: Sequence[str], what: str) -> None:
-    for key in node.keys():
-        if key not in allowed:
-            close = difflib.get_close_matches(key, allowed, n=1)
-            hint = f" (did you mean {close[0]!r}?)" if close else ""
-            raise ProblemFileError(f"{node.file}: {node.key_path(key)}: unknown {what} key{hint}")
+    """Refuse a key not in ``allowed`` (listing them all, with the nearest; ``what`` is the row's kind)."""
+    node.allow(*allowed, what=what)
 
 
 def _apply_rule(row: "CatalogRow", key: str, rule: str) -> float:
