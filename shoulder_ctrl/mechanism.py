@@ -148,6 +148,13 @@ class Actuators:
     envelope_torque : ndarray or None, shape (3,)
         Torque at rest of the speed-torque envelope, N*m (None: ``max_torque``); the envelope is
         then ``min(max_torque, envelope_torque (1 - |dtheta| / no_load_speed))``.
+    backlash : ndarray or None, shape (3,)
+        Whole angular gap at the gear output, rad (None or zeros: none). The simulated plant then
+        couples the motor side (the reflected inertia) and the joint through a dead-zone contact
+        (:func:`shoulder_ctrl.simulation.plant.backlash_of`); the model's Functions ignore it.
+    backlash_stiffness, backlash_damping : ndarray or None, shape (3,)
+        The contact's stiffness, N*m/rad, and damping, N*m*s/rad (None: the documented defaults of
+        :func:`~shoulder_ctrl.simulation.plant.backlash_of`, from a contact frequency).
     """
 
     max_torque: np.ndarray
@@ -162,6 +169,14 @@ class Actuators:
     efficiency: np.ndarray | None = None
     encoder_gear_ratio: np.ndarray | None = None
     envelope_torque: np.ndarray | None = None
+    backlash: np.ndarray | None = None
+    backlash_stiffness: np.ndarray | None = None
+    backlash_damping: np.ndarray | None = None
+
+    @property
+    def has_backlash(self) -> bool:
+        """True if a backlash above 0 is set on some joint."""
+        return self.backlash is not None and bool(np.any(np.asarray(self.backlash) > 0))
 
     @property
     def encoder_ratio(self) -> np.ndarray:
@@ -247,6 +262,10 @@ class Mechanism:
                    np.array([a.coulomb_smoothing])]
         if a.has_losses:            # the simulated plant's losses (a lossless drive keeps its old fingerprint)
             arrays += [np.array([-1.0]), a.efficiency]
+        if a.has_backlash:          # likewise: a drive without backlash keeps its fingerprint
+            arrays += [np.array([-2.0]), a.backlash]
+            for extra in (a.backlash_stiffness, a.backlash_damping):
+                arrays += [np.array([np.nan]) if extra is None else extra]
         for arr in arrays:
             h.update(np.ascontiguousarray(np.asarray(arr, float)).tobytes())
         return h.hexdigest()[:16]

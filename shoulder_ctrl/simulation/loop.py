@@ -38,7 +38,8 @@ from .qp_compiled import run_qp_compiled
 from .result import SimulationResult
 from .sensors import _EncoderSensor, _ExactSensor, _sensor_pending, _state_functions
 from .settings import SimulationSettings
-from .tick import TickShape, chunks_pending, compiled_chunk, dispatch
+from .backlash import backlash_of, motor_start
+from .tick import TickShape, chunks_pending, compiled_chunk, dispatch, run_substeps
 
 #: ticks per compiled mapaccum call
 CHUNK = 500
@@ -104,12 +105,14 @@ def simulate(model, controller: Controller, reference, settings: SimulationSetti
     t_setup = time.perf_counter()
     dt = settings.dt
     duration = float(reference.duration if settings.duration is None else settings.duration)
-    settings.integration_steps(duration)     # refused before anything is allocated
+    # refused before anything is allocated, with the substeps the run will take
+    settings.integration_steps(duration, substeps=run_substeps(plant, settings))
     n = int(round(duration / dt))
     if n < 1:
         raise InputError(f"duration = {duration:g} s: shorter than one control tick ({dt:g} s)")
     tau_max = np.asarray(plant.mechanism.actuators.max_torque, float)
-    method = dispatch(plant, controller, settings, tau_max)
+    path = dispatch(plant, controller, settings, tau_max)
+    method, settings = path.method, path.settings
 
     t = _tick_times(n, dt)
     psi_ref, dpsi_ref, ddpsi_ref = sample_reference(reference, np.append(t, n * dt))
@@ -124,9 +127,14 @@ def simulate(model, controller: Controller, reference, settings: SimulationSetti
     model.check_posture(psi0)
     controller.reset()
     x0 = np.concatenate([psi0, dpsi0, np.zeros(3)])
-    if settings.actuator_lag > 0:   # the torque loop starts at the command of the first tick
-        x0[6:9] = _first_command(plant, controller, psi0, dpsi0, psi_ref[0], dpsi_ref[0], ddpsi_ref[0],
-                                 tau_max, settings.saturate)
+    bl = backlash_of(plant)
+    if settings.actuator_lag > 0 or bl is not None:
+        tau0 = _first_command(plant, controller, psi0, dpsi0, psi_ref[0], dpsi_ref[0], ddpsi_ref[0], tau_max,
+                              settings.saturate)
+        if settings.actuator_lag > 0:     # the torque loop starts at the command of the first tick
+            x0[6:9] = tau0
+        if bl is not None:                # the motor side in contact, transmitting that command
+            x0 = np.concatenate([x0, motor_start(bl, *FastCall(_state_functions(plant))(psi0, dpsi0), tau0)])
     controller.reset()
 
     R = _reference_inputs(reference, n, dt, settings, psi_ref, dpsi_ref, ddpsi_ref)
@@ -172,7 +180,8 @@ def simulate(model, controller: Controller, reference, settings: SimulationSetti
         theta_ref=np.atleast_2d(theta_ref).reshape(m, 3), tau_cmd=tau_cmd, tau=tau, tau_max=tau_max,
         final_psi=final[0:3].copy(), final_dpsi=final[3:6].copy(), dt=dt, controller=controller.describe(),
         settings=_settings_dict(settings, duration), method=method, wall_time=wall, setup_time=setup, qp=qp,
-        energy=None if energy is None else energy[:m].copy(), name=name)
+        energy=None if energy is None else energy[:m].copy(), name=name,
+        motor=X[:m, 9:15].copy() if X.shape[1] > 9 else None)
 
 
 #: samples per block of the compiled post-processing Function
@@ -224,8 +233,8 @@ def prepare(model, runs, also=()) -> None:
         plant = plant or model
         tau_max = np.asarray(plant.mechanism.actuators.max_torque, float)
         encoders = not settings.sensors.is_exact
-        method = dispatch(plant, controller, settings, tau_max)      # what simulate() will run
-        shape = TickShape.of(settings, tau_max)
+        path = dispatch(plant, controller, settings, tau_max)      # what simulate() will run
+        method, settings, shape = path.method, path.settings, path.shape
         if method == "compiled":
             if encoders:     # the laws on one plant and shape: one library (see tick.chunks_pending)
                 encoder_laws.setdefault((id(plant), shape), (plant, shape, []))[2].append(controller)
@@ -237,7 +246,7 @@ def prepare(model, runs, also=()) -> None:
                 chunks += chunks_pending(plant, model, [controller], shape, 1)
             else:                         # the law through controller.torque
                 rest += controller.pending_compilations()
-        if settings.actuator_lag > 0:     # the first command, through controller.torque
+        if settings.actuator_lag > 0 or backlash_of(plant) is not None:     # the first command (torque)
             rest += controller.pending_compilations()
         rest += _sensor_pending(plant, model, encoders)
         rest += _pending(plant, ("post_block", POST_BLOCK), lambda plant=plant: _post_mapped(plant),
@@ -265,17 +274,16 @@ def _run_python(plant, model, controller, settings, n, dt, x0, R, dist, tau_max,
 
     def step(x, tau_c, d):
         ts = np.clip(tau_c, -tau_max, tau_max) if settings.saturate else tau_c.copy()
-        xs, tau_end = _zoh_tick(lambda *a: sub(*a)[0].copy(), x, ts, d, dt, S, lag)
-        return np.concatenate([xs, tau_end]), ts
+        return _zoh_tick(lambda *a: sub(*a)[0].copy(), x, ts, d, dt, S, lag), ts
     if settings.sampling == "continuous":      # the law at every RK4 stage: the composed tick itself
         step_c = FastCall(compiled_chunk(plant, model, controller, TickShape.of(settings, tau_max), 1))
     sensor = (_ExactSensor(plant) if settings.sensors.is_exact
               else _EncoderSensor(plant, model, settings.sensors, dt, n))
-    X = np.empty((n + 1, 9))
+    X = np.empty((n + 1, len(x0)))
     X[0] = x0
     est_psi, est_dpsi, tau_cmd = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
     tau_sat = np.empty((n, 3))
-    sensor.reset(x0[0:3], x0[3:6])
+    sensor.reset(x0)
     failure = ""
     setup = time.perf_counter() - t_setup
     t0 = time.perf_counter()
@@ -283,9 +291,8 @@ def _run_python(plant, model, controller, settings, n, dt, x0, R, dist, tau_max,
     m = n
     every = max(1, n // 100)
     for k in range(n):
-        psi, dpsi = x[0:3], x[3:6]
         try:
-            est = sensor.measure(k, psi, dpsi)
+            est = sensor.measure(k, x)
         except ConvergenceError as exc:
             failure, m = f"t = {k * dt:g} s: {exc}", k
             break
@@ -340,7 +347,7 @@ def _run_compiled(plant, model, controller, settings, n, dt, x0, R, dist, tau_ma
     encoders = not settings.sensors.is_exact
     if encoders:
         sensor = _EncoderSensor(plant, model, settings.sensors, dt, n)
-        sensor.reset(x0[0:3], x0[3:6])
+        sensor.reset(x0)
         z0 = np.concatenate([x0, sensor.estimator_state()])
         # the parameters, the same every tick: one (chunk, n_p + 4) array for every chunk
         P = np.tile(np.concatenate([controller.params, sensor.parameters()]), (chunk, 1))
@@ -392,7 +399,7 @@ def _run_compiled(plant, model, controller, settings, n, dt, x0, R, dist, tau_ma
         if progress:
             progress(min((c + 1) * chunk, n), n)
     wall = time.perf_counter() - t0
-    X = Z[:m + 1, 0:9]
+    X = Z[:m + 1, 0:len(x0)]
     if encoders:
         est_psi, est_dpsi = Y[:m, 6:9].copy(), Y[:m, 9:12].copy()
     else:

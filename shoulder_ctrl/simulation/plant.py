@@ -17,6 +17,7 @@ import casadi as ca
 import numpy as np
 
 from ..codegen import compiled
+from .backlash import backlash_of, two_inertia_rates
 from .cache import _cached, _pending
 
 #: ticks of at most this many RK4 substeps are inlined into one SX expression before compiling
@@ -42,18 +43,20 @@ def _rk4_tick(plant, dt: float, substeps: int, psi, dpsi, torque_at):
     return psi, dpsi
 
 
-def _delivered(plant, psi, dpsi, tau):
+def _delivered(plant, psi, dpsi, tau, dtheta=None):
     """The joint torque the plant's drives deliver for the command ``tau`` (symbolic).
 
     ``tau`` itself for lossless drives (the Functions stay as they were); with a gear efficiency
     below 1 (``actuators.efficiency``) the map of :func:`shoulder_ctrl.drives.delivered_torque`:
-    the command while the motor drives the load, command / eta^2 while the load back-drives it.
+    the command while the motor drives the load, command / eta^2 while the load back-drives it,
+    switching with the joint rates K dpsi (or with ``dtheta``, the motor side's rate with backlash).
     """
     act = plant.mechanism.actuators
     if not act.has_losses:
         return tau
     from ..drives import delivered_torque
-    return delivered_torque(tau, plant.joint_rates(psi, dpsi), act.efficiency, act.coulomb_smoothing)
+    rates = plant.joint_rates(psi, dpsi) if dtheta is None else dtheta
+    return delivered_torque(tau, rates, act.efficiency, act.coulomb_smoothing)
 
 
 def _saturate(tau, tau_max, saturate: bool):
@@ -66,7 +69,8 @@ def _saturate(tau, tau_max, saturate: bool):
 def substep_function(plant) -> ca.Function:
     """One RK4 step of the plant under the zero-order-hold torque of a tick (SX, cached per plant).
 
-    ``rk4_substep(x, tau0, tau_sat, dist, s0, h, rate) -> x_next`` with x = (psi, dpsi) (6,);
+    ``rk4_substep(x, tau0, tau_sat, dist, s0, h, rate) -> x_next`` with x = (psi, dpsi) (6,), or
+    with backlash (psi, dpsi, theta_m, omega_m) (12,) (:mod:`.backlash`: two inertias and the contact);
     the drive's torque at time s into the tick is tau_sat + (tau0 - tau_sat) exp(-rate s)
     (the exact response of a first-order torque loop of time constant 1 / rate to the held
     command tau_sat; without lag pass tau0 = tau_sat), through the gear's losses where the plant
@@ -74,9 +78,25 @@ def substep_function(plant) -> ca.Function:
     runs from s0 to s0 + h. Step size, lag and limits are inputs, so one compiled body serves
     every configuration.
     """
+    bl = backlash_of(plant)
+
     def build():
-        x, tau0, tau_sat, dist = (ca.SX.sym(n, k) for n, k in (("x", 6), ("tau0", 3), ("tau_sat", 3), ("dist", 3)))
+        x, tau0, tau_sat, dist = (ca.SX.sym(n, k) for n, k in (("x", 6 if bl is None else 12), ("tau0", 3),
+                                                                ("tau_sat", 3), ("dist", 3)))
         s0, h, rate = ca.SX.sym("s0"), ca.SX.sym("h"), ca.SX.sym("rate")
+        if bl is not None:
+            def f(y, s):
+                def drive(omega_m):
+                    return _delivered(plant, y[0:3], y[3:6], tau_sat + (tau0 - tau_sat) * ca.exp(-rate * (s0 + s)),
+                                      omega_m)
+                return two_inertia_rates(plant, bl, y, drive, dist)
+            k1 = f(x, 0)
+            k2 = f(x + 0.5 * h * k1, 0.5 * h)
+            k3 = f(x + 0.5 * h * k2, 0.5 * h)
+            k4 = f(x + h * k3, h)
+            return ca.Function("rk4_substep_backlash", [x, tau0, tau_sat, dist, s0, h, rate],
+                               [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)],
+                               ["x", "tau0", "tau_sat", "dist", "s0", "h", "rate"], ["x_next"], {"cse": True})
         psi_n, dpsi_n = _rk4_tick(plant, h, 1, x[0:3], x[3:6], lambda s, j, st, p, v: _delivered(
             plant, p, v, tau_sat + (tau0 - tau_sat) * ca.exp(-rate * (s0 + s))) + dist)
         return ca.Function("rk4_substep", [x, tau0, tau_sat, dist, s0, h, rate], [ca.vertcat(psi_n, dpsi_n)],
@@ -94,20 +114,28 @@ def _substep_compiled(plant) -> ca.Function:
 
 
 def _zoh_tick(sub, x, tau_sat, dist, dt: float, substeps: int, lag: float):
-    """Symbolic (MX) or numeric tick: (x_next (9,)) from x = (psi, dpsi, tau0) and the held command."""
+    """Symbolic (MX) or numeric (numpy) tick: x_next from x (:func:`state_size`) and the held command.
+
+    x = (psi, dpsi, delivered torque at the tick's start[, theta_m, omega_m with backlash]);
+    ``sub`` the RK4 substep (:func:`substep_function`, or its compiled form returning numpy).
+    """
+    symbolic = isinstance(x, ca.MX)
+    cat = ca.vertcat if symbolic else (lambda *a: np.concatenate(a))
     rate = 1.0 / lag if lag > 0 else 0.0
     tau0 = x[6:9] if lag > 0 else tau_sat
     h = dt / substeps
-    xs = x[0:6]
+    nx = x.shape[0]
+    xs = x[0:6] if nx == 9 else cat(x[0:6], x[9:nx])
     for j in range(substeps):
         xs = sub(xs, tau0, tau_sat, dist, j * h, h, rate)
     tau_end = tau_sat + (tau0 - tau_sat) * math.exp(-rate * dt) if lag > 0 else tau_sat
-    return xs, tau_end
+    return cat(xs, tau_end) if nx == 9 else cat(xs[0:6], tau_end, xs[6:12])
 
 
 def state_size(plant) -> int:
-    """Length of the simulated plant's state x: psi, dpsi, delivered torque (9)."""
-    return 9
+    """Length of the simulated plant's state x: psi, dpsi, delivered torque (9); with backlash also the
+    motor side's angle and rate referred to the joint (15, :mod:`.backlash`)."""
+    return 9 if backlash_of(plant) is None else 15
 
 
 def actuate(plant, x, tau_cmd, d, dt: float, substeps: int, lag: float, tau_max, saturate: bool):
@@ -123,15 +151,14 @@ def actuate(plant, x, tau_cmd, d, dt: float, substeps: int, lag: float, tau_max,
         x_next (:func:`state_size`,) and the saturated command (3,) N*m.
     """
     tau_sat = _saturate(tau_cmd, np.asarray(tau_max, float), saturate)
-    xs, tau_end = _zoh_tick(substep_function(plant), x, tau_sat, d, dt, substeps, lag)
-    return ca.vertcat(xs, tau_end), tau_sat
+    return _zoh_tick(substep_function(plant), x, tau_sat, d, dt, substeps, lag), tau_sat
 
 
 def plant_step_function(plant, dt: float, substeps: int, lag: float, tau_max, saturate: bool) -> ca.Function:
     """One zero-order-hold tick of the plant as a Function (CasADi's virtual machine, uncompiled).
 
     ``step(x, u) -> (x_next, tau_sat)`` with x = (psi, dpsi, tau) (9,), the state and the
-    delivered torque at the tick's start, and u = (tau_cmd, tau_dist) (6,) N*m: :func:`actuate`.
+    delivered torque at the tick's start (with backlash also theta_m, omega_m: 15), and u = (tau_cmd, tau_dist) (6,) N*m: :func:`actuate`.
     The simulator's own loops use the compiled :func:`substep_function` directly.
     """
     x, u = ca.MX.sym("x", state_size(plant)), ca.MX.sym("u", 6)

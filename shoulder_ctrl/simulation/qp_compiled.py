@@ -46,7 +46,8 @@ import numpy as np
 
 from .. import codegen, interrupts
 from ..controllers import QPComputedTorque
-from .plant import EXPAND_MAX_SUBSTEPS, _cached, plant_step_function, substep_function
+from .cache import _cached
+from .plant import EXPAND_MAX_SUBSTEPS, plant_step_function, state_size, substep_function
 
 #: ticks per ctypes call (the progress callback runs between calls)
 CALL_TICKS = 1000
@@ -79,7 +80,7 @@ static double now(void) {
     return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
 }
 
-/* n ticks from X[0] (psi, dpsi, tau0: 9 per row); R: n rows of (psi_ref, dpsi_ref, ddpsi_ref);
+/* n ticks from X[0] (psi, dpsi, tau0[, motor side with backlash]: %(nx)d per row); R: n rows of (psi_ref, dpsi_ref, ddpsi_ref);
  * D: n rows of disturbance torque; writes X[1..n], Y: n rows of (tau_cmd, tau_sat) and
  * S: n rows of (iterations, solve seconds, active, failed, excess, solved). fresh: the first
  * solve of a run is cold, at RHO. Returns the ticks done (fewer when a state became non-finite). */
@@ -88,7 +89,7 @@ int qpsim_run(int n, int fresh, double *X, const double *R, const double *D, dou
     const OSQPFloat *x;
     int k, i, j, ok, active, finite, solve;
     for (k = 0; k < n; k++) {
-        double *xk = X + 9 * k, *xn = X + 9 * (k + 1), *y = Y + 6 * k, *s = S + %(n_stats)d * k;
+        double *xk = X + %(nx)d * k, *xn = X + %(nx)d * (k + 1), *y = Y + 6 * k, *s = S + %(n_stats)d * k;
         arg[0] = xk; arg[1] = xk + 3; arg[2] = R + 9 * k;
         res[0] = Px; res[1] = q; res[2] = l; res[3] = u; res[4] = Ax; res[5] = A; res[6] = b; res[7] = tau_ct;
         qpsim_cg_qp_pre(arg, res, iw, w, 0);
@@ -141,7 +142,7 @@ int qpsim_run(int n, int fresh, double *X, const double *R, const double *D, dou
         arg[0] = xk; arg[1] = ud;
         res[0] = xn; res[1] = y + 3;
         qpsim_cg_plant_tick(arg, res, iw, w, 0);
-        for (i = 0; i < 9; i++)
+        for (i = 0; i < %(nx)d; i++)
             if (!isfinite(xn[i])) return k + 1;
     }
     return n;
@@ -244,7 +245,7 @@ def _generate(folder: Path, plant, controller, dt, substeps, lag, tau_max, satur
     small = substeps <= EXPAND_MAX_SUBSTEPS                 # inlined as the compiled chunks inline small ticks
     step = step.expand() if small else step
     sym = ca.SX if small else ca.MX
-    x, ud = sym.sym("x", 9), sym.sym("u", 6)
+    x, ud = sym.sym("x", state_size(plant)), sym.sym("u", 6)
     tick = ca.Function(cg + "plant_tick", [x, ud], step(x, ud), ["x", "u"], ["x_next", "tau_sat"])
     gen = ca.CodeGenerator(f"{PREFIX}_casadi.c", {"with_header": True, "prefix": cg})
     for f in (qp_pre, tick):
@@ -259,7 +260,8 @@ def _generate(folder: Path, plant, controller, dt, substeps, lag, tau_max, satur
     controller.reset()
     sizes = work_sizes([qp_pre, tick])
     return _LOOP_C % {"tau_max": ", ".join(repr(float(v)) for v in controller.tau_max), "rho": repr(rho),
-                      "sz_arg": sizes.arg, "sz_res": sizes.res, "sz_iw": sizes.iw, "sz_w": sizes.w, "n_stats": N_STATS}
+                      "sz_arg": sizes.arg, "sz_res": sizes.res, "sz_iw": sizes.iw, "sz_w": sizes.w, "n_stats": N_STATS,
+                      "nx": state_size(plant)}
 
 
 def _build(key: str, generate, cc: str) -> Path:
@@ -351,8 +353,8 @@ def run_qp_compiled(plant, controller, settings, n, dt, x0, R, dist, tau_max, pr
         Ticks.
     dt : float
         s.
-    x0 : ndarray, shape (9,)
-        psi (rad), dpsi (rad/s), delivered torque (N*m) at t = 0.
+    x0 : ndarray, shape (9,) or (15,)
+        psi (rad), dpsi (rad/s), delivered torque (N*m) at t = 0 (with backlash the motor side too).
     R : ndarray, shape (9, n)
         The reference of each tick (psi, dpsi, ddpsi).
     dist : ndarray, shape (n, 3)
@@ -366,11 +368,11 @@ def run_qp_compiled(plant, controller, settings, n, dt, x0, R, dist, tau_max, pr
     Returns
     -------
     tuple
-        (X (m + 1, 9), psi_est (m, 3), dpsi_est (m, 3), tau_cmd (m, 3), tau_sat (m, 3), failure
+        (X (m + 1, len(x0)), psi_est (m, 3), dpsi_est (m, 3), tau_cmd (m, 3), tau_sat (m, 3), failure
         str, loop wall time s, set-up time s).
     """
     lib = qp_loop_library(plant, controller, dt, settings.substeps, settings.actuator_lag, tau_max, settings.saturate)
-    X = np.empty((n + 1, 9))
+    X = np.empty((n + 1, len(x0)))
     X[0] = x0
     Rt = np.ascontiguousarray(R.T)
     D = np.ascontiguousarray(dist, float)

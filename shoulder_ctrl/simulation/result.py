@@ -47,6 +47,11 @@ class SimulationResult:
         OSQP statistics (:class:`~shoulder_ctrl.controllers.QPStats`).
     energy : (N,) or None
         Plant's kinetic + potential energy at each tick, J.
+    motor : (N, 6) or None
+        With backlash (:mod:`~shoulder_ctrl.simulation.backlash`): the motor side at each tick, its
+        angle theta_m (rad) and rate omega_m (rad/s) referred to the joint; the gap's deflection is
+        wrap(theta_m - theta). None for a rigid drive. ``energy`` is then the link's and the rotors'
+        at the joint rates (the model's), not the two-inertia system's.
     """
 
     success: bool
@@ -75,6 +80,7 @@ class SimulationResult:
     qp: dict | None = None
     energy: np.ndarray | None = None
     name: str = "simulation"
+    motor: np.ndarray | None = None
 
     @property
     def error_deg(self) -> np.ndarray:

@@ -21,6 +21,7 @@ from ..batch import FastCall
 from ..codegen import compiled
 from ..controllers import Estimate
 from .angles import _wrap
+from .backlash import backlash_of
 from .cache import _cached, _pending
 from .settings import SensorSettings
 
@@ -52,10 +53,12 @@ class _ExactSensor:
     def __init__(self, plant):
         self._f = FastCall(_state_functions(plant))
 
-    def reset(self, psi, dpsi):
+    def reset(self, x):
         pass
 
-    def measure(self, k, psi, dpsi) -> Estimate:
+    def measure(self, k, x) -> Estimate:
+        """The estimate at tick k from the plant's state x (the joint side: psi, dpsi)."""
+        psi, dpsi = x[0:3], x[3:6]
         theta, dtheta = self._f(psi, dpsi)
         return Estimate(psi.copy(), dpsi.copy(), theta.copy(), dtheta.copy())
 
@@ -82,6 +85,8 @@ class _EncoderSensor:
         self._alpha = 1.0 if s.velocity_cutoff is None else 1.0 - math.exp(-2 * math.pi * s.velocity_cutoff * dt)
         self._dt = dt
         self._dpsi = FastCall(_cached(model, ("est_rates",), lambda: compiled(_rates_function(model))))
+        bl = backlash_of(plant)
+        self._on_motor = np.zeros(3, bool) if bl is None else bl.encoder_on_motor
 
     @property
     def noise(self) -> np.ndarray:
@@ -104,18 +109,29 @@ class _EncoderSensor:
         q = np.where(res > 0, res * np.floor(theta / np.where(res > 0, res, 1.0) + 0.5), theta)
         return _wrap(q)
 
-    def reset(self, psi, dpsi):
+    def _read(self, x):
+        """The angles the encoders see (rad at the joint) and their rates: the joint's, or with
+        backlash the motor side's where the encoder sits on the motor."""
+        theta, dtheta = (a.copy() for a in self._plant_state(x[0:3], x[3:6]))
+        if len(x) > 9:
+            on = self._on_motor
+            theta[on], dtheta[on] = x[9:12][on], x[12:15][on]
+        return theta, dtheta
+
+    def reset(self, x):
         # the loop is assumed to have run before t = 0: the readings of the ticks before are
         # those of the initial state extrapolated back at the initial rates (noise-free)
-        theta, dtheta = (a.copy() for a in self._plant_state(psi, dpsi))
+        psi = x[0:3]
+        theta, dtheta = self._read(x)
         past = [self._quantise(theta - j * self._dt * dtheta) for j in range(self._delay + 1, 0, -1)]
         self._prev = past[0]
         self._buffer = deque(past[1:])
         self._dtheta = dtheta.copy()
         self._psi = psi.copy()
 
-    def measure(self, k, psi, dpsi) -> Estimate:
-        theta_true = self._plant_state(psi, dpsi)[0].copy()
+    def measure(self, k, x) -> Estimate:
+        """The estimate at tick k from the plant's state x (read as :meth:`_read` says)."""
+        theta_true = self._read(x)[0]
         self._buffer.append(self._quantise(theta_true + self._noise[k]))
         theta_m = self._buffer.popleft()
         raw = _wrap(theta_m - self._prev) / self._dt
@@ -139,8 +155,14 @@ def _quantised(raw, res):
 
 def encoder_reading(plant, x, w, res):
     """The encoder reading of one tick (MX, (3,)): the joint angle plus the noise ``w``, quantised to
-    ``res`` (:func:`_quantised`) and wrapped to (-pi, pi]; x the plant's state."""
-    q = _quantised(plant.ik(x[0:3]) + w, res)
+    ``res`` (:func:`_quantised`) and wrapped to (-pi, pi]; x the plant's state. With backlash an
+    encoder on the motor reads the motor side (x[9:12]), one on the joint the joint."""
+    theta = plant.ik(x[0:3])
+    bl = backlash_of(plant)
+    if bl is not None:
+        on = bl.encoder_on_motor
+        theta = ca.vertcat(*[x[9 + i] if on[i] else theta[i] for i in range(3)])
+    q = _quantised(theta + w, res)
     return ca.atan2(ca.sin(q), ca.cos(q))
 
 

@@ -140,13 +140,16 @@ class SimulationSettings:
     def dt(self) -> float:
         return 1.0 / self.control_rate
 
-    def integration_steps(self, duration: float) -> int:
+    def integration_steps(self, duration: float, substeps: int | None = None) -> int:
         """The RK4 steps a run of ``duration`` s implies (control ticks x substeps), checked.
 
         Parameters
         ----------
         duration : float
             Simulated time, s (known only after planning for a planned reference).
+        substeps : int or None
+            The substeps the run takes when the plant needs more than ``self.substeps`` (a backlash
+            contact, :func:`~shoulder_ctrl.simulation.backlash.contact_substeps`); None: ``self.substeps``.
 
         Returns
         -------
@@ -161,9 +164,11 @@ class SimulationSettings:
         """
         if not math.isfinite(duration):
             raise InputError(f"duration = {duration:g} s: must be finite")
-        steps = round(duration * self.control_rate) * int(self.substeps)
+        S = int(self.substeps if substeps is None else max(substeps, self.substeps))
+        steps = round(duration * self.control_rate) * S
+        why = "" if S == self.substeps else f" (raised from {self.substeps} to resolve the backlash contact)"
         if steps > MAX_INTEGRATION_STEPS:
-            raise InputError(f"control.rate = {self.control_rate:g} Hz x substeps = {self.substeps} over duration = "
+            raise InputError(f"control.rate = {self.control_rate:g} Hz x substeps = {S}{why} over duration = "
                              f"{duration:g} s is {steps:.3g} integration steps: must be at most "
                              f"{MAX_INTEGRATION_STEPS:.3g} (lower the rate, the substeps or the duration)")
         return steps

@@ -138,9 +138,6 @@ def composed_tick(plant, model, controller: Controller, shape: TickShape) -> ca.
     psi, dpsi = x[0:3], x[3:6]
     tau_cmd = command(psi, dpsi, r[0:9])
     if shape.sensing == "continuous":
-        if nx != 9:
-            raise InputError("sampling = 'continuous' needs a plant without backlash (the law at every RK4 "
-                             "stage is built for the rigid drive)")
         tau_sat = _saturate(tau_cmd, tau_max, shape.saturate)
 
         def torque_at(s, j, stage, p, v):
@@ -227,19 +224,54 @@ def compiled_chunk(plant, model, controller: Controller, shape: TickShape, chunk
     return _cached(plant, key, lambda: compiled(build()))
 
 
-def dispatch(plant, controller: Controller, settings: SimulationSettings, tau_max) -> str:
-    """The path that runs a simulation: ``"compiled"``, ``"compiled_qp"`` or ``"python"``.
+def run_substeps(plant, settings: SimulationSettings) -> int:
+    """The RK4 substeps per tick a run takes: the settings', raised to resolve a backlash contact."""
+    from .backlash import contact_substeps
+    return max(int(settings.substeps), contact_substeps(plant, settings.dt))
+
+
+@dataclass(frozen=True)
+class RunPath:
+    """How a simulation runs (:func:`dispatch`).
+
+    Attributes
+    ----------
+    method : {"compiled", "compiled_qp", "python"}
+    settings : SimulationSettings
+        The run's settings, its RK4 substeps raised where the plant's backlash contact needs more
+        (:func:`~.backlash.contact_substeps`).
+    shape : TickShape
+        The shape of its tick.
+    """
+
+    method: str
+    settings: SimulationSettings
+    shape: TickShape
+
+
+def dispatch(plant, controller: Controller, settings: SimulationSettings, tau_max) -> RunPath:
+    """The path that runs a simulation: ``"compiled"``, ``"compiled_qp"`` or ``"python"``, and its settings.
 
     ``method = "auto"`` runs a law with a symbolic form compiled (:func:`compiled_chunk`), the QP law
     on exact state in its C loop when that loop builds (:func:`~.qp_compiled.qp_loop_applies`,
-    which builds it), anything else in the Python loop.
+    which builds it), anything else in the Python loop. :func:`~.loop.simulate` and
+    :func:`~.loop.prepare` both ask this function, so what is precompiled is what runs.
 
     Raises
     ------
     InputError
-        ``method = "compiled"`` or ``sampling = "continuous"`` with a law that has no symbolic form.
+        ``method = "compiled"`` or ``sampling = "continuous"`` with a law that has no symbolic form;
+        ``sampling = "continuous"`` on a plant with backlash.
     """
+    from dataclasses import replace
+
     from .qp_compiled import qp_loop_applies
+    substeps = run_substeps(plant, settings)
+    if settings.sampling == "continuous" and state_size(plant) != 9:
+        raise InputError("sampling = 'continuous' needs a plant without backlash (actuators.backlash = 0): the law "
+                         "at every RK4 stage is built for the rigid drive")
+    if substeps != settings.substeps:
+        settings = replace(settings, substeps=substeps)
     can_compile = controller.law is not None
     method = settings.method
     if method == "auto":
@@ -251,5 +283,5 @@ def dispatch(plant, controller: Controller, settings: SimulationSettings, tau_ma
     if settings.sampling == "continuous" and not can_compile:
         raise InputError(f"sampling = 'continuous' needs a controller with a symbolic law, not {controller.name!r}")
     if method == "python" and qp_loop_applies(plant, controller, settings, tau_max):
-        return "compiled_qp"
-    return method
+        method = "compiled_qp"
+    return RunPath(method, settings, TickShape.of(settings, tau_max))
