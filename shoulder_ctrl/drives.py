@@ -13,7 +13,8 @@ units, motor-side quantities named ``motor_*`` and gear-output ratings ``gear_*`
   joint ``tau_max(dtheta) = N eta k_t (U - k_t N |dtheta|) / R`` (k_e = k_t in SI units), zero at
   the joint no-load speed ``U / (k_t N)``; its torque at rest is the stall torque ``N eta k_t U / R``;
 * **gear friction** at the joint (viscous, N*m*s/rad; Coulomb, N*m) where the datasheet gives it;
-* **backlash** at the output, rad (carried; the plant does not model it yet);
+* **backlash** at the output, rad: the simulated plant's gap between the motor side and the joint
+  (:mod:`shoulder_ctrl.simulation.backlash`; the planner and the tuning see a rigid drive);
 * **encoder**: on the ``"motor"`` or on the ``"joint"`` side, ``counts_per_rev`` counts per
   revolution there; counts per joint revolution = counts_per_rev x N on the motor, x 1 on the joint.
 
@@ -385,7 +386,8 @@ def drives_actuators(drives, *, coulomb_smoothing: float = 0.01, max_acceleratio
         no_load_speed=arr("joint_no_load_speed") if envelope else None,
         efficiency=None if np.all(eta == 1.0) else eta,
         encoder_gear_ratio=None if np.array_equal(enc, N) else enc,
-        envelope_torque=arr("joint_stall_torque") if envelope else None)
+        envelope_torque=arr("joint_stall_torque") if envelope else None,
+        backlash=arr("backlash") if any(d.backlash > 0 for d in drives) else None)
 
 
 def drives_from_actuators(act: Actuators) -> tuple:
