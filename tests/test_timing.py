@@ -454,7 +454,11 @@ def test_envelope_in_problem_file_and_figures(tmp_path):
         load_problem(f)
     f.write_text(base.replace("max_speed = 6.0 ", f"max_speed = 6.0\nno_load_speed = {W0} "))
     rep = plan_stage(load_problem(f), tmp_path / "out", {})
-    assert rep.success
+    # the torque-only plan under the envelope succeeds; the stage's one failing criterion is the
+    # feedforward's use of the whole limit (no torque_headroom here), judged by the plan stage
+    assert rep.summary["success"], rep.summary
+    failing = [v.name for v in rep.verdicts if v.status == "fail"]
+    assert failing == ["feedback_torque_headroom"], rep.verdicts
     assert (tmp_path / "out" / "plan_torque_speed.png").is_file()
     assert "plan_torque_speed.png" in rep.markdown
     assert "no_load_speed" in rep.summary["limits"]
