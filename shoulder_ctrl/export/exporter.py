@@ -269,7 +269,11 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
     else:
         functions += law_functions(model, controller, cg)
     if with_plant:
+        from ..simulation.plant import state_size
         plant = plant_model_for(sc, model)
+        if state_size(plant) != 9:
+            raise InputError("with_plant: the plant has backlash (actuators.backlash > 0): its 15-state tick is not "
+                             "exported (the C plant tick takes x[9]); export without the plant")
         step = plant_step_function(plant, dt, settings.substeps, settings.actuator_lag,
                                    plant.mechanism.actuators.max_torque, settings.saturate)
         x, u = ca.MX.sym("x", 9), ca.MX.sym("u", 6)
