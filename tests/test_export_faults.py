@@ -183,7 +183,11 @@ def test_export_builds_clean_with_werror_and_the_readme_example_compiles(scenari
     flags = ["-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-O2", *[f"-I{d}" for d in result.include_dirs]]
     proc = subprocess.run(["gcc", *flags, "-c", "shc.c", "-o", "own.o"], cwd=tmp_path, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    (tmp_path / "example.c").write_text(_readme_example(tmp_path))
-    proc = subprocess.run(["gcc", *flags, "-c", "example.c", "-o", "example.o"], cwd=tmp_path, capture_output=True,
-                          text=True)
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    # the README's example and docs/export.md's, as written
+    docs = (ROOT / "docs" / "export.md").read_text()
+    docs_example = re.search(r"## Calling it from a 1 kHz loop\n\n```c\n(.*?)```", docs, re.S).group(1)
+    for name, code in (("readme.c", _readme_example(tmp_path)), ("docs.c", docs_example)):
+        (tmp_path / name).write_text(code)
+        proc = subprocess.run(["gcc", *flags, "-c", name, "-o", name + ".o"], cwd=tmp_path, capture_output=True,
+                              text=True)
+        assert proc.returncode == 0, name + ": " + proc.stderr[-2000:]

@@ -212,7 +212,8 @@ def interpolation_check(model, traj: Trajectory, limits: Limits, *, rate: float 
     :meth:`Trajectory.time_grid`: t = k / rate and the end T). Two interpolations:
 
     * ``"linear_effort"``: the torque (``effort``) linear between samples: its extremes are
-      the samples' and its rate |tau_{k+1} - tau_k| / h_k on each segment;
+      the samples' and its rate |tau_{k+1} - tau_k| / h_k on each segment (with a speed-torque
+      envelope also its ratio at the samples);
     * ``"quintic"``: joint positions, velocities and accelerations interpolated by the quintic
       Hermite polynomial of each segment (:func:`quintic_segments`, as ROS 2's
       joint_trajectory_controller does); the torque is the inverse dynamics the interpolated
@@ -235,7 +236,7 @@ def interpolation_check(model, traj: Trajectory, limits: Limits, *, rate: float 
     dict
         ``rate_hz``, ``n_samples``; per interpolation a dict of ratios per kind (each a list of
         3, max over the segments of |value| / limit): "torque" and "torque_rate" (linear effort),
-        plus "speed", "acceleration", "jerk" and "envelope" when there is one (quintic); the
+        plus "speed", "acceleration" and "jerk" (quintic), and "envelope" when there is one; the
         kinds with an infinite limit on every joint are left out; ``worst``: per interpolation
         {"kind", "joint" (1-based), "ratio"}; ``fk_residual_rad``: the Newton FK's largest
         residual on the quintic (quality of the evaluation).
@@ -251,7 +252,10 @@ def interpolation_check(model, traj: Trajectory, limits: Limits, *, rate: float 
                 for k, v in values.items() if k in limited}
 
     linear = ratios({"torque": smp.tau_ff, "torque_rate": np.diff(smp.tau_ff, axis=0) / h[:, None]})
-    c = quintic_segments(h, smp.theta, smp.dtheta, smp.ddtheta)
+    if limits.has_envelope:              # at the samples (the speed between them is the positions')
+        linear["envelope"] = np.max(envelope_ratio(limits, smp.tau_ff, smp.dtheta), axis=0).tolist()
+    # positions unwrapped (a joint crossing +-pi is continuous for the drive), the FK wraps again
+    c = quintic_segments(h, np.unwrap(smp.theta, axis=0), smp.dtheta, smp.ddtheta)
     u = h[:, None] * (np.arange(per_segment + 1) / per_segment)[None, :]
     th, dth, ddth, dddth = (x.reshape(-1, 3) for x in _poly_derivatives(c, u))
     tq = (smp.t[:-1, None] + u).reshape(-1)
