@@ -455,6 +455,51 @@ def export(scenario: Path = typer.Argument(..., help="scenario file (TOML), e.g.
     typer.echo(result.message)
 
 
+# --- workspace (issue 22 item 3) -------------------------------------------------------------
+@app.command()
+@guarded
+def workspace(problem: Path = typer.Argument(..., help="problem file (TOML)"),
+              max_tilt: Optional[float] = typer.Option(None, "--max-tilt", help="largest tilt of the cone, rad "
+                                                       "(default: the problem's [workspace], else pi/6)"),
+              torsion: Optional[tuple[float, float]] = typer.Option(None, "--torsion", metavar="MIN MAX",
+                                                                    help="torsion range, rad (default +-pi/6)"),
+              torsions: Optional[str] = typer.Option(None, "--torsions", metavar="LIST",
+                                                     help="torsions of the maps drawn, rad, comma-separated "
+                                                          "(default: the range's ends and middle)"),
+              resolution: Optional[int] = typer.Option(None, help="tilt-angle cells (2x as many directions and "
+                                                                  "as many torsions; default 24)"),
+              min_link_angle: Optional[float] = typer.Option(None, "--min-link-angle",
+                                                             help="least angle between links of two limbs, rad"),
+              axis: Optional[tuple[float, float, float]] = typer.Option(None, "--axis", metavar="X Y Z",
+                                                                        help="torsion axis (default: unit sum of "
+                                                                             "the platform axes)"),
+              out: Path = typer.Option(Path("out/workspace"), help="folder for workspace.json, CSV and figures"),
+              json_path: Optional[Path] = typer.Option(None, "--json", help="also write the summary JSON here")):
+    """Reachability, singularity distances, dexterity and link clearance over a cone of tilt and torsion."""
+    from .problem import load_problem
+    from .report.workspace import write_outputs
+    from .workspace import parse_angle_list, workspace as run_workspace, workspace_settings
+    names = {"max_tilt": "--max-tilt", "torsion": "--torsion", "torsions": "--torsions", "resolution": "--resolution",
+             "min_link_angle": "--min-link-angle", "torsion_axis": "--axis"}
+    with _options_named(names):
+        listed = None if torsions is None else parse_angle_list(torsions)
+        prob = load_problem(problem)
+        settings = workspace_settings(prob, max_tilt=max_tilt, torsion=None if torsion is None else list(torsion),
+                                      torsions=listed, resolution=resolution, min_link_angle=min_link_angle,
+                                      torsion_axis=None if axis is None else list(axis))
+    prob.model.compile(["ik", "velocity_map", "singularity"])
+    result = run_workspace(prob, settings)
+    write_outputs(result, out, json_path=json_path)
+    s = result.summary()
+    cone = s["cone"]
+    _echo_table(f"workspace of {result.mechanism}: {cone['orientations']} orientations",
+                ["set", "reachable", "GCI", "min 1/kappa", "nearest singularity", "min link angle rad"],
+                [[name, part["reachable_fraction"], part.get("gci"), part.get("min_dexterity"),
+                  part.get("min_nearest_singularity"), part.get("min_link_angle")]
+                 for name, part in [("cone", cone)] + [(c["kind"], c) for c in s["curves"]]])
+    _conclude(result, out)
+
+
 def _usage_error_class() -> type:
     """click's UsageError, wherever this typer keeps click (typer >= 0.2x vendors it)."""
     return next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")

@@ -76,6 +76,14 @@ Schema (SI units, angles in rad)::
                                       # [drives] counts_per_rev)
     delay_ticks = 1                   # control ticks between measurement and torque
     velocity_cutoff = 150.0           # Hz, low-pass on the differenced velocity (omit: raw differences)
+
+    [workspace]                       # optional: the orientation set of ``shoulder-ctrl workspace`` (shoulder_ctrl.workspace)
+    max_tilt = 0.5236                 # rad, largest tilt of the cone (default pi/6)
+    torsion = [-0.5236, 0.5236]       # rad, torsion range (default +-pi/6)
+    torsions = [0.0]                  # rad, torsions of the maps drawn (default: the range's ends and middle)
+    resolution = 24                   # tilt-angle cells (2x as many directions, as many torsions)
+    min_link_angle = 0.0              # rad, least angle between links of two limbs
+    torsion_axis = [1, 1, 1]          # the platform's axis at home (default: unit sum of platform_axes)
 """
 
 from __future__ import annotations
@@ -176,7 +184,7 @@ class Problem:
 
 
 #: top-level tables that later stages read themselves (validated by those stages)
-EXTENSION_TABLES = ("path", "timing", "selection")
+EXTENSION_TABLES = ("path", "timing", "selection", "workspace")
 #: largest |angle| a motion or path may reach, rad (a few hundred turns; beyond, sin and cos of a float
 #: lose their digits and a 300-digit constant would pass as an angle)
 MAX_ANGLE = 1000.0
@@ -194,8 +202,9 @@ MOTION_KEYS = {"expression": ("kind", "alpha", "beta", "gamma", "duration"),
                "table": ("kind", "csv", "t", "alpha", "beta", "gamma", "duration")}
 SENSOR_KEYS = ("counts_per_rev", "delay_ticks", "velocity_cutoff")
 #: table path -> its keys (a kind-dependent table lists the union); ``[criteria]``, ``[path]``,
-#: ``[timing]``, ``[selection]`` and ``[drives]`` are defined by criteria.DEFAULT_CRITERIA,
-#: paths.path_from_table, timing.options.TIMING_KEYS, motors.study.SELECTION_KEYS and drives
+#: ``[timing]``, ``[selection]``, ``[workspace]`` and ``[drives]`` are defined by criteria.DEFAULT_CRITERIA,
+#: paths.path_from_table, timing.options.TIMING_KEYS, motors.study.SELECTION_KEYS,
+#: workspace.WORKSPACE_KEYS and drives
 SCHEMA = {"": ROOT_KEYS, "mechanism": MECHANISM_KEYS, "payload": BODY_KEYS, "actuators": ACTUATOR_KEYS,
           "sensors": SENSOR_KEYS, "mass_model": tuple(dict.fromkeys(MASS_MODEL_KEYS["rods"] + MASS_MODEL_KEYS["rigid"])),
           "mass_model.platform": BODY_KEYS, "mass_model.frame_link": BODY_KEYS, "mass_model.connecting_link": BODY_KEYS,
@@ -280,7 +289,7 @@ def load_problem(path: str | Path) -> Problem:
 
 
 def _validate_extensions(problem: Problem) -> None:
-    """Validate the tables later stages read (``[path]``, ``[timing]``, ``[selection]``) now.
+    """Validate the tables later stages read (``[path]``, ``[timing]``, ``[selection]``, ``[workspace]``) now.
 
     Each is checked by the same function its stage uses, so a broken table is refused when the
     file is loaded, whatever the command.
@@ -299,6 +308,9 @@ def _validate_extensions(problem: Problem) -> None:
     if "selection" in raw:
         from .motors.study import study_settings
         study_settings(problem)
+    if "workspace" in raw:
+        from .workspace import workspace_settings
+        workspace_settings(problem)
 
 
 def _check_angles(node: Node, keys: list, psi: np.ndarray, grid: np.ndarray, var: str) -> None:
