@@ -260,6 +260,9 @@ def plan(problem: Path = typer.Argument(..., help="problem file (TOML) with a [p
                 ["joint", "max |tau| N*m", "max_torque", "max |dtheta| rad/s", "max_speed"],
                 [[j + 1, s["max_abs_torque"][j], s["limits"]["max_torque"][j], s["max_abs_joint_rate"][j],
                   s["limits"]["max_speed"][j]] for j in range(3)])
+    if result.interpolation:
+        from .report.timing import interpolation_text
+        typer.echo(interpolation_text(result.interpolation))
     _conclude(result, out, json_path, s)
 
 

@@ -150,7 +150,11 @@ def read_toml(path: str | Path) -> "Node":
         If the file is missing or is not valid TOML.
     """
     path = Path(path)
-    if not path.is_file():
+    try:
+        found = path.is_file()
+    except OSError as exc:               # a name too long for the file system
+        raise ProblemFileError(f"{_fmt(str(path))}: cannot name a file ({exc.strerror})") from None
+    if not found:
         raise ProblemFileError(f"{path}: file not found")
     try:
         size = path.stat().st_size
@@ -194,15 +198,20 @@ def resolve_inside(node: "Node", key: str, base: Path, value: str | None = None)
         file does not exist.
     """
     rel = node.str(key) if value is None else value
-    if not rel or "\0" in rel:
-        raise node.error(key, rel, "must name a file relative to this file's folder")
+    if not rel or len(rel) > 4096 or any(not ch.isprintable() for ch in rel):
+        raise node.error(key, rel, "must name a file relative to this file's folder (at most 4096 printable "
+                         "characters)")
     if Path(rel).is_absolute():
         raise node.error(key, rel, "must be a path relative to this file's folder, not an absolute path")
-    base = Path(base).resolve()
-    target = (base / rel).resolve()
-    if not target.is_relative_to(base):
-        raise node.error(key, rel, f"must name a file inside this file's folder ({base})")
-    if not target.is_file():
+    try:
+        base = Path(base).resolve()
+        target = (base / rel).resolve()
+        if not target.is_relative_to(base):
+            raise node.error(key, rel, f"must name a file inside this file's folder ({_fmt(str(base))})")
+        found = target.is_file()
+    except OSError as exc:               # a name too long for the file system, a loop of links
+        raise node.error(key, rel, f"cannot name a file ({exc.strerror or type(exc).__name__})") from None
+    if not found:
         raise node.error(key, rel, "file not found")
     return target
 

@@ -71,7 +71,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import Node, read_csv_table, read_toml, resolve_inside
+from .config import Node, _fmt, read_csv_table, read_toml, resolve_inside
 from .errors import InputError, ProblemFileError, SolverError
 from .mechanism import RigidBody
 from .problem import MAX_DURATION, Problem, _rigid_body, load_problem
@@ -230,9 +230,15 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ProblemFileError(f"{path}: this is a problem file, not a scenario: a scenario names its "
                                "problem with problem = \"...\" (see sims/*.toml)")
     prob_rel = root.str("problem")
+    if len(prob_rel) > 4096 or any(not ch.isprintable() for ch in prob_rel):
+        raise root.error("problem", prob_rel, "must name a file: at most 4096 printable characters")
     prob_path = (path.parent / prob_rel)
-    if not prob_path.is_file():
-        raise root.error("problem", prob_rel, f"file not found ({prob_path})")
+    try:
+        found = prob_path.is_file()
+    except OSError as exc:               # a name too long for the file system
+        raise root.error("problem", prob_rel, f"cannot name a file ({exc.strerror})") from None
+    if not found:
+        raise root.error("problem", prob_rel, f"file not found ({_fmt(str(prob_path))})")
     try:
         problem = load_problem(prob_path)
     except ProblemFileError as exc:      # the file itself is unusable: the key that names it is to blame

@@ -268,6 +268,9 @@ def _row(node: Node, numbers: dict[str, dict], kind: str, cls, complete: bool = 
         text[key] = value
     for key in _OPTIONAL_TEXT:
         text[key] = node.str(key, "", allow_empty=True)
+    for key, value in text.items():      # shown in tables on the terminal and in the report
+        if len(value) > 2000 or any(not ch.isprintable() for ch in value):
+            raise node.error(key, value, "must be at most 2000 printable characters (no control characters)")
     values = {}
     for key, bounds in numbers.items():
         v = node.float(key, None, **bounds)

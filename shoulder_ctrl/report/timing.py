@@ -314,7 +314,9 @@ def interpolation_text(interp: dict) -> str:
 
     def uses(r: dict) -> str:
         return ", ".join(f"{100 * max(v):.4g} % of {names[k]}" for k, v in r.items())
-    over = [k for k, v in interp["quintic"].items() if max(v) > 1.001]
+    # over: beyond the re-check's tolerance (0.1 %) and beyond what the samples themselves use
+    lin = interp["linear_effort"]
+    over = [k for k, v in interp["quintic"].items() if max(v) > max(1.0, max(lin.get(k, [1.0]))) + 1e-3]
     return (f"Interpolated between the samples at {interp['rate_hz']:g} Hz: linear effort (the supported "
             f"interpolation) uses {uses(interp['linear_effort'])}; quintic positions, velocities and "
             f"accelerations use {uses(interp['quintic'])}"
