@@ -358,6 +358,53 @@ def test_derived_figure_layout(main_job, name):
         plt.close(fig)
 
 
+# ----------------------------------------------------------------------------- the workspace command's figures
+#: the figures of ``shoulder-ctrl workspace`` (issue 22 item 3) on the paper's problem, and its maps with
+#: unreachable cells (the paper's cone has none) and a single slice
+WORKSPACE_FIGURES = ("workspace_maps.png", "workspace_curves.png", "workspace_maps_unreachable.png",
+                     "workspace_maps_one_slice.png")
+
+
+@pytest.fixture(scope="module")
+def workspace_drawings(tmp_path_factory):
+    """The workspace report's drawings on the paper's problem, recorded as the main job's are."""
+    from shoulder_ctrl.problem import load_problem
+    from shoulder_ctrl.report import workspace as RW
+    from shoulder_ctrl.workspace import workspace, workspace_settings
+    prob = load_problem(PAPER_PROBLEM)
+    drawings = {}
+
+    def record(draw, data, path):
+        drawings[Path(path).name] = (draw, data)
+        return Path(path)
+
+    result = workspace(prob, workspace_settings(prob, resolution=8, max_tilt=1.0, min_link_angle=0.3))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(RW, "render_figure", record)
+        RW.write_outputs(result, tmp_path_factory.mktemp("workspace"))
+    maps = drawings["workspace_maps.png"][1]
+    holes = dict(maps, slices=[dict(s, unreachable=s["unreachable"] | (np.arange(s["unreachable"].shape[0]) >= 5)[:, None])
+                               for s in maps["slices"]])
+    drawings["workspace_maps_unreachable.png"] = (RW.draw_maps, holes)
+    drawings["workspace_maps_one_slice.png"] = (RW.draw_maps, dict(maps, slices=maps["slices"][1:2]))
+    return drawings
+
+
+@pytest.mark.parametrize("name", WORKSPACE_FIGURES)
+def test_workspace_figure_layout(workspace_drawings, name):
+    import matplotlib.pyplot as plt
+    draw, data = workspace_drawings[name]
+    fig = draw(data)
+    try:
+        assert layout_problems(fig) == []
+        if name.startswith("workspace_maps"):
+            labels = [t.get_text() for leg in fig.legends for t in leg.get_texts()]
+            assert any("links closer than min_link_angle = 0.3 rad" in t for t in labels), labels
+            assert any(t.startswith("unreachable") for t in labels) == (name == "workspace_maps_unreachable.png")
+    finally:
+        plt.close(fig)
+
+
 # ----------------------------------------------------------------------------- what the figures say
 def _lines_labelled(fig, pattern):
     return [(ax, line) for ax in fig.axes for line in ax.get_lines() if re.search(pattern, line.get_label())]

@@ -155,6 +155,39 @@ def test_reachable_orientations_reproduce_their_rotation(model, paper_problem):
         assert np.allclose(np.arccos(np.clip(np.sum(W * V, 0), -1, 1)), a2, atol=1e-9)
 
 
+@pytest.mark.parametrize("path", sorted(PAPER_PROBLEM.parent.glob("*.toml")), ids=lambda p: p.stem)
+def test_reachability_is_the_models_inverse_kinematics(path):
+    """Over a wide cone of every shipped problem: the orientations declared reachable are those where the
+    model's IK is finite and FK from a perturbed guess returns their R; each declared unreachable has a limb
+    whose cones miss each other by -margin (sampled)."""
+    from shoulder_ctrl.kinematics import initial_middle_axes
+    from shoulder_ctrl.problem import load_problem
+    prob = load_problem(path)
+    model = prob.model
+    mech = prob.mechanism
+    rng = np.random.default_rng(13)
+    n = 400
+    R = tilt_torsion_rotation(rng.uniform(0, 1.6, n), rng.uniform(0, 2 * np.pi, n), rng.uniform(-1.5, 1.5, n),
+                              rng.normal(size=3))
+    m = evaluate_orientations(model, R=R, links=False)
+    theta = model.np.ik(m.psi)
+    assert np.array_equal(m.reachable, np.isfinite(theta).all(axis=1))
+    ok = np.flatnonzero(m.reachable & (m.raw_serial.min(axis=1) > 0.05) & (m.raw_parallel > 0.05))[:40]
+    psi_fk = model.forward_kinematics(theta[ok], m.psi[ok] + rng.uniform(-0.02, 0.02, (len(ok), 3)))
+    assert np.allclose(chart(psi_fk)[0], R[ok], atol=1e-9)
+    W0 = initial_middle_axes(mech)
+    phi = np.linspace(0, 2 * np.pi, 4001)
+    for k in np.flatnonzero(~m.reachable)[:20]:
+        i = int(np.argmin(m.reach_margin[k]))
+        U, V = np.asarray(mech.base_axes[i], float), R[k] @ mech.platform_axes[i]
+        a1, a2 = np.arccos(U @ W0[i]), np.arccos(W0[i] @ mech.platform_axes[i])
+        e1 = np.cross(U, W0[i])
+        e1 /= np.linalg.norm(e1)
+        W = np.cos(a1) * U[:, None] + np.sin(a1) * (np.cos(phi) * e1[:, None] + np.sin(phi) * np.cross(U, e1)[:, None])
+        miss = np.abs(np.arccos(np.clip(V @ W, -1, 1)) - a2).min()
+        assert miss == pytest.approx(-m.reach_margin[k, i], abs=1e-5) and miss > 0
+
+
 def test_cone_margin_against_sampled_cones():
     """Positive margin: some W on the cone about U (half-angle a1) is at a2 from V; negative: none is, the
     nearest misses a2 by -margin. Non-orthogonal link angles, unreachable cases included."""

@@ -43,7 +43,7 @@ def map_data(result: WorkspaceResult) -> dict:
         traces.append((c.kind, np.mod(direction, 2 * np.pi), tilt))
     return {"slices": slices, "tilt_edges": g.tilt_edges, "phi_edges": phi_edges, "tilt": g.tilt,
             "direction": g.direction, "traces": traces, "min_link_angle": lim, "mechanism": result.mechanism,
-            "axis": [float(v) for v in result.settings.torsion_axis]}
+            "axis": [float(v) if abs(v) > 1e-12 else 0.0 for v in result.settings.torsion_axis]}
 
 
 def draw_maps(d: dict):
@@ -54,8 +54,12 @@ def draw_maps(d: dict):
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
     rows = len(d["slices"])
-    fig, ax = new_figure(rows, 2, figsize=(9.6, 3.9 * rows + 1.7), left=0.55, right=1.25, top=1.05, bottom=1.05,
-                         hspace=1.2, wspace=2.0, subplot_kw={"projection": "polar"})
+    unreachable = any(s["unreachable"].any() for s in d["slices"])
+    clash = any(s["clash"].any() for s in d["slices"])
+    legend_rows = -(-(len(d["traces"]) + unreachable + clash + 1) // 2)
+    bottom = 0.65 + 0.2 * legend_rows                # the legend under the last row's tick labels
+    fig, ax = new_figure(rows, 2, figsize=(9.6, 3.9 * rows + 0.65 + bottom), left=0.55, right=1.25, top=1.05,
+                         bottom=bottom, hspace=1.2, wspace=2.0, subplot_kw={"projection": "polar"})
     T, P = np.meshgrid(d["tilt_edges"], d["phi_edges"], indexing="ij")
     tc, pc = np.meshgrid(d["tilt"], d["direction"], indexing="ij")
     panels = (("dexterity", "dexterity 1/kappa", "viridis"), ("nearest", "nearest singularity distance", "magma"))
@@ -82,13 +86,13 @@ def draw_maps(d: dict):
             cb.ax.tick_params(labelsize=7)
     handles = [Line2D([], [], color="0.2", ls=style, label=f"{kind} (tilt traced at its own torsion)")
                for (kind, _, _), style in zip(d["traces"], ("-", "--"))]
-    if any(s["unreachable"].any() for s in d["slices"]):
+    if unreachable:
         handles.append(Patch(color=UNREACHABLE, label="unreachable (a limb's cones do not meet)"))
-    if any(s["clash"].any() for s in d["slices"]):
+    if clash:
         handles.append(Patch(facecolor="none", edgecolor="0.2", hatch="////",
                              label=f"links closer than min_link_angle = {d['min_link_angle']:.3g} rad"))
     handles.append(Line2D([], [], ls="", label="radius: tilt angle (rad); angle: tilt direction (rad)"))
-    fig.legend(handles=handles, loc="lower center", fontsize=8, ncol=2, bbox_to_anchor=(0.5, 0.02))
+    fig.legend(handles=handles, loc="lower center", fontsize=8, ncol=2, bbox_to_anchor=(0.5, 0.05 / fig.get_figheight()))
     axis = ", ".join(f"{v:.3g}" for v in d["axis"])
     fig.suptitle(wrap_text(f"{d['mechanism']}: dexterity and singularity distance over the cone of tilt about "
                            f"k = ({axis})", 9.0, 10), fontsize=10)
