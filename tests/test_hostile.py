@@ -27,9 +27,10 @@ from shoulder_ctrl.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = hc.corpus()
-KEY_CASES = [c for c in CORPUS if "/" in c.label and c.label.split("/")[0] in
-             {p.stem for p in (ROOT / "problems").glob("*.toml")} | {p.stem for p in (ROOT / "sims").glob("*.toml")}]
-TARGETED = [c for c in CORPUS if c not in KEY_CASES]
+_SHIPPED = {p.stem for p in (ROOT / "problems").glob("*.toml")} | {p.stem for p in (ROOT / "sims").glob("*.toml")}
+_IS_KEY = ["/" in c.label and c.label.split("/")[0] in _SHIPPED for c in CORPUS]   # one pass: was O(n^2), ~20 s
+KEY_CASES = [c for c, key in zip(CORPUS, _IS_KEY) if key]
+TARGETED = [c for c, key in zip(CORPUS, _IS_KEY) if not key]
 #: every targeted case and every 6th key mutation (deterministic)
 SAMPLE = TARGETED + KEY_CASES[::6]
 
