@@ -2,7 +2,7 @@
 
 The key list is built from the loaders' own schema definitions (``problem.SCHEMA``,
 ``timing.options.TIMING_KEYS``, ``motors.study.SELECTION_KEYS``, ``criteria.DEFAULT_CRITERIA``,
-``drives.NUMBER_KEYS`` / ``COMMON_KEYS``, ``scenario.SCHEMA``, the catalogue's ``MOTOR_NUMBERS`` /
+``drives.NUMBER_KEYS`` / ``COMMON_KEYS``, ``workspace.settings.WORKSPACE_KEYS``, ``scenario.SCHEMA``, the catalogue's ``MOTOR_NUMBERS`` /
 ``GEAR_NUMBERS`` and text keys) plus the keys a shipped file holds in tables without such a
 definition (``[path]``). Each key is set, in a valid base file, to hostile values drawn with a fixed
 seed (wrong type, NaN, +-inf, huge, negative, empty string, control characters, a 1 MB string, a
@@ -46,9 +46,10 @@ def _problem_keys() -> dict[str, tuple]:
     from shoulder_ctrl.motors.study import SELECTION_KEYS
     from shoulder_ctrl.problem import SCHEMA
     from shoulder_ctrl.timing.options import TIMING_KEYS
+    from shoulder_ctrl.workspace.settings import WORKSPACE_KEYS
     shipped = tomllib.loads((ROOT / "problems" / "zhang2015_shoulder.toml").read_text())
     return {**SCHEMA, "timing": TIMING_KEYS, "selection": SELECTION_KEYS, "criteria": tuple(DEFAULT_CRITERIA),
-            "drives": (*NUMBER_KEYS, *COMMON_KEYS), "path": tuple(shipped["path"])}
+            "drives": (*NUMBER_KEYS, *COMMON_KEYS), "workspace": tuple(WORKSPACE_KEYS), "path": tuple(shipped["path"])}
 
 
 def _catalog_keys() -> dict[str, tuple]:
@@ -141,7 +142,7 @@ def test_the_key_list_comes_from_every_schema():
     assert kinds == {"problem", "scenario", "catalog"}
     tables = {(kind, table) for kind, table, *_ in CASES}
     for table in ("", "mechanism", "mass_model", "mass_model.platform", "payload", "actuators", "motion", "sensors",
-                  "criteria", "timing", "selection", "path", "drives"):
+                  "criteria", "timing", "selection", "path", "drives", "workspace"):
         assert ("problem", table) in tables
     for table in ("", "reference", "controller", "control", "sensors", "actuators", "mismatch", "initial",
                   "disturbance", "criteria"):

@@ -144,7 +144,8 @@ def workspace_settings(problem, **overrides) -> WorkspaceSettings:
     raw = problem.raw.get("workspace")
     if raw is not None:
         if not isinstance(raw, dict):
-            raise ProblemFileError(f"{problem.path}: workspace = {str(raw)[:80]}: must be a table")
+            from ..config import _fmt
+            raise ProblemFileError(f"{problem.path}: workspace = {_fmt(raw)}: must be a table")
         node = Node(raw, str(problem.path), "workspace")
         node.allow(*WORKSPACE_KEYS)
         for key in WORKSPACE_KEYS:
