@@ -123,6 +123,17 @@ def test_plan_defaults_to_smooth_when_a_drive_limit_is_set(ref):
     assert res.details["peak_torque_rate"].max() <= 30.0 * (1 + 1e-3)
 
 
+def test_linear_effort_keeps_the_drive_limits_and_the_quintic_is_reported(ref, smooth, tmp_path):
+    # the supported interpolation (linear effort at the check rate) within the re-check's tolerance;
+    # the quintic's torque-rate excess (the path jerk jumps at knots) measured and named in the section
+    lin, quin = smooth.interpolation["linear_effort"], smooth.interpolation["quintic"]
+    assert max(lin["torque"]) <= 1 + 1e-3 and max(lin["torque_rate"]) <= 1 + 1e-3
+    assert max(quin["torque_rate"]) > 1.1            # measured 1.32 at 1 kHz (docs/export.md)
+    from shoulder_ctrl.report.timing import plan_report
+    assert "(over max_torque_rate: interpolate the effort linearly)" in plan_report(
+        smooth, timing.model_for(ref), tmp_path).markdown
+
+
 def test_plan_report_shows_before_and_after(ref, smooth, tmp_path):
     from shoulder_ctrl.report.timing import plan_report
     rep = plan_report(smooth, timing.model_for(ref), tmp_path)
