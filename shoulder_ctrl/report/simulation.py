@@ -194,7 +194,7 @@ def stage_report(runs: StageSimulations, out_dir: str | Path, verdicts=(), *, ac
     summary = runs.summary()
     files, rows = [], []
     criterion = next(((float(v.threshold), v.name) for v in verdicts
-                      if v.name == "max_tracking_error_deg" and math.isfinite(v.threshold)), None)
+                      if v.name == "max_tracking_error_deg" and 0 < v.threshold < math.inf), None)
     for kind, result in zip(runs.kinds, runs.results):
         files += write_outputs(result, out_dir, f"sim_{kind}", wait=False, criterion=criterion)
         s = summary["runs"][kind]
