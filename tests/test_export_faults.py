@@ -163,6 +163,22 @@ def test_plausibility_bounds_and_a_real_move_accepted_once_the_speed_allows_it(e
     assert lib.state()["latched"] == 0 and lib.step(0.0, theta0)[0] == 0
 
 
+@needs_cc
+def test_fault_hold_keeps_the_last_torque_and_latches(tmp_path):
+    sc = load_scenario(ROOT / "sims" / "paper_encoders_4096.toml")
+    result = export_controller(sc, tmp_path, fault="hold")
+    lib = ExportedLibrary(result, build_shared_library(result))
+    psi0, theta0, readings = _motion(sc, result, 6)
+    lib.reset(psi0, theta0 - W * result.dt, W)
+    for k in range(3):
+        st, last = lib.step(k * result.dt, readings[k])
+        assert st & FAULT_MASK == 0
+    st, tau = lib.step(3 * result.dt, readings[3] + [0.0, 0.0, 0.3])
+    assert st & IMPLAUSIBLE and np.array_equal(tau, last) and np.any(tau != 0)
+    st, tau = lib.step(4 * result.dt, readings[4])
+    assert st & FAULT_MASK == 0 and st & LATCHED and lib.state()["latched"] == IMPLAUSIBLE
+
+
 def _readme_example(folder: Path) -> str:
     text = (folder / "README.md").read_text()
     return re.search(r"```c\n(.*?)```", text, re.S).group(1)
