@@ -75,18 +75,29 @@ def test_compiled_tick_equals_the_python_reference_tick_by_tick(problem, rigid, 
     """The compiled chunk of the composed tick and the Python loop (Python sensors, controller.torque,
     the compiled RK4 substep) give the same ticks. Both run the same operations on the same numbers
     (the estimator's Newton FK in numpy against its generated rootfinder, the law through CSE), so
-    they agree to rounding: measured bit for bit; allowed 1e-12 of each signal's scale."""
+    they agree to rounding: allowed 1e-12 of each signal's scale. The estimator's rates differ by a
+    few ulp between the two (the velocity map's products in another order), which the rigid loop
+    keeps at that size; the backlash contact amplifies any such difference (whether a tick's substep
+    lands before or after an impact): there each signal may also differ by 10 x what a 1 ulp change of
+    the initial offset alone makes the Python loop itself differ (measured 1.1e-10 rad in psi and
+    7e-8 rad/s in dpsi for 0.4 s; compiled against Python 4.2e-11 rad and 2.7e-8 rad/s)."""
     plant = {"rigid": rigid, "loose": loose}[plant_name]
     pd = PDFeedforward(rigid, *default_gains(rigid, "pd_feedforward"))
-    runs = [simulate(rigid, pd, problem.motion, SimulationSettings(duration=0.4, method=method, sensors=sensors,
-                                                                   initial_offset=(0.02, -0.01, 0.01)),
-                     plant_model=plant) for method in ("compiled", "python")]
-    a, b = runs
+
+    def run(method, offset=(0.02, -0.01, 0.01)):
+        return simulate(rigid, pd, problem.motion, SimulationSettings(duration=0.4, method=method, sensors=sensors,
+                                                                      initial_offset=offset), plant_model=plant)
+
+    a, b = run("compiled"), run("python")
     assert a.success and b.success and (a.method, b.method) == ("compiled", "python")
     names = ["psi", "dpsi", "psi_est", "dpsi_est", "tau_cmd", "tau"] + (["motor"] if plant is loose else [])
+    ulp = run("python", (np.nextafter(0.02, 1.0), -0.01, 0.01)) if plant is loose else None
     for name in names:
         x, y = getattr(a, name), getattr(b, name)
-        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12 * np.abs(y).max(), err_msg=name)
+        atol = 1e-12 * np.abs(y).max()
+        if ulp is not None:
+            atol = max(atol, 10 * np.abs(getattr(ulp, name) - y).max())
+        np.testing.assert_allclose(x, y, rtol=0, atol=atol, err_msg=name)
     assert (a.motor is None) == (plant is rigid)
     if plant is loose:              # the gap matters: it moves the trajectory
         r = simulate(rigid, pd, problem.motion, SimulationSettings(duration=0.4, sensors=sensors,
