@@ -41,8 +41,8 @@ def test_criteria_table_overrides_and_mistypes(tmp_path):
     assert criteria_for(p)["phase_margin_deg"] == 40.0
     assert criteria_for(p)["gain_margin_db"] == DEFAULT_CRITERIA["gain_margin_db"]
     f.write_text(PAPER_PROBLEM.read_text() + "\n[criteria]\nphase_margn_deg = 40.0\n")
-    with pytest.raises(ProblemFileError, match=r"criteria\.phase_margn_deg: unknown criterion \(did you mean "
-                                               r"'phase_margin_deg'\?\)"):
+    with pytest.raises(ProblemFileError, match=r"criteria\.phase_margn_deg: unknown key \(did you mean "
+                                               r"'phase_margin_deg'\? known here: .*\bphase_margin_deg\b"):
         shoulder_ctrl.load_problem(f)
 
 
