@@ -208,9 +208,12 @@ def compiled_many(funs) -> list:
         from concurrent.futures import ThreadPoolExecutor
         pool = ThreadPoolExecutor(max_workers=min(len(jobs), os.cpu_count() or 1))
         try:
-            loaded = list(pool.map(lambda job: _load(job[1], job[2], cc), jobs))
+            with interrupts.deferred():      # a thread being started is not yet the pool's to join
+                futures = [pool.submit(_load, fun, lib, cc) for _, fun, lib in jobs]
+            loaded = [f.result() for f in futures]
         finally:      # an interrupt: the queued jobs are dropped, the running compilers were killed
-            pool.shutdown(wait=True, cancel_futures=True)
+            with interrupts.deferred():     # a signal now must not cut the join short (threads left)
+                pool.shutdown(wait=True, cancel_futures=True)
     else:
         loaded = [_load(fun, lib, cc) for _, fun, lib in jobs]
     for (idx, _, _), f in zip(jobs, loaded):

@@ -18,8 +18,8 @@ the figure workers, ``.part`` files) on the way out. Native code cannot be unwou
 * :func:`deferred` holds the exception back over a few lines that must not be cut in half
   (swapping a report folder into place).
 
-Only the first signal raises; later ones set nothing new, so the clean-up they interrupt is not
-cut short (SIGKILL still ends the process at once).
+Only the first signal raises; later ones within :data:`RAISE_AGAIN_S` set nothing new, so the
+clean-up they would interrupt is not cut short (SIGKILL still ends the process at once).
 
 For tests, ``SHOULDER_CTRL_TEST_SIGNAL_AT=PATTERN`` (an ``fnmatch`` pattern) makes the process
 send itself ``SHOULDER_CTRL_TEST_SIGNAL`` (``INT``, the default, or ``TERM``) once, at the first
@@ -39,6 +39,7 @@ import os
 import signal
 import subprocess
 import threading
+import time
 from fnmatch import fnmatchcase
 
 #: the signals :func:`install` handles
@@ -84,13 +85,20 @@ def _in_main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
+#: seconds after which a further signal raises again: the first exception was lost (e.g. raised in a
+#: destructor, where Python prints and drops it), since the clean-up it started takes well under this
+RAISE_AGAIN_S = 2.0
+_raised_at = 0.0
+
+
 def _handler(signum, frame) -> None:
-    global _signum, _raised
+    global _signum, _raised, _raised_at
     if _signum is None:
         _signum = signum
     _kill_children()
-    if _armed and not _raised and not _native and not _deferred:
-        _raised = True
+    if _armed and not _native and not _deferred and (
+            not _raised or time.monotonic() - _raised_at > RAISE_AGAIN_S):
+        _raised, _raised_at = True, time.monotonic()
         raise Interrupted(_signum)
 
 
@@ -114,16 +122,16 @@ def install(*, armed: bool = True) -> None:
 
 def reset() -> None:
     """Forget a received signal (tests calling the command line in-process several times)."""
-    global _signum, _raised
-    _signum, _raised = None, False
+    global _signum, _raised, _fired
+    _signum, _raised, _fired = None, False, False
 
 
 def check() -> None:
     """Raise :class:`Interrupted` if a signal was received (in any thread)."""
-    global _raised
+    global _raised, _raised_at
     if _signum is not None:
-        if _in_main_thread():
-            _raised = True
+        if _in_main_thread() and not _raised:
+            _raised, _raised_at = True, time.monotonic()
         raise Interrupted(_signum)
 
 
@@ -247,20 +255,24 @@ def run(cmd, **kwargs) -> subprocess.CompletedProcess:
     data = kwargs.pop("input", None)
     # a process group of its own, killed whole: the compiler driver's own children (cc1, as, ld)
     # must not outlive it
-    proc = subprocess.Popen(cmd, stdin=subprocess.PIPE if data is not None else subprocess.DEVNULL,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, process_group=0, **kwargs)
-    _children.add(proc)
+    proc = None
     try:
+        with deferred():                 # a signal while the child starts waits until it is listed
+            proc = subprocess.Popen(cmd, stdin=subprocess.PIPE if data is not None else subprocess.DEVNULL,
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, process_group=0, **kwargs)
+            _children.add(proc)
         if _signum is not None:          # the handler ran before the child was listed
             _kill(proc)
         point("compile")
         out, err = proc.communicate(data)
     except BaseException:
-        _kill(proc)
-        proc.wait()
+        if proc is not None:
+            _kill(proc)
+            proc.wait()
         raise
     finally:
-        _children.discard(proc)
+        if proc is not None:
+            _children.discard(proc)
     check()
     if proc.returncode in (-signal.SIGINT, -signal.SIGTERM, -signal.SIGKILL):
         raise Interrupted(_signum or -proc.returncode)

@@ -195,6 +195,7 @@ def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[...
                 if progress:
                     progress(k + 1, len(STAGES), name, None, None)
                 t0 = time.perf_counter()
+                interrupts.check()          # a signal a native step or a library took in without raising
                 interrupts.point(f"stage:{name}")
                 rep = stage(problem, tmp, context)
                 reports.append(rep)

@@ -109,14 +109,16 @@ class _Runner:
         else:
             pool = ThreadPoolExecutor(self.workers)
             try:
-                futures = [pool.submit(_evaluate_in_thread, features, pr, options) for pr in params]
+                with interrupts.deferred():   # a thread being started is not yet the pool's to join
+                    futures = [pool.submit(_evaluate_in_thread, features, pr, options) for pr in params]
                 parts = []
                 for f in futures:
                     parts.append(f.result())
                     if progress:
                         progress(1)
             finally:                      # an interrupt: queued blocks dropped, running ones stop at their start
-                pool.shutdown(wait=True, cancel_futures=True)
+                with interrupts.deferred():   # a signal now must not cut the join short (threads left)
+                    pool.shutdown(wait=True, cancel_futures=True)
         return _concat(parts)
 
 

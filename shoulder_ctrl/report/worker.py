@@ -57,19 +57,20 @@ class FigurePool:
         self._lock = threading.Condition()
         self._closed = False
         self._procs: list[subprocess.Popen] = []
+        self._threads: list[threading.Thread] = []
         try:
-            for _ in range(n):
-                self._procs.append(self._start())
-                interrupts.point("figures")
+            with interrupts.deferred():  # a signal while a worker starts waits until it is in the list
+                for k in range(n):
+                    self._procs.append(self._start())
+                    self._threads.append(threading.Thread(target=self._feed, args=(self._procs[-1],), daemon=True,
+                                                          name=f"shoulder_ctrl-figures-{k}"))
+                    self._threads[-1].start()
+            interrupts.point("figures")
         except BaseException:            # interrupted while starting: no worker outlives the caller
             for p in self._procs:
                 p.kill()
                 p.wait()
             raise
-        self._threads = [threading.Thread(target=self._feed, args=(p,), daemon=True,
-                                          name=f"shoulder_ctrl-figures-{k}") for k, p in enumerate(self._procs)]
-        for t in self._threads:
-            t.start()
 
     @staticmethod
     def _start() -> subprocess.Popen:
