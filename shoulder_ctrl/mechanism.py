@@ -5,10 +5,14 @@ Conventions (see ``docs/model.md``):
 * All nine revolute axes pass through the centre O. ``base_axes[i]`` is U_i (fixed),
   ``platform_axes[i]`` is V_i0, the platform axis of limb i in the initial posture; V_i = R V_i0
   with R = Rz(alpha) Ry(beta) Rx(gamma).
-* The middle axis of limb i is W_i = m_i unit(U_i x V_i) with the working mode m_i = +-1.
+* The link angles of limb i are alpha1_i = angle(U_i, W_i) and alpha2_i = angle(W_i, V_i); the middle
+  axis W_i is where the cone of half-angle alpha1_i about U_i meets the cone of half-angle alpha2_i
+  about V_i, on the side m_i = sign(W_i . (U_i x V_i)) (the working mode, +-1). With both link
+  angles 90 deg (the paper's orthogonal shoulder, ``link_angles = None``) W_i = m_i unit(U_i x V_i).
 * Each limb has a *frame link* (base side, driven: rotates about U_i, carries W_i) whose body
-  frame has columns (U_i, W_i, U_i x W_i), and a *connecting link* (platform side) whose body
-  frame has columns (W_i, V_i, W_i x V_i). The platform's body frame is R itself.
+  frame has columns (U_i, n(W_i - (W_i . U_i) U_i), U_i x that), and a *connecting link* (platform
+  side) whose body frame has columns (W_i, n(V_i - (V_i . W_i) W_i), W_i x that), n() normalising;
+  at 90 deg these are (U_i, W_i, U_i x W_i) and (W_i, V_i, W_i x V_i). The platform's body frame is R.
 * Every body is a :class:`RigidBody`: mass, mass centre and inertia about the mass centre, in
   its body frame, SI units (kg, m, kg*m^2).
 """
@@ -225,6 +229,10 @@ class Mechanism:
     gravity : ndarray, shape (3,)
         Gravitational acceleration in the fixed frame, m/s^2.
     actuators : Actuators
+    name : str
+    link_angles : ndarray or None, shape (3, 2)
+        Row i is (alpha1_i, alpha2_i), rad; None: 90 deg for every link (the paper's shoulder, whose
+        closed forms the model then uses as they always were).
     """
 
     base_axes: np.ndarray
@@ -237,6 +245,17 @@ class Mechanism:
     gravity: np.ndarray
     actuators: Actuators
     name: str = "shoulder"
+    link_angles: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.link_angles is not None:
+            la = np.broadcast_to(np.asarray(self.link_angles, float), (3, 2)).copy()
+            object.__setattr__(self, "link_angles", None if np.all(la == np.pi / 2) else la)
+
+    @property
+    def link_angle_pairs(self) -> np.ndarray:
+        """(alpha1_i, alpha2_i) of every limb, shape (3, 2), rad (90 deg when ``link_angles`` is None)."""
+        return np.full((3, 2), np.pi / 2) if self.link_angles is None else self.link_angles
 
     def with_payload(self, payload: RigidBody | None) -> "Mechanism":
         """A copy carrying another payload (e.g. a mismatched plant in simulation)."""
@@ -252,6 +271,8 @@ class Mechanism:
         import hashlib
         h = hashlib.sha256()
         arrays = [self.base_axes, self.platform_axes, self.working_mode, self.gravity]
+        if self.link_angles is not None:     # the orthogonal shoulder keeps its fingerprint
+            arrays += [np.array([-3.0]), self.link_angles]
         bodies = list(self.frame_links) + list(self.connecting_links) + [self.platform]
         if self.payload is not None:
             bodies.append(self.payload)
@@ -269,3 +290,21 @@ class Mechanism:
         for arr in arrays:
             h.update(np.ascontiguousarray(np.asarray(arr, float)).tobytes())
         return h.hexdigest()[:16]
+
+
+def assembly_error(base_axes, platform_axes, link_angles) -> str | None:
+    """Why the posture psi = 0 cannot be assembled, or None.
+
+    Limb i assembles when the cones of half-angles alpha1_i about U_i and alpha2_i about V_i0 meet:
+    |alpha1_i - alpha2_i| <= angle(U_i, V_i0) <= alpha1_i + alpha2_i (and U_i, V_i0 not parallel, where
+    the working mode would not be defined). Returns a one-line reason naming the limb (1-based).
+    """
+    la = np.broadcast_to(np.asarray(link_angles, float), (3, 2))
+    for i in range(3):
+        U, V = np.asarray(base_axes[i], float), np.asarray(platform_axes[i], float)
+        phi = float(np.arctan2(np.linalg.norm(np.cross(U, V)), U @ V))
+        a1, a2 = la[i]
+        if not (abs(a1 - a2) - 1e-12 <= phi <= a1 + a2 + 1e-12):
+            return (f"limb {i + 1} cannot be assembled at psi = 0: angle(U_{i + 1}, V_{i + 1}0) = {phi:.6g} rad must lie "
+                    f"in [|alpha1 - alpha2|, alpha1 + alpha2] = [{abs(a1 - a2):.6g}, {a1 + a2:.6g}] rad")
+    return None

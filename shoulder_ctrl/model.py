@@ -37,12 +37,15 @@ the loop over samples in C) and single samples through buffers prepared at the f
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import casadi as ca
 import numpy as np
 
-from . import kinematics as kin
+from . import dynamics as dyn
 from .batch import BlockMap, FastCall
 from .codegen import compiled, compiled_many
+from .dynamics import body_kinematics, inv3  # noqa: F401  (re-exported)
 from .errors import ConvergenceError, SingularPostureError
 from .mechanism import Mechanism
 
@@ -69,49 +72,12 @@ _SIGNATURES = {
 }
 
 
-def inv3(A):
-    """Explicit inverse of a 3x3 CasADi matrix (adjugate over determinant)."""
-    r0, r1, r2 = A[0, :].T, A[1, :].T, A[2, :].T
-    c0, c1, c2 = ca.cross(r1, r2), ca.cross(r2, r0), ca.cross(r0, r1)
-    det = ca.dot(r0, c0)
-    return ca.horzcat(c0, c1, c2) / det
-
-
 #: warm-start angles below this magnitude (rad) are snapped to zero in the forward kinematics
 FK_GUESS_SNAP = 1e-12
 
 
 def _wrap(x):
     return ca.atan2(ca.sin(x), ca.cos(x))
-
-
-def body_kinematics(mech: Mechanism, psi, dpsi):
-    """Frames and angular velocities of every moving body, from the velocity-level kinematics.
-
-    Returns
-    -------
-    bodies : list of (Rb, omega, RigidBody)
-        Rb, shape (3, 3), the body frame (columns) in the fixed frame; omega, shape (3,), its
-        angular velocity in the fixed frame (linear in dpsi).
-    dtheta : SX (3,)
-        Actuated rates, dtheta_i = omega_p . (W_i x V_i) / ((U_i x W_i) . V_i).
-    """
-    R = kin.rotation_zyx(psi)
-    w_p = ca.mtimes(kin.euler_rate_matrix(psi), dpsi)
-    bodies, rates = [], []
-    for i, (U, V, n) in enumerate(kin.limb_axes(mech, R)):
-        W = n / ca.norm_2(n)
-        dth = ca.dot(w_p, ca.cross(W, V)) / ca.dot(ca.cross(U, W), V)
-        rates.append(dth)
-        bodies.append((ca.horzcat(U, W, ca.cross(U, W)), dth * U, mech.frame_links[i]))
-        # connecting link: joined to the frame link by W_i and to the platform by V_i, so
-        # omega_c = dtheta U + phi W with phi = omega_p . W (U . W = V . W = 0)
-        bodies.append((ca.horzcat(W, V, ca.cross(W, V)), dth * U + ca.dot(w_p, W) * W,
-                       mech.connecting_links[i]))
-    bodies.append((R, w_p, mech.platform))
-    if mech.payload is not None:
-        bodies.append((R, w_p, mech.payload))
-    return bodies, ca.vertcat(*rates)
 
 
 class ShoulderModel:
@@ -125,7 +91,6 @@ class ShoulderModel:
     def __init__(self, mechanism: Mechanism):
         self.mechanism = mechanism
         mech = mechanism
-        act = mech.actuators
         psi = ca.SX.sym("psi", 3)
         dpsi = ca.SX.sym("dpsi", 3)
         ddpsi = ca.SX.sym("ddpsi", 3)
@@ -133,68 +98,7 @@ class ShoulderModel:
         theta_in = ca.SX.sym("theta", 3)
         psi_guess = ca.SX.sym("psi_guess", 3)
 
-        theta = kin.joint_angles(mech, psi)
-        K = ca.jacobian(theta, psi)
-        Kinv = inv3(K)
-        x, xdot = ca.vertcat(psi, dpsi), ca.vertcat(dpsi, ddpsi)
-
-        # Newton-Euler about O for every body, projected by virtual work:
-        #   n_b = I_b alpha_b + omega_b x I_b omega_b - (m c)_b x g   (moment the body needs)
-        #   f = sum_b (d omega_b / d dpsi)^T n_b
-        bodies, dtheta = body_kinematics(mech, psi, dpsi)
-        g = ca.DM(mech.gravity)
-        T, E = 0, 0
-        omegas, moments = [], []
-        for Rb, w, body in bodies:
-            a = ca.jtimes(w, x, xdot)                      # angular acceleration, fixed frame
-            wb, ab = ca.mtimes(Rb.T, w), ca.mtimes(Rb.T, a)  # body-frame components
-            Ib = ca.DM(body.inertia_about_origin)
-            hb = ca.mtimes(Ib, wb)
-            mc = ca.mtimes(Rb, ca.DM(body.first_moment))
-            n = ca.mtimes(Rb, ca.mtimes(Ib, ab) + ca.cross(wb, hb)) - ca.cross(mc, g)
-            omegas.append(w)
-            moments.append(n)
-            T = T + 0.5 * ca.dot(wb, hb)
-            E = E - ca.dot(g, mc)
-        f_bodies = ca.jtimes(ca.vertcat(*omegas), dpsi, ca.vertcat(*moments), True)
-        ddtheta = ca.jtimes(dtheta, x, xdot)
-        J = ca.DM(act.reflected_inertia)
-        T = T + 0.5 * ca.sum1(J * dtheta**2)
-        f = f_bodies + ca.mtimes(K.T, J * ddtheta)      # rotors spin about the fixed U_i
-        zero = ca.DM.zeros(3)
-        h = ca.substitute(f, ddpsi, zero)                # c + g
-        gvec = ca.substitute(h, dpsi, zero)
-        c = h - gvec
-        Jw = ca.jacobian(ca.vertcat(*omegas), dpsi)      # stacked d omega_b / d dpsi
-        M = ca.mtimes(K.T, J * K)
-        for k, (Rb, _, body) in enumerate(bodies):
-            Jb = ca.mtimes(Rb.T, Jw[3 * k:3 * k + 3, :])
-            M = M + ca.mtimes([Jb.T, ca.DM(body.inertia_about_origin), Jb])
-        M = 0.5 * (M + M.T)
-        fric = ca.DM(act.viscous_friction) * dtheta + ca.DM(act.coulomb_friction) * ca.tanh(
-            dtheta / act.coulomb_smoothing)
-        tau_id = ca.mtimes(Kinv.T, f) + fric
-        ddpsi_fd = ca.mtimes(inv3(M), ca.mtimes(K.T, tau - fric) - h)
-        M_theta = ca.mtimes([Kinv.T, M, Kinv])
-        M_theta = 0.5 * (M_theta + M_theta.T)
-        serial, A, euler = kin.singularity_measures(mech, psi)
-
-        exprs = {
-            "ik": ([psi], [theta]),
-            "velocity_map": ([psi], [K]),
-            "joint_rates": ([psi, dpsi], [dtheta]),
-            "joint_accelerations": ([psi, dpsi, ddpsi], [ddtheta]),
-            "mass_matrix": ([psi], [M]),
-            "coriolis": ([psi, dpsi], [c]),
-            "gravity": ([psi], [gvec]),
-            "task_forces": ([psi, dpsi, ddpsi], [f]),
-            "inverse_dynamics": ([psi, dpsi, ddpsi], [tau_id]),
-            "forward_dynamics": ([psi, dpsi, tau], [ddpsi_fd]),
-            "joint_inertia": ([psi], [M_theta]),
-            "kinetic_energy": ([psi, dpsi], [T]),
-            "potential_energy": ([psi], [E]),
-            "singularity": ([psi], [serial, A, euler]),
-        }
+        exprs, theta = dyn.expressions(mech, dyn.mechanism_inertial(mech), psi, dpsi, ddpsi, tau)
         self.functions: dict[str, ca.Function] = {}
         for name, (ins, outs) in exprs.items():
             in_names, out_names = _SIGNATURES[name]
@@ -215,6 +119,25 @@ class ShoulderModel:
                               ["theta", "psi_guess"], ["psi"])
         self.functions["fk"] = self.fk
         self.np = NumpyAdapters(self)
+
+    # ----------------------------------------------------------------- parameters
+    @cached_property
+    def parameters(self) -> np.ndarray:
+        """p of this model's mechanism, shape (N_PARAMETERS,) (:mod:`shoulder_ctrl.parametric`)."""
+        from .parametric import parameter_vector
+        return parameter_vector(self.mechanism)
+
+    @cached_property
+    def parametric(self):
+        """The shared :class:`~shoulder_ctrl.parametric.ParametricModel`: every Function with p as its last input."""
+        from .parametric import parametric_model
+        return parametric_model()
+
+    def with_parameters(self, p) -> "ShoulderModel":
+        """A model of parameters p (another design, an identified set) with this model's limits and gear
+        ratios, on the shared parametric Functions: the same call signatures, no code generation."""
+        from .parametric import BoundModel, mechanism_from_parameters
+        return BoundModel(self.parametric, p, mechanism_from_parameters(p, self.mechanism))
 
     # ----------------------------------------------------------------- helpers
     def compile(self, names=None, *, lazy: bool | None = None) -> "ShoulderModel":
@@ -498,9 +421,15 @@ def check_measures(psi, serial, A, euler, *, serial_tol: float = SERIAL_TOL, par
     near = ~(_inverse_condition_bound(A) >= parallel_tol)
     parallel[near] = _inverse_condition(A[near])
     hit = (serial.min(axis=1) < serial_tol) | (parallel < parallel_tol) | (euler < euler_tol)
+    hit |= ~np.isfinite(serial).all(axis=1)    # a limb out of reach (its cones do not meet): NaN
     for k in np.flatnonzero(hit)[:1]:          # the first posture that fails, checked in order
-        i = int(np.argmin(serial[k]))
         where = f"posture psi = ({psi[k, 0]:.4f}, {psi[k, 1]:.4f}, {psi[k, 2]:.4f}) rad"
+        if not np.isfinite(serial[k]).all():
+            i = int(np.flatnonzero(~np.isfinite(serial[k]))[0])
+            raise SingularPostureError(
+                f"limb {i + 1} cannot reach {where}: the cones of its link angles about U_{i + 1} and "
+                f"V_{i + 1} do not meet", limb=i + 1, kind="serial", measure=0.0)
+        i = int(np.argmin(serial[k]))
         if serial[k, i] < serial_tol:
             raise SingularPostureError(
                 f"serial singularity of limb {i + 1} at {where}: |U_{i + 1} x V_{i + 1}| = "
@@ -522,8 +451,11 @@ def _inverse_condition(A: np.ndarray) -> np.ndarray:
     """sigma_min / sigma_max of each of A (N, 3, 3), by SVD; (N,)."""
     if not len(A):
         return np.zeros(0)
-    sv = np.linalg.svd(A, compute_uv=False)
-    return sv[:, -1] / sv[:, 0]
+    ok = np.isfinite(A).all(axis=(1, 2))       # NaN where a limb is out of reach
+    out = np.full(len(A), np.nan)
+    sv = np.linalg.svd(A[ok], compute_uv=False)
+    out[ok] = sv[:, -1] / sv[:, 0]
+    return out
 
 
 def _inverse_condition_bound(A: np.ndarray) -> np.ndarray:

@@ -12,9 +12,12 @@ Schema (SI units, angles in rad)::
     gravity = [0, 0, -9.8]            # m/s^2, fixed frame
 
     [mechanism]
-    base_axes = [[1,0,0],[0,1,0],[0,0,1]]       # U_i, unit, mutually orthogonal
-    platform_axes = [[0,0,1],[1,0,0],[0,1,0]]   # V_i0, unit, mutually orthogonal
-    working_mode = [1, 1, 1]                     # sign of W_i along U_i x V_i
+    base_axes = [[1,0,0],[0,1,0],[0,0,1]]       # U_i, unit (any directions through O)
+    platform_axes = [[0,0,1],[1,0,0],[0,1,0]]   # V_i0, unit, in the platform frame (= fixed frame at psi = 0)
+    working_mode = [1, 1, 1]                     # m_i = sign of W_i . (U_i x V_i)
+    link_angles = [1.5708, 1.5708]               # optional: (alpha1, alpha2) = (angle(U_i, W_i), angle(W_i, V_i)),
+                                                 # rad, one pair or 3 pairs; default 90 deg (the paper's shoulder);
+                                                 # psi = 0 must assemble: |a1 - a2| <= angle(U_i, V_i0) <= a1 + a2
 
     [mass_model]
     kind = "rods"                     # the paper's thin rods ...
@@ -23,8 +26,8 @@ Schema (SI units, angles in rad)::
     l3 = 0.150                        # m, c-d
     rod_density = 0.63                # kg/m
     platform_density = 2800           # kg/m^3
-    # ... or kind = "rigid" with tables frame_link, connecting_link, platform, each
-    #   {mass, com = [3], inertia = [[3x3]] about the mass centre, in the body frame};
+    # (rods: 90 deg link angles only) ... or kind = "rigid" with tables frame_link, connecting_link, platform, each
+    #   {mass, com = [3], inertia = [[3x3]] about the mass centre, in the body frame (docs/model.md)};
     #   frame_link / connecting_link may instead be arrays of 3 tables, one per limb.
 
     [payload]                         # optional, in the platform frame
@@ -192,7 +195,7 @@ MAX_ANGLE = 1000.0
 # the keys of each table (their one definition: every "unknown key" message lists them)
 ROOT_KEYS = ("name", "description", "gravity", "mechanism", "mass_model", "payload", "actuators",
              "motion", "criteria", "sensors", "drives", *EXTENSION_TABLES)
-MECHANISM_KEYS = ("base_axes", "platform_axes", "working_mode")
+MECHANISM_KEYS = ("base_axes", "platform_axes", "working_mode", "link_angles")
 BODY_KEYS = ("mass", "com", "inertia")
 MASS_MODEL_KEYS = {"rods": ("kind", "l1", "l2", "l3", "rod_density", "platform_density"),
                    "rigid": ("kind", "frame_link", "connecting_link", "platform")}
@@ -243,10 +246,14 @@ def load_problem(path: str | Path) -> Problem:
         if np.linalg.norm(np.cross(U[i], V0[i])) < 1e-6:
             raise mech_node.error(f"platform_axes[{i}]", V0[i].tolist(),
                                   f"must not be parallel to base_axes[{i}] (limb {i + 1} would start singular)")
+    link_angles = _link_angles(mech_node, U, V0)
     mech_node.finish(MECHANISM_KEYS)
 
     mass_node = root.table("mass_model")
     frames, conns, platform = _mass_model(mass_node)
+    if link_angles is not None and mass_node.data["kind"] == "rods":
+        raise mass_node.error("kind", "rods", "the paper's L-shaped rods need link angles of 90 deg "
+                              "(mechanism.link_angles is set): use kind = 'rigid'")
     mass_node.finish(MASS_MODEL_KEYS[mass_node.data["kind"]])
     payload = None
     if root.has("payload"):
@@ -281,7 +288,7 @@ def load_problem(path: str | Path) -> Problem:
         sensing = Sensing(counts, sensing.delay_ticks, sensing.velocity_cutoff)
     root.ignore(*EXTENSION_TABLES)
     root.finish()
-    mech = Mechanism(U, V0, mode, frames, conns, platform, payload, gravity, actuators, name)
+    mech = Mechanism(U, V0, mode, frames, conns, platform, payload, gravity, actuators, name, link_angles)
     problem = Problem(name, Path(path), mech, motion, root.data, description, criteria, sensing, drives,
                       root.has("drives"))
     _validate_extensions(problem)
@@ -329,13 +336,27 @@ def _axes(node: Node, key: str) -> np.ndarray:
         nrm = np.linalg.norm(A[i])
         if abs(nrm - 1.0) > _AXIS_TOL * 1e3:
             raise node.error(f"{key}[{i}]", A[i].tolist(), f"must be a unit vector (norm is {nrm:.6g})")
-    for i in range(3):
-        for j in range(i + 1, 3):
-            d = float(A[i] @ A[j])
-            if abs(d) > 1e-6:
-                raise node.error(key, A.tolist(),
-                                 f"axes {i} and {j} must be orthogonal (dot product {d:.3g})")
     return A / np.linalg.norm(A, axis=1, keepdims=True)
+
+
+def _link_angles(node: Node, U: np.ndarray, V0: np.ndarray) -> np.ndarray | None:
+    """``link_angles``: one pair (alpha1, alpha2) or 3 pairs, each in (0, pi) rad; None when absent (90 deg)."""
+    if "link_angles" not in node.data:
+        return None
+    value = node.data["link_angles"]
+    if isinstance(value, list) and value and all(isinstance(r, list) for r in value):
+        la = node.matrix("link_angles", (3, 2))
+    else:
+        la = np.tile(node.vector("link_angles", 2), (3, 1))
+    for i in range(3):
+        for j in range(2):
+            if not 0 < la[i, j] < np.pi:
+                raise node.error("link_angles", value, f"alpha{j + 1} of limb {i + 1} = {la[i, j]:.6g} rad: must lie in (0, pi)")
+    from .mechanism import assembly_error
+    why = assembly_error(U, V0, la)
+    if why is not None:
+        raise node.error("link_angles", value, why)
+    return la
 
 
 def _rigid_body(node: Node, name: str) -> RigidBody:

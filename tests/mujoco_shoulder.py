@@ -8,8 +8,11 @@ Construction (MJCF, built from a :class:`~shoulder_ctrl.mechanism.Mechanism`):
             -> platform_copy_i (hinge about V_i)
 
   Nine hinges in all. Every body's frame is the one of ``mechanism.py`` at the home posture
-  (all hinge angles zero): frame link (U_i, W_i0, U_i x W_i0), connecting link
-  (W_i0, V_i0, W_i0 x V_i0), platform copy = identity (the platform frame).
+  (all hinge angles zero): frame link (U_i, n(W_i0 - (W_i0 . U_i) U_i), U_i x that), connecting
+  link (W_i0, n(V_i0 - (V_i0 . W_i0) W_i0), W_i0 x that), platform copy = identity (the platform
+  frame); at 90 deg link angles (U_i, W_i0, U_i x W_i0) and (W_i0, V_i0, W_i0 x V_i0). The middle
+  axis W_i is found here in numpy by its own construction (:func:`middle_axis`: spherical
+  coordinates about U_i), not by the model's closed form.
 * The three platform copies are one rigid platform: copies 2 and 3 are welded to copy 1 by
   ``weld`` equalities. The platform's (and payload's) mass, mass centre and inertia are split
   in thirds over the three copies, so the welded copies carry exactly the platform.
@@ -137,14 +140,33 @@ def _inertial(body: RigidBody | list[tuple[RigidBody, float]]) -> str:
 
 
 # ---------------------------------------------------------------- MJCF
+def middle_axis(mech: Mechanism, i: int, U, V) -> np.ndarray:
+    """W_i for base axis U and platform axis V: at angle alpha1 from U on the circle about U, placed so
+    that W . V = cos alpha2, on the side sign(W . (U x V)) = m_i (numpy; spherical coordinates about U)."""
+    a1, a2 = mech.link_angle_pairs[i]
+    k = U @ V
+    e = _unit(V - k * U)
+    s = np.linalg.norm(np.cross(U, V))
+    ct = (np.cos(a2) - k * np.cos(a1)) / (s * np.sin(a1))
+    st = mech.working_mode[i] * np.sqrt(1.0 - ct * ct)
+    return np.cos(a1) * U + np.sin(a1) * (ct * e + st * np.cross(U, e))
+
+
+def limb_frames(U, W, V):
+    """(frame link, connecting link) frames of one limb, columns as in ``mechanism.py``."""
+    e = _unit(W - (W @ U) * U)
+    f = _unit(V - (V @ W) * W)
+    return np.column_stack([U, e, np.cross(U, e)]), np.column_stack([W, f, np.cross(W, f)])
+
+
 def home_frames(mech: Mechanism):
     """Body frames at the home posture: lists of frame-link and connecting-link frames (3, 3)."""
     F0, C0 = [], []
     for i in range(3):
         U, V0 = mech.base_axes[i], mech.platform_axes[i]
-        W0 = _unit(mech.working_mode[i] * np.cross(U, V0))
-        F0.append(np.column_stack([U, W0, np.cross(U, W0)]))
-        C0.append(np.column_stack([W0, V0, np.cross(W0, V0)]))
+        F, C = limb_frames(U, middle_axis(mech, i, U, V0), V0)
+        F0.append(F)
+        C0.append(C)
     return F0, C0
 
 
@@ -245,9 +267,8 @@ class MujocoShoulder:
         worst = 0.0
         for i in range(3):
             U, V = mech.base_axes[i], R @ mech.platform_axes[i]
-            W = _unit(mech.working_mode[i] * np.cross(U, V))
-            F = np.column_stack([U, W, np.cross(U, W)])
-            C = np.column_stack([W, V, np.cross(W, V)])
+            W = middle_axis(mech, i, U, V)
+            F, C = limb_frames(U, W, V)
             th, r0 = axis_angle(self.F0[i].T @ F, np.eye(3)[0])
             phi, r1 = axis_angle(self.C0[i].T @ self.F0[i] @ F.T @ C, np.eye(3)[0])
             chi, r2 = axis_angle(self.C0[i] @ C.T @ R, mech.platform_axes[i])
