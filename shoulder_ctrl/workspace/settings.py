@@ -56,56 +56,75 @@ class WorkspaceSettings:
                 "torsion_axis": [float(v) for v in self.torsion_axis]}
 
 
-def _bounded(name: str, value, lo, hi, *, lo_open=False, hi_open=False, unit="rad") -> float:
-    """``value`` as a float within its bounds, else an InputError naming ``name`` (one line)."""
+class _Bad(Exception):
+    """A setting's broken rule (the message is built by the caller: a table key or an option)."""
+
+    def __init__(self, rule: str, shown=None):
+        super().__init__(rule)
+        self.rule, self.shown = rule, shown
+
+
+def _bounded(value, lo, hi, *, lo_open=False, hi_open=False, unit="rad") -> float:
+    """``value`` as a float within its bounds, else :class:`_Bad`."""
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise InputError(f"{name} = {value!r}: must be a finite number")
+        raise _Bad("must be a finite number")
     ok_lo = value > lo if lo_open else value >= lo
     ok_hi = value < hi if hi_open else value <= hi
     if not (ok_lo and ok_hi):
-        raise InputError(f"{name} = {value:g} {unit}: must lie in {'(' if lo_open else '['}{lo:.6g}, "
-                         f"{hi:.6g}{')' if hi_open else ']'} {unit}")
+        raise _Bad(f"must lie in {'(' if lo_open else '['}{lo:.6g}, {hi:.6g}{')' if hi_open else ']'}"
+                   + (f" {unit}" if unit else ""), f"{value:g}" + (f" {unit}" if unit else ""))
     return float(value)
 
 
 def _check(name: str, value):
-    """Validate one setting (the same rule for a [workspace] key and for its command-line option)."""
+    """Validate one setting (the same rule for a [workspace] key and for its command-line option); :class:`_Bad`."""
     pi = math.pi
     if name == "max_tilt":
-        return _bounded(name, value, 0.0, pi, lo_open=True, hi_open=True)
+        return _bounded(value, 0.0, pi, lo_open=True, hi_open=True)
     if name == "min_link_angle":
-        return _bounded(name, value, 0.0, pi, hi_open=True)
+        return _bounded(value, 0.0, pi, hi_open=True)
     if name == "resolution":
         if isinstance(value, bool) or not isinstance(value, int) or not MIN_RESOLUTION <= value <= MAX_RESOLUTION:
-            raise InputError(f"resolution = {value!r}: must be an integer in [{MIN_RESOLUTION}, {MAX_RESOLUTION}]")
+            raise _Bad(f"must be an integer in [{MIN_RESOLUTION}, {MAX_RESOLUTION}]")
         return int(value)
     if name in ("torsion", "torsions", "torsion_axis"):
         if not isinstance(value, (list, tuple, np.ndarray)):
-            raise InputError(f"{name} = {value!r}: must be a list of numbers")
+            raise _Bad("must be a list of numbers")
         vals = list(value)
         n = {"torsion": 2, "torsion_axis": 3}.get(name)
         if n is not None and len(vals) != n:
-            raise InputError(f"{name} = {vals!r}: must hold {n} numbers, found {len(vals)}")
+            raise _Bad(f"must hold {n} numbers, found {len(vals)}")
         if name == "torsions" and not 1 <= len(vals) <= MAX_SLICES:
-            raise InputError(f"{name} = {vals!r}: must hold 1 to {MAX_SLICES} numbers, found {len(vals)}")
+            raise _Bad(f"must hold 1 to {MAX_SLICES} numbers, found {len(vals)}")
         lo, hi, unit = (-1e3, 1e3, "") if name == "torsion_axis" else (-pi, pi, "rad")
         out = []
         for i, v in enumerate(vals):
             try:
-                out.append(_bounded(name, v, lo, hi, unit=unit))
-            except InputError as exc:
-                shown = ", ".join(f"{x:g}" if isinstance(x, (int, float)) else repr(x) for x in vals)[:200]
-                raise InputError(f"{name} = [{shown}]: entry {i} {str(exc).split(': ', 1)[1]}") from None
+                out.append(_bounded(v, lo, hi, unit=unit))
+            except _Bad as exc:
+                raise _Bad(f"entry {i} {exc.rule}") from None
         if name == "torsion_axis":
             axis = np.array(out)
             if not np.linalg.norm(axis) > 1e-9:
-                raise InputError(f"{name} = {axis.tolist()}: must not be the zero vector")
+                raise _Bad("must not be the zero vector")
             return axis / np.linalg.norm(axis)
         out = tuple(out)
         if name == "torsion" and not out[0] <= out[1]:
-            raise InputError(f"torsion = [{out[0]:g}, {out[1]:g}] rad: the minimum must not exceed the maximum")
+            raise _Bad("the minimum must not exceed the maximum", f"[{out[0]:g}, {out[1]:g}] rad")
         return out
     raise KeyError(name)
+
+
+def check_setting(name: str, value):
+    """Validate the setting ``name`` given directly (e.g. a command-line option): its value, else an
+    InputError ``name = value: rule`` (one line)."""
+    from ..config import _fmt
+    try:
+        return _check(name, value)
+    except _Bad as exc:
+        shown = exc.shown if exc.shown is not None else _fmt(list(value) if isinstance(value, (tuple, np.ndarray))
+                                                            else value)
+        raise InputError(f"{name} = {shown}: {exc.rule}") from None
 
 
 def parse_angle_list(text: str, name: str = "torsions") -> list:
@@ -152,16 +171,15 @@ def workspace_settings(problem, **overrides) -> WorkspaceSettings:
             if node.has(key):
                 try:
                     values[key] = _check(key, node.data[key])
-                except InputError as exc:
-                    rule = str(exc).split(": ", 1)[1]
-                    raise node.error(key, node.data[key], rule) from None
+                except _Bad as exc:
+                    raise node.error(key, node.data[key], exc.rule) from None
         node.ignore(*WORKSPACE_KEYS)
         node.finish(WORKSPACE_KEYS)
     for key, value in overrides.items():
         if key not in WORKSPACE_KEYS:
             raise TypeError(f"workspace_settings: unknown setting {key!r}")
         if value is not None:
-            values[key] = _check(key, value)
+            values[key] = check_setting(key, value)
     torsion = values.get("torsion", DEFAULT_TORSION)
     torsions = values.get("torsions") or tuple(dict.fromkeys((torsion[0], 0.5 * (torsion[0] + torsion[1]), torsion[1])))
     axis = values.get("torsion_axis")
