@@ -270,6 +270,8 @@ class ParametricAdapters(NumpyAdapters):
     sample k evaluated with design k); the other inputs (3,) or (N, 3) as in
     :class:`~shoulder_ctrl.model.NumpyAdapters`. Batches of at least ``BLOCK_MIN`` samples of a
     compiled Function run through a compiled block map (the loop over samples and designs in C).
+    p is not checked here (a population call costs no Python per design): a design out of reach or
+    not assembled gives NaN in its rows; :func:`check_parameters` checks one.
     """
 
     def __init__(self, model):
@@ -290,9 +292,6 @@ class ParametricAdapters(NumpyAdapters):
     def singularity_measures(self, psi, p):
         """(serial (N, 3), parallel (N,), euler (N,)) for psi of shape (N, 3) and p (see the class docstring)."""
         psi = np.atleast_2d(np.asarray(psi, float))
-        p = np.asarray(p, float)
-        if p.ndim == 1:
-            p = p[None, :]
         serial, A, euler = self.call("singularity", psi, p)
         from .model import _inverse_condition
         parallel = _inverse_condition(np.asarray(A).reshape(-1, 3, 3))

@@ -109,6 +109,32 @@ def test_path_coefficients_equal_timings(shoulder):
         assert _rel(got[:, 3 * k:3 * k + 3], ref[key]) < RTOL, key
 
 
+def test_timing_coefficients_of_a_design(shoulder, monkeypatch):
+    """timing.path_dynamics on a bound model takes the shared path_coefficients (no code for the design) and gives
+    the coefficients of the design's ShoulderModel, rebuilt here from its task forces (the definition in
+    timing.path_dynamics): RTOL of each block's scale."""
+    from shoulder_ctrl.timing.path_dynamics import _Coefficients
+    name, model = shoulder
+    _Coefficients(model.with_parameters(model.parameters))         # the library compiled (or loaded) once
+    p2 = _second_design(name, model)
+    ref = ShoulderModel(par.mechanism_from_parameters(p2, model.mechanism))
+    psi, p1, p2_ = _states(ref, 20, 5)
+
+    def refuse(fun):
+        raise AssertionError(f"code generated for {fun.name()}")
+    monkeypatch.setattr(codegen, "_entry", refuse)
+    got = _Coefficients(model.with_parameters(p2))(psi, p1, p2_)
+    zero = np.zeros_like(psi)
+    fc = ref.np.task_forces(psi, zero, zero)
+    KiT = np.linalg.inv(ref.np.velocity_map(psi)).transpose(0, 2, 1)
+    want = {"a": np.einsum("nij,nj->ni", KiT, ref.np.task_forces(psi, zero, p1) - fc),
+            "b": np.einsum("nij,nj->ni", KiT, ref.np.task_forces(psi, p1, p2_) - fc),
+            "c": np.einsum("nij,nj->ni", KiT, fc), "k": ref.np.joint_rates(psi, p1),
+            "j": ref.np.joint_accelerations(psi, p1, p2_)}
+    for key, value in want.items():
+        assert _rel(got[key], value) < RTOL, key
+
+
 def _second_design(name, model):
     """Another design: link angles per limb, each body's ten parameters scaled (a consistent body), the payload
     and the friction changed."""
@@ -139,7 +165,7 @@ def test_second_design_equals_its_mechanism(shoulder):
     ref = ShoulderModel(mech2)
     _assert_models_agree(bound, ref)
     # and it is another design: the torques differ from the first one's by far more than the tolerance
-    psi, dpsi, ddpsi = _states(ref, 5, 6)
+    psi, dpsi, ddpsi = rg.regular_states(model, 5, np.random.default_rng(6), extent=0.25)   # in both designs' reach
     assert _rel(bound.np.inverse_dynamics(psi, dpsi, ddpsi), model.np.inverse_dynamics(psi, dpsi, ddpsi)) > 1e-2
 
 
@@ -205,6 +231,10 @@ def test_population_equals_per_design_calls(shoulder, n):
         design = model.with_parameters(P[k])
         assert np.array_equal(tau[k], design.np.inverse_dynamics(psi[k], dpsi[k], ddpsi[k]))
         assert np.array_equal(M[k], design.np.mass_matrix(psi[k]))
+    serial, parallel, euler = pm.np.singularity_measures(psi[:5], P[:5])
+    for k in range(5):
+        one_s, one_p, one_e = model.with_parameters(P[k]).np.singularity_measures(psi[k])
+        assert np.array_equal(serial[k], one_s[0]) and parallel[k] == one_p[0] and euler[k] == one_e[0]
     # a batch of states for one design broadcasts p
     one = model.with_parameters(P[3])
     assert np.array_equal(pm.np.inverse_dynamics(psi[:5], dpsi[:5], ddpsi[:5], P[3]),

@@ -60,6 +60,11 @@ class _Coefficients:
     """Batched, compiled evaluation of the path-dynamics coefficients of one model."""
 
     def __init__(self, model):
+        from ..parametric import BoundModel
+        if isinstance(model, BoundModel):      # a design of the parametric model: its shared library, no new code
+            model.compile(["path_coefficients"])
+            self.fun = lambda psi, p1, p2: [model.np.call("path_coefficients", psi, p1, p2)]
+            return
         psi, p1, p2 = ca.SX.sym("psi", 3), ca.SX.sym("dpsi_ds", 3), ca.SX.sym("ddpsi_ds2", 3)
         zero = ca.SX.zeros(3)
         tf = model.functions["task_forces"]
