@@ -51,7 +51,13 @@ def regressor(model, psi, dpsi, ddpsi) -> np.ndarray:
     Y : ndarray, shape (3, N_INERTIAL) or (N, 3, N_INERTIAL)
         tau = Y pi, N*m, with pi = :func:`inertial_parameters` (the geometry is ``model``'s; Y does
         not depend on pi).
+
+    Notes
+    -----
+    The regressor Function is compiled at the first call (through the disk cache: about 1 s once per
+    machine, then about 0.6 M samples/s here against about 4 k/s in CasADi's virtual machine).
     """
+    model.parametric.compile(["regressor"], lazy=True)
     return model.parametric.np.call("regressor", psi, dpsi, ddpsi, model.parameters)
 
 
