@@ -361,7 +361,11 @@ class _BoundFunctions(dict):
 
 class BoundAdapters(NumpyAdapters):
     """The numpy adapters of a bound model: the parametric Functions' (shared compiled code, maps, blocks
-    and one-sample buffers: a new design prepares nothing), p appended."""
+    and one-sample buffers: a new design prepares nothing), p appended.
+
+    Not thread-safe across designs: every bound model of one process shares the parametric model's
+    buffers (as one ShoulderModel's adapters share theirs), so threads evaluating designs at once need
+    a population call or a ParametricModel each."""
 
     def __init__(self, model):
         self._model = model
