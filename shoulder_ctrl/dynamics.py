@@ -109,8 +109,12 @@ def inv3(A):
     return ca.horzcat(c0, c1, c2) / det
 
 
-def expressions(geom, inertial: Inertial, psi, dpsi, ddpsi, tau) -> tuple[dict, object]:
+def expressions(geom, inertial: Inertial, psi, dpsi, ddpsi, tau, *, rate_velocity_map: bool = False) -> tuple[dict, object]:
     """Every expression of the model (see :mod:`shoulder_ctrl.model`).
+
+    ``rate_velocity_map``: K = d dtheta / d dpsi from the joint rates (linear in dpsi: a few hundred
+    operations for symbolic geometry) instead of d theta / d psi of the closed-form IK (its atan2 of the
+    general middle axes: about four times as many); the same K, to rounding. The parametric model takes it.
 
     Returns
     -------
@@ -120,14 +124,19 @@ def expressions(geom, inertial: Inertial, psi, dpsi, ddpsi, tau) -> tuple[dict, 
         theta(psi), for the forward kinematics.
     """
     theta = kin.joint_angles(geom, psi)
-    K = ca.jacobian(theta, psi)
+    if rate_velocity_map:
+        bodies, dtheta = body_kinematics(geom, inertial, psi, dpsi)
+        K = ca.jacobian(dtheta, dpsi)
+    else:
+        K = ca.jacobian(theta, psi)
     Kinv = inv3(K)
     x, xdot = ca.vertcat(psi, dpsi), ca.vertcat(dpsi, ddpsi)
 
     # Newton-Euler about O for every body, projected by virtual work:
     #   n_b = I_b alpha_b + omega_b x I_b omega_b - (m c)_b x g   (moment the body needs)
     #   f = sum_b (d omega_b / d dpsi)^T n_b
-    bodies, dtheta = body_kinematics(geom, inertial, psi, dpsi)
+    if not rate_velocity_map:      # (in this order: the generated code of a ShoulderModel stays as it was)
+        bodies, dtheta = body_kinematics(geom, inertial, psi, dpsi)
     g = inertial.gravity
     T, E = 0, 0
     omegas, moments = [], []

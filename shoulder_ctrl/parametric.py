@@ -179,7 +179,10 @@ def symbolic_inertial(p) -> dyn.Inertial:
     for i in range(3):
         bodies.append(("frame", i, *body(i)))
         bodies.append(("connecting", i, *body(3 + i)))
-    bodies += [("platform", None, *body(6)), ("platform", None, *body(7))]
+    # the payload moves with the platform: one body of the summed parameters (the same torques, one body's
+    # Newton-Euler terms fewer per sample; Y's payload columns are the platform's)
+    (Ip, fp), (Iq, fq) = body(6), body(7)
+    bodies.append(("platform", None, Ip + Iq, fp + fq))
     j = p[N_GEOMETRY + 80:]
     return dyn.Inertial(bodies, j[0:3], j[3:6], j[6:9], p[30], p[27:30])
 
@@ -199,7 +202,8 @@ class ParametricModel:
         psi, dpsi, ddpsi, tau = (ca.SX.sym(n, 3) for n in ("psi", "dpsi", "ddpsi", "tau"))
         p = ca.SX.sym("p", N_PARAMETERS)
         self.p = p
-        exprs, theta = dyn.expressions(_Geometry(p), symbolic_inertial(p), psi, dpsi, ddpsi, tau)
+        exprs, theta = dyn.expressions(_Geometry(p), symbolic_inertial(p), psi, dpsi, ddpsi, tau,
+                                       rate_velocity_map=True)
         self.functions: dict[str, ca.Function] = {}
         for name, (ins, outs) in exprs.items():
             in_names, out_names = _SIGNATURES[name]
