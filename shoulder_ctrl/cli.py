@@ -503,6 +503,108 @@ def workspace(problem: Path = typer.Argument(..., help="problem file (TOML)"),
     _conclude(result, out)
 
 
+# --- identification (issue 24): excite and identify --------------------------------------------
+@app.command()
+@guarded
+def excite(problem: Path = typer.Argument(..., help="problem file (TOML)"),
+           period: float = typer.Option(10.0, help="base period T of the Fourier series, s"),
+           harmonics: int = typer.Option(5, help="number of harmonics"),
+           periods: int = typer.Option(1, help="periods in the exported trajectory"),
+           amplitude: float = typer.Option(0.5, help="largest |psi_j - psi0_j|, rad"),
+           joint_range: Optional[float] = typer.Option(None, "--joint-range",
+                                                       help="largest |theta_j - theta_j(psi0)|, rad (default: none)"),
+           speed_fraction: float = typer.Option(0.8, "--speed-fraction", help="fraction of max_speed usable"),
+           torque_fraction: float = typer.Option(0.6, "--torque-fraction", help="fraction of max_torque usable"),
+           singularity_margin: float = typer.Option(0.1, "--singularity-margin",
+                                                    help="least singularity measure (serial, parallel, Euler)"),
+           criterion: str = typer.Option("cond", help="cond (condition number) | logdet"),
+           starts: int = typer.Option(4, help="random starts of the optimisation"),
+           seed: int = typer.Option(0, help="seed of the random starts"),
+           rate: float = typer.Option(1000.0, help="rate of the CSV export and of the limits' fine check, Hz"),
+           out: Path = typer.Option(Path("out/excite"), help="folder for CSV, JSON and figures"),
+           json_path: Optional[Path] = typer.Option(None, "--json", help="also write the summary JSON here")):
+    """An excitation trajectory for identification, optimised for the base-parameter regressor's condition."""
+    from .identification import ExcitationSettings, design_excitation
+    from .problem import load_problem
+    from .report.identification import write_excitation
+    names = {f"excitation.{k}": f"--{k.replace('_', '-')}" for k in
+             ("period", "harmonics", "periods", "amplitude", "joint_range", "speed_fraction", "torque_fraction",
+              "singularity_margin", "criterion", "starts", "check_rate")}
+    names["excitation.check_rate"] = "--rate"
+    with _options_named(names):
+        settings = ExcitationSettings(period=period, harmonics=harmonics, periods=periods, amplitude=amplitude,
+                                      joint_range=joint_range, speed_fraction=speed_fraction,
+                                      torque_fraction=torque_fraction, singularity_margin=singularity_margin,
+                                      criterion=criterion, starts=starts, seed=seed, check_rate=rate)
+    prob = load_problem(problem)
+    prob.model.compile()
+    result = design_excitation(prob.model, settings)
+    write_excitation(result, prob.model, out, rate=rate)
+    _conclude(result, out, json_path)
+
+
+@app.command()
+@guarded
+def identify(problem: Path = typer.Argument(..., help="problem file (TOML): the nominal model"),
+             data: list[Path] = typer.Argument(..., help="measured CSV files: t, theta1..3, tau1..3 [, dtheta1..3]"),
+             validate: Optional[Path] = typer.Option(None, "--validate", help="a second data file: torque "
+                                                     "prediction of the nominal and the identified model"),
+             cutoff: Optional[float] = typer.Option(None, help="low-pass cut-off, Hz (default: from the data)"),
+             min_speed: float = typer.Option(0.0, "--min-speed", help="drop a joint's equation below this "
+                                             "|dtheta| (speed reversals), rad/s"),
+             singularity_margin: float = typer.Option(0.05, "--singularity-margin",
+                                                      help="drop postures below this singularity measure"),
+             max_condition: float = typer.Option(1e4, "--max-condition", help="directions of the scaled "
+                                                 "regressor weaker than s_max / this are unidentified"),
+             out: Path = typer.Option(Path("out/identify"), help="folder for identified.toml, JSON, CSV, figures"),
+             json_path: Optional[Path] = typer.Option(None, "--json", help="also write the summary JSON here")):
+    """Base parameters and friction from measured data, a physically consistent set, identified.toml.
+
+    Exit code 0 when every base parameter is identified, the consistent set is found and (with --validate)
+    the identified model predicts better by the documented criterion; 1 otherwise (files written); 2 on bad input.
+    """
+    from .identification import IdentifySettings, identify as run_identify, read_measurements, validate as run_val
+    from .identification.problem_file import identified_problem_text
+    from .problem import load_problem
+    from .report.identification import write_identification
+    names = {n: f"--{n.replace('_', '-')}" for n in ("cutoff", "min_speed", "singularity_margin", "max_condition")}
+    with _options_named(names):
+        settings = IdentifySettings(cutoff=cutoff, min_speed=min_speed, singularity_margin=singularity_margin,
+                                    max_condition=max_condition)
+    prob = load_problem(problem)
+    measured = [read_measurements(p) for p in data]
+    checked = read_measurements(validate) if validate is not None else None
+    prob.model.compile()
+    result = run_identify(prob.model, measured, settings)
+    text, identified, validation = None, None, None
+    if result.pi_consistent is not None:
+        from .parametric import INERTIAL
+        p = prob.model.parameters.copy()
+        p[INERTIAL] = result.pi_consistent
+        identified = prob.model.with_parameters(p)
+        text = identified_problem_text(prob, result.pi_consistent, note=f"Data: {', '.join(map(str, data))}.")
+        if checked is not None:
+            validation = run_val(prob.model, identified, checked, settings)
+    write_identification(result, text, out, validation=validation, identified_model=identified,
+                         nominal_model=prob.model)
+    typer.echo(result.message)
+    if validation is not None:
+        _echo_table("torque prediction on the validation file (N*m)",
+                    ["joint", "RMS nominal", "RMS identified", "max nominal", "max identified"],
+                    [[j + 1, float(validation.rms_nominal[j]), float(validation.rms_identified[j]),
+                      float(validation.max_nominal[j]), float(validation.max_identified[j])] for j in range(3)])
+        typer.echo(validation.message)
+    summary = result.summary()
+    if validation is not None:
+        summary["validation"] = validation.summary()
+    if json_path:
+        from .report import write_json
+        write_json(json_path, summary)
+    typer.echo(f"wrote {out}")
+    if not result.success or (validation is not None and not validation.better):
+        raise typer.Exit(1)
+
+
 def _usage_error_class() -> type:
     """click's UsageError, wherever this typer keeps click (typer >= 0.2x vendors it)."""
     return next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
