@@ -55,7 +55,8 @@ def figure_data(result: TuningResult) -> dict:
     return {"pole_map": _pixel_points(poles), "f_hz": omega / (2 * math.pi), "bode": bode, "step": step,
             "poles": poles,
             "requested": np.concatenate([jd.requested_poles(t.sample_time) for jd in result.joints]),
-            "diagonal": result.survey.diagonal, "extent_deg": math.degrees(result.survey.extent)}
+            "diagonal": result.survey.diagonal, "extent_deg": math.degrees(result.survey.extent),
+            "region": result.survey.describe()}
 
 
 def _pixel_points(poles, *, zoom: bool = False, pixels: int = 500):
@@ -170,7 +171,7 @@ def draw_inertia(d: dict):
     for j in range(3):
         ax[0, 0].hist(d["diagonal"][:, j], bins=40, alpha=0.5, label=f"joint {j + 1}: M_theta{j + 1}{j + 1}")
     ax[0, 0].set(xlabel="effective joint inertia (kg*m^2)", ylabel="number of postures")
-    ax[0, 0].set_title(f"Effective inertia over the workspace (+-{d['extent_deg']:.0f} deg per Euler angle)",
+    ax[0, 0].set_title(f"Effective inertia over the workspace ({d['region']})",
                        fontsize=10)
     legend_outside(ax[0, 0], "below", gap=0.5, fontsize=7, ncol=3)
     ax[0, 1].hist(np.abs(d["poles"]).max(axis=1), bins=40, color="tab:green")

@@ -18,7 +18,7 @@ from .loop import SampledLoop, joint_loop
 from .lqr import LQRComparison, lqr_comparison
 from .plant import JointPlant
 from .survey import (InertiaSurvey, check_gains, coupled_poles, dominant_pole_stats, scheduled_gains,
-                     workspace_inertia)
+                     survey_region, workspace_inertia)
 from .target import _CASES, DesignTarget
 from .verdicts import judged
 
@@ -211,7 +211,8 @@ def tune(problem, target: DesignTarget | None = None, *, trajectory=None, survey
     trajectory : object with ``duration`` and ``sample(t)``, optional
         Its postures join the workspace survey (default: the problem's motion, if any).
     survey : InertiaSurvey, optional
-        A precomputed survey.
+        A precomputed survey (default: :func:`~.survey.workspace_inertia` over the problem's ``[workspace]``
+        cone when it has one (:func:`~.survey.survey_region`), else over +-``extent`` per Euler angle).
     lqr : bool
         Also design the LQR on the linearised coupled model at home and compare it with the PD
         (:func:`lqr_comparison`, matched to the PD's smallest design bandwidth; about 1 s).
@@ -230,7 +231,7 @@ def tune(problem, target: DesignTarget | None = None, *, trajectory=None, survey
     if survey is None:
         step("workspace survey")
         survey = workspace_inertia(model, extent=extent, trajectory=trajectory if trajectory is not None
-                                   else problem.motion)
+                                   else problem.motion, region=survey_region(problem))
     friction = np.asarray(act.viscous_friction, float)
     ts, d = target.sample_time, target.delay_ticks
     J_design = survey.effective(target.design_inertia)

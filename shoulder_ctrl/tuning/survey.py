@@ -1,11 +1,21 @@
 """The workspace survey and the coupled 3-DOF loop over it.
 
 * :func:`workspace_inertia` samples the joint-space inertia ``M_theta = K^-T M K^-1`` (rotor
-  inertia included, as the model includes it) over the reachable workspace (a grid and random
-  postures within +-``extent`` per Euler angle, plus the postures of a trajectory), skips
-  postures near a singularity, and keeps the minimum, nominal (home posture) and maximum
+  inertia included, as the model includes it) over the orientations the problem works in (a grid and
+  random postures within +-``extent`` per Euler angle, or within the problem's ``[workspace]`` cone of
+  tilt and torsion when it has one (:func:`survey_region`), plus the postures of a trajectory), skips
+  postures near a singularity or out of reach, and keeps the minimum, nominal (home posture) and maximum
   effective inertia each motor sees, and the joint-space gravity stiffness
   ``G_theta = d tau_g / d theta`` at every posture (:class:`InertiaSurvey`).
+
+  Why the set comes from the problem: the Euler box +-45 deg was chosen for the paper's shoulder (its
+  Eq. 27 motion spans +-30 deg per angle; its parallel measure stays >= 0.27 of home over the box). A
+  non-orthogonal design may meet its parallel singularities inside such a box (``problems/spm_symmetric``
+  does: parallel measure down to 2.3 % of home's, effective inertia up to 255 x home's, joint-space
+  gravity stiffness eigenvalues down to -255 N*m/rad against kp = 1.8 N*m/rad for 8 Hz), where no PD of
+  the target's bandwidth can hold the platform: checking gains there judges the mechanism's
+  singularities, not the gains, at postures the problem never visits (its path stays within tilt
+  0.36 rad; over its ``[workspace]`` cone the parallel measure stays >= 21 % of home's).
 * :func:`coupled_poles` linearises the coupled 3-DOF closed loop around postures at rest
   (``M_theta de'' + B de' + G_theta e = tau``, joint PD, the same sampling, lag, delay and
   velocity estimator as :mod:`.loop`) and returns its discrete closed-loop poles;
@@ -43,7 +53,11 @@ class InertiaSurvey:
     skipped : int
         Postures dropped as near-singular.
     extent : float
-        Half-width of the sampled box per Euler angle, rad.
+        Half-width of the sampled box per Euler angle, rad; for a cone survey, the largest |psi| component
+        sampled (the half-width of the smallest Euler box around the cone's postures).
+    region : dict or None
+        The cone surveyed instead of the box (``{"kind": "cone", "max_tilt", "torsion", "torsion_axis"}``,
+        rad, from the problem's ``[workspace]``), None for the Euler box.
     """
 
     psi: np.ndarray
@@ -52,6 +66,15 @@ class InertiaSurvey:
     source: np.ndarray
     skipped: int
     extent: float
+    region: dict | None = None
+
+    def describe(self) -> str:
+        """The surveyed set in words (degrees), for titles and tables."""
+        if self.region is None:
+            return f"+-{math.degrees(self.extent):.0f} deg per Euler angle"
+        lo, hi = self.region["torsion"]
+        return (f"tilt <= {math.degrees(self.region['max_tilt']):.0f} deg, torsion "
+                f"{math.degrees(lo):.0f}..{math.degrees(hi):.0f} deg")
 
     @property
     def diagonal(self) -> np.ndarray:
@@ -76,6 +99,7 @@ class InertiaSurvey:
 
     def summary(self) -> dict:
         return {"n_postures": int(len(self.psi)), "skipped_singular": int(self.skipped), "extent_rad": self.extent,
+                "region": self.region,
                 "effective_inertia": {c: self.effective(c) for c in _CASES},
                 "posture_of_min": self.psi[self.argcase("min")], "posture_of_max": self.psi[self.argcase("max")],
                 "max_normalised_coupling": {"12": self.coupling()[0], "13": self.coupling()[1],
@@ -95,21 +119,69 @@ def gravity_stiffness_function(model):
     return ca.Function("gravity_stiffness", [psi], [G], ["psi"], ["G_theta"])
 
 
+def survey_region(problem):
+    """The orientation set the tuning surveys for ``problem``: its ``[workspace]`` cone, or None (the Euler box).
+
+    Returns
+    -------
+    WorkspaceSettings or None
+        The validated ``[workspace]`` table (:func:`shoulder_ctrl.workspace.workspace_settings`) when the
+        problem has one, else None.
+    """
+    if "workspace" not in problem.raw:
+        return None
+    from ..workspace import workspace_settings
+    return workspace_settings(problem)
+
+
+def cone_postures(region, grid: int, n_random: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """ZYX postures of a cone of tilt and torsion: its grid's cell centres and Haar-uniform random ones.
+
+    Parameters
+    ----------
+    region : WorkspaceSettings
+        ``max_tilt``, ``torsion`` (min, max) and ``torsion_axis`` are used (rad).
+    grid : int
+        Tilt cells of :func:`shoulder_ctrl.workspace.cone_grid` (2 x that many directions, as many torsions).
+    n_random : int
+        Random orientations, uniform in the Haar measure (cos tilt, direction and torsion uniform: the
+        measure is sin(tilt) dtilt ddirection dtorsion), seeded.
+
+    Returns
+    -------
+    grid_psi : ndarray, shape (2 grid^3, 3) (2 grid^2 for a single torsion)
+    random_psi : ndarray, shape (n_random, 3)
+    """
+    from ..workspace import cone_grid, tilt_torsion_rotation, zyx_angles
+    g = cone_grid(region.max_tilt, tuple(region.torsion), grid)
+    t, d, s = np.meshgrid(g.tilt, g.direction, g.torsion, indexing="ij")
+    grid_psi = zyx_angles(tilt_torsion_rotation(t.ravel(), d.ravel(), s.ravel(), region.torsion_axis))
+    rng = np.random.default_rng(seed)
+    tilt = np.arccos(rng.uniform(math.cos(region.max_tilt), 1.0, n_random))
+    direction = rng.uniform(0.0, 2 * math.pi, n_random)
+    torsion = rng.uniform(region.torsion[0], region.torsion[1], n_random)
+    random_psi = zyx_angles(tilt_torsion_rotation(tilt, direction, torsion, region.torsion_axis))
+    return grid_psi, random_psi.reshape(-1, 3)
+
+
 def workspace_inertia(model, *, extent: float = math.pi / 4, grid: int = 7, n_random: int = 1000,
-                      seed: int = 0, trajectory=None, n_trajectory: int = 400) -> InertiaSurvey:
+                      seed: int = 0, trajectory=None, n_trajectory: int = 400, region=None) -> InertiaSurvey:
     """Sample M_theta and G_theta over the workspace.
 
     Parameters
     ----------
     model : ShoulderModel
     extent : float
-        Half-width of the box of ZYX Euler angles sampled, rad (0 < extent < pi/2).
+        Half-width of the box of ZYX Euler angles sampled, rad (0 < extent < pi/2); unused with ``region``.
     grid : int
-        Points per axis of the regular grid (>= 2).
+        Points per axis of the regular grid (>= 2); with ``region``, the cone grid's tilt cells.
     n_random : int
-        Extra uniformly random postures (seeded).
+        Extra uniformly random postures (seeded): uniform in the box, or Haar-uniform in the cone.
     trajectory : object with ``duration`` and ``sample(t)``, optional
         Its postures are added (``n_trajectory`` samples).
+    region : WorkspaceSettings, optional
+        A cone of tilt and torsion (a problem's ``[workspace]``, :func:`survey_region`) sampled instead of
+        the Euler box (:func:`cone_postures`).
 
     Raises
     ------
@@ -119,14 +191,18 @@ def workspace_inertia(model, *, extent: float = math.pi / 4, grid: int = 7, n_ra
         If the home posture itself is near a singularity.
     """
     from ..model import EULER_TOL, PARALLEL_TOL, SERIAL_TOL
-    if not 0 < extent < math.pi / 2:
+    if region is None and not 0 < extent < math.pi / 2:
         raise InputError(f"extent = {extent:g} rad: must be in (0, pi/2)")
     if grid < 2 or n_random < 0:
         raise InputError(f"grid = {grid}, n_random = {n_random}: need grid >= 2 and n_random >= 0")
-    axis = np.linspace(-extent, extent, grid)
-    parts = [np.zeros((1, 3)), np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3),
-             np.random.default_rng(seed).uniform(-extent, extent, (n_random, 3))]
-    src = [["home"], ["grid"] * grid ** 3, ["random"] * n_random]
+    if region is None:
+        axis = np.linspace(-extent, extent, grid)
+        sampled = [np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3),
+                   np.random.default_rng(seed).uniform(-extent, extent, (n_random, 3))]
+    else:
+        sampled = list(cone_postures(region, grid, n_random, seed))
+    parts = [np.zeros((1, 3)), *sampled]
+    src = [["home"], ["grid"] * len(sampled[0]), ["random"] * n_random]
     if trajectory is not None:
         t = np.linspace(0.0, float(trajectory.duration), n_trajectory)
         parts.append(np.asarray(trajectory.sample(t)[0], float))
@@ -134,7 +210,8 @@ def workspace_inertia(model, *, extent: float = math.pi / 4, grid: int = 7, n_ra
     psi = np.concatenate(parts)
     source = np.array(sum(src, []))
     serial, parallel, euler = model.np.singularity_measures(psi)
-    keep = (serial.min(axis=1) >= SERIAL_TOL) & (parallel >= PARALLEL_TOL) & (euler >= EULER_TOL)
+    with np.errstate(invalid="ignore"):      # NaN measures: out of reach (the cones do not meet), dropped
+        keep = (serial.min(axis=1) >= SERIAL_TOL) & (parallel >= PARALLEL_TOL) & (euler >= EULER_TOL)
     if not keep[0]:
         model.check_posture(psi[0])
         raise SingularPostureError("the home posture psi = 0 is near a singularity")
@@ -142,7 +219,11 @@ def workspace_inertia(model, *, extent: float = math.pi / 4, grid: int = 7, n_ra
     M = model.np.joint_inertia(psi)
     Gf = gravity_stiffness_function(model)
     G = _unmap(Gf, psi)
-    return InertiaSurvey(psi, np.asarray(M).reshape(-1, 3, 3), G, source, int((~keep).sum()), float(extent))
+    if region is not None:
+        extent = float(np.abs(psi).max())
+        region = {"kind": "cone", "max_tilt": float(region.max_tilt), "torsion": [float(v) for v in region.torsion],
+                  "torsion_axis": [float(v) for v in region.torsion_axis]}
+    return InertiaSurvey(psi, np.asarray(M).reshape(-1, 3, 3), G, source, int((~keep).sum()), float(extent), region)
 
 
 def _unmap(fun, psi: np.ndarray) -> np.ndarray:
