@@ -356,7 +356,7 @@ def _link_angles(node: Node, U: np.ndarray, V0: np.ndarray) -> np.ndarray | None
     why = assembly_error(U, V0, la)
     if why is not None:
         raise node.error("link_angles", value, why)
-    return la
+    return None if np.all(la == np.pi / 2) else la      # 90 deg given explicitly: the orthogonal shoulder
 
 
 def _rigid_body(node: Node, name: str) -> RigidBody:
