@@ -556,6 +556,10 @@ def identify(problem: Path = typer.Argument(..., help="problem file (TOML): the 
                                                       help="drop postures below this singularity measure"),
              max_condition: float = typer.Option(1e4, "--max-condition", help="directions of the scaled "
                                                  "regressor weaker than s_max / this are unidentified"),
+             max_torque_uncertainty: float = typer.Option(0.03, "--max-torque-uncertainty",
+                                                          help="a parameter whose uncertainty could move a generic "
+                                                               "motion's torque by more than this fraction of "
+                                                               "max_torque is unidentified"),
              out: Path = typer.Option(Path("out/identify"), help="folder for identified.toml, JSON, CSV, figures"),
              json_path: Optional[Path] = typer.Option(None, "--json", help="also write the summary JSON here")):
     """Base parameters and friction from measured data, a physically consistent set, identified.toml.
@@ -567,10 +571,11 @@ def identify(problem: Path = typer.Argument(..., help="problem file (TOML): the 
     from .identification.problem_file import identified_problem_text
     from .problem import load_problem
     from .report.identification import write_identification
-    names = {n: f"--{n.replace('_', '-')}" for n in ("cutoff", "min_speed", "singularity_margin", "max_condition")}
+    names = {n: f"--{n.replace('_', '-')}" for n in ("cutoff", "min_speed", "singularity_margin", "max_condition",
+                                                      "max_torque_uncertainty")}
     with _options_named(names):
         settings = IdentifySettings(cutoff=cutoff, min_speed=min_speed, singularity_margin=singularity_margin,
-                                    max_condition=max_condition)
+                                    max_condition=max_condition, max_torque_uncertainty=max_torque_uncertainty)
     prob = load_problem(problem)
     measured = [read_measurements(p) for p in data]
     checked = read_measurements(validate) if validate is not None else None

@@ -9,6 +9,9 @@ Per file (:func:`prepare`):
    ``1000 x`` its noise floor (the median power over the upper half of the band), within
    [0.2 Hz, 0.4 x Nyquist].
 2. **Derivatives**: central differences (``numpy.gradient``) of the filtered angles (or velocities).
+   The regressor's Coulomb columns tanh(dtheta_j / eps) are filtered by the same filter (the torque is
+   linear in the parameters, so the filtered torque is the filtered regressor times them): the measured
+   torque's step at a speed reversal is smoothed by the filter, and so is the column's.
 3. **Samples**: ``edge`` cut-off periods dropped at both ends (the filter's transients), then one
    sample every fs / (``decimation`` x cut-off) (the filtered signals are band-limited, so the kept
    residuals are nearly uncorrelated and the standard deviations below honest); postures whose
@@ -28,7 +31,9 @@ Then (:func:`identify`) tau = Y_b(psi, dpsi, ddpsi) beta over every kept equatio
   look as good as any); a direction with s_k < s_max / ``max_condition`` is not identified by the data: the base parameters that make up such
   directions (|component| > 0.3) are reported as unidentifiable (standard deviation inf), the estimate
   is the minimum-norm one in the scaled coordinates and the physically consistent set takes the nominal
-  values along those directions (:mod:`.consistent`);
+  values along those directions (:mod:`.consistent`); a base parameter whose standard deviation times
+  that column RMS (the torque its uncertainty could make on a generic motion) exceeds
+  ``max_torque_uncertainty`` x the largest max_torque is reported unidentifiable as well;
 * the physically consistent set (:func:`shoulder_ctrl.identification.consistent.consistent_parameters`).
 
 :func:`validate` predicts a second file's torques with the nominal and the identified model.
@@ -42,7 +47,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ConvergenceError, InputError
+from ..parametric import N_INERTIAL
 from .data import Measurements
+
+#: index of joint 1's Coulomb friction in pi (then joints 2, 3)
+COULOMB = N_INERTIAL - 3
 
 
 @dataclass(frozen=True)
@@ -65,6 +74,10 @@ class IdentifySettings:
         rad/s: a joint's equation is dropped where |dtheta_j| is below (0: keep every one).
     max_condition : float
         Directions of the column-scaled weighted regressor with s_k < s_max / max_condition are unidentified.
+    max_torque_uncertainty : float
+        A base parameter whose standard deviation times its column's RMS over random regular states (the
+        torque its uncertainty could make on a generic motion) exceeds this fraction of the largest
+        max_torque is unidentified too.
     psi_guess : tuple of 3 float
         The forward kinematics' first guess (the data's start posture), rad.
     consistent : bool
@@ -78,6 +91,7 @@ class IdentifySettings:
     singularity_margin: float = 0.05
     min_speed: float = 0.0
     max_condition: float = 1e4
+    max_torque_uncertainty: float = 0.03
     psi_guess: tuple = (0.0, 0.0, 0.0)
     consistent: bool = True
 
@@ -93,6 +107,8 @@ class IdentifySettings:
              "must be in [0, 1)")
         rule("min_speed", _num(self.min_speed) and self.min_speed >= 0, "must be >= 0 rad/s")
         rule("max_condition", _num(self.max_condition) and self.max_condition > 1, "must be > 1")
+        rule("max_torque_uncertainty", _num(self.max_torque_uncertainty) and self.max_torque_uncertainty > 0,
+             "must be > 0 (a fraction of max_torque)")
         g = np.asarray(self.psi_guess, float)
         rule("psi_guess", g.shape == (3,) and np.all(np.isfinite(g)), "must be 3 finite angles, rad")
 
@@ -120,6 +136,8 @@ class Prepared:
     use : (n, 3) bool
         Which joint equations are kept.
     rows_read, rows_kept : int
+    coulomb : (n, 3)
+        tanh(dtheta / eps) filtered like the torques (the Coulomb columns of the regressor).
     """
 
     path: str
@@ -133,6 +151,7 @@ class Prepared:
     use: np.ndarray
     rows_read: int
     rows_kept: int
+    coulomb: np.ndarray | None = None
 
 
 def choose_cutoff(theta: np.ndarray, rate: float) -> float:
@@ -167,6 +186,10 @@ def prepare(model, meas: Measurements, settings: IdentifySettings) -> Prepared:
     else:
         dtheta = np.gradient(theta, dt, axis=0)
     ddtheta = np.gradient(dtheta, dt, axis=0)
+    # the Coulomb columns filtered like the torques (the model is linear in the parameters, so F[Y] beta =
+    # F[tau]): the sign step of tanh(dtheta / eps) smoothed as the measured torque's step is
+    eps = float(model.parameters[30])
+    coulomb = filtfilt(b, a, np.tanh(dtheta / eps), axis=0)
     n_edge = int(math.ceil(settings.edge * rate / cutoff))
     step = max(1, int(rate / (settings.decimation * cutoff)))
     keep = np.arange(n_edge, len(meas.t) - n_edge, step)
@@ -174,6 +197,7 @@ def prepare(model, meas: Measurements, settings: IdentifySettings) -> Prepared:
         raise InputError(f"{meas.path}: {len(meas.t)} rows at {rate:g} Hz leave {len(keep)} samples after dropping "
                          f"{n_edge} at each end (cut-off {cutoff:.3g} Hz): too short, record longer")
     theta, dtheta, ddtheta, tau, t = theta[keep], dtheta[keep], ddtheta[keep], tau[keep], meas.t[keep]
+    coulomb = coulomb[keep]
     psi = _forward_kinematics(model, theta, np.asarray(settings.psi_guess, float), meas.path, t)
     K = np.reshape(model.np.velocity_map(psi), (-1, 3, 3))
     dpsi = np.linalg.solve(K, dtheta[..., None])[..., 0]
@@ -184,7 +208,8 @@ def prepare(model, meas: Measurements, settings: IdentifySettings) -> Prepared:
     use = np.repeat((regular >= settings.singularity_margin)[:, None], 3, axis=1)
     if settings.min_speed > 0:
         use &= np.abs(dtheta) >= settings.min_speed
-    return Prepared(meas.path, float(cutoff), t, psi, dpsi, ddpsi, dtheta, tau, use, len(meas.t), int(use.any(axis=1).sum()))
+    return Prepared(meas.path, float(cutoff), t, psi, dpsi, ddpsi, dtheta, tau, use, len(meas.t),
+                    int(use.any(axis=1).sum()), coulomb)
 
 
 def _forward_kinematics(model, theta, guess, path, t) -> np.ndarray:
@@ -295,8 +320,11 @@ def _weighted_rows(model, bp, prepared):
     from ..regressor import regressor
     Ys, taus, joints = [], [], []
     for p in prepared:
-        Yb = bp.base_regressor(np.reshape(regressor(model, p.psi, p.dpsi, p.ddpsi), (-1, 3, bp.independent.size
-                                                                                         + bp.dependent.size)))
+        Y = np.array(np.reshape(regressor(model, p.psi, p.dpsi, p.ddpsi), (-1, 3, N_INERTIAL)))
+        if p.coulomb is not None:
+            for j in range(3):
+                Y[:, j, COULOMB + j] = p.coulomb[:, j]
+        Yb = bp.base_regressor(Y)
         Ys.append(Yb[p.use])
         taus.append(p.tau[p.use])
         joints.append(np.nonzero(p.use)[1])
@@ -357,6 +385,10 @@ def identify(model, measurements: list, settings: IdentifySettings | None = None
         if identifiable.all():                # every direction spread thinly: name its largest components
             identifiable[np.abs(null).argmax(axis=1)] = False
     std = np.where(identifiable, std, np.inf)
+    # ... and a parameter whose uncertainty could move a generic motion's torque by more than the bound
+    bound = settings.max_torque_uncertainty * float(np.max(model.mechanism.actuators.max_torque))
+    uncertain = std * scale > bound
+    identifiable &= ~uncertain
     residual = tau - Y @ beta
     rms = np.array([np.sqrt(np.mean(residual[joint == j] ** 2)) if np.any(joint == j) else np.nan for j in range(3)])
     pi_nom = inertial_parameters(model)
@@ -371,9 +403,11 @@ def identify(model, measurements: list, settings: IdentifySettings | None = None
              for p in prepared]
     success = not unident and (not settings.consistent or consistency.get("success", False))
     if unident:
-        message = (f"{len(unident)} of {r} base parameters are not identified by the data (condition number "
-                   f"{cond:.3g} > {settings.max_condition:g} of the scaled regressor): {', '.join(unident)}; "
-                   "the consistent set keeps their nominal values: excite every joint (shoulder-ctrl excite)")
+        why = (f"condition number {cond:.3g} > {settings.max_condition:g} of the scaled regressor" if null.size else
+               f"their uncertainty could move a generic motion's torque by more than {bound:.3g} N*m")
+        message = (f"{len(unident)} of {r} base parameters are not identified by the data ({why}): "
+                   f"{', '.join(unident)}; the consistent set keeps their nominal values along unexcited "
+                   "directions: excite every joint (shoulder-ctrl excite)")
     else:
         message = (f"{r} base parameters from {len(yw)} equations of {len(prepared)} file(s), condition number "
                    f"{cond:.3g}; residual RMS {', '.join(f'{x:.3g}' for x in rms)} N*m")
@@ -432,6 +466,8 @@ JOINT_TOLERANCE = 1.05
 def validate(nominal, identified, meas: Measurements, settings: IdentifySettings | None = None) -> ValidationResult:
     """Predict the torques of ``meas`` with both models (inverse dynamics, friction in) after the same processing.
 
+    Each model's Coulomb term uses the filtered sign of :func:`prepare` (the measured torque is filtered).
+
     The verdict ``better``: sqrt(sum_j RMS_j^2) of the identified model <= :data:`IMPROVEMENT` x the nominal's,
     and every joint's RMS <= :data:`JOINT_TOLERANCE` x its nominal RMS.
     """
@@ -439,7 +475,11 @@ def validate(nominal, identified, meas: Measurements, settings: IdentifySettings
     p = prepare(nominal, meas, settings)
     keep = p.use.all(axis=1)
     tau = p.tau[keep]
+    # each model's Coulomb term with the filtered sign (as the measured torque's, see prepare)
+    from ..parametric import N_GEOMETRY
+    sharp = np.tanh(p.dtheta[keep] / float(nominal.parameters[30]))
     preds = [np.reshape(m.np.inverse_dynamics(p.psi[keep], p.dpsi[keep], p.ddpsi[keep]), (-1, 3))
+             + np.asarray(m.parameters, float)[N_GEOMETRY + COULOMB:] * (p.coulomb[keep] - sharp)
              for m in (nominal, identified)]
     rms = [np.sqrt(np.mean((tau - q) ** 2, axis=0)) for q in preds]
     mx = [np.abs(tau - q).max(axis=0) for q in preds]

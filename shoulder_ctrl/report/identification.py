@@ -125,8 +125,10 @@ def write_identification(result, problem_text: str | None, out_dir, *, validatio
 
 
 def parameter_data(result) -> dict:
-    """Estimates and 2-sigma bars relative to the larger of |nominal| and |estimate|."""
-    ref = np.maximum(np.maximum(np.abs(result.beta_nominal), np.abs(result.beta)), 1e-12)
+    """Estimates and 2-sigma bars relative to the largest of |nominal|, |estimate| and 2 sigma (finite)."""
+    two_sigma = np.where(np.isfinite(result.std), 2 * result.std, 0.0)
+    ref = np.maximum.reduce([np.abs(result.beta_nominal), np.abs(result.beta), two_sigma, np.full(len(two_sigma),
+                                                                                                  1e-300)])
     return {"names": list(result.names), "est": result.beta / ref, "std": np.where(np.isfinite(result.std),
                                                                                    result.std / ref, np.nan),
             "nom": result.beta_nominal / ref,
@@ -136,7 +138,7 @@ def parameter_data(result) -> dict:
 def draw_parameters(d: dict):
     """Figure: each base parameter's estimate with 2 sigma, the nominal and the consistent value (scaled)."""
     n = len(d["names"])
-    fig, ax = new_figure(1, 1, figsize=(max(8, 0.28 * n + 3), 4.6), bottom=2.0, right=2.2)
+    fig, ax = new_figure(1, 1, figsize=(max(8, 0.28 * n + 3), 4.2), bottom=1.6, right=2.2)
     a = ax[0, 0]
     x = np.arange(n)
     a.errorbar(x, d["est"], yerr=2 * np.nan_to_num(d["std"], nan=0.0), fmt="o", ms=3, label="estimate +- 2 sigma")
@@ -145,7 +147,7 @@ def draw_parameters(d: dict):
         a.plot(x, d["cons"], "s", mfc="none", ms=4, label="consistent")
     a.set_xticks(x)
     a.set_xticklabels(d["names"], rotation=90, fontsize=6)
-    a.set(ylabel="value / max(|nominal|, |estimate|)", title="Base parameters")
+    a.set(ylabel="value / max(|nominal|, |estimate|, 2 sigma)", title="Base parameters", ylim=(-2.1, 2.1))
     legend_outside(a)
     return fig
 
