@@ -458,6 +458,44 @@ def export(scenario: Path = typer.Argument(..., help="scenario file (TOML), e.g.
     typer.echo(result.message)
 
 
+# --- design (issue 23) -----------------------------------------------------------------------
+@app.command()
+@guarded
+def design(problem: Path = typer.Argument(..., help="problem file (TOML) with a [design] table"),
+           evaluations: Optional[int] = typer.Option(None, help="budget: designs evaluated (default: [design])"),
+           max_seconds: Optional[float] = typer.Option(None, "--max-seconds", help="budget: seconds of optimisation"),
+           population: Optional[int] = typer.Option(None, help="designs per generation (default: [design])"),
+           seed: Optional[int] = typer.Option(None, help="seed of the optimiser (default: [design], else 1)"),
+           refine: Optional[bool] = typer.Option(None, "--refine/--no-refine",
+                                                 help="gradient refinement of the chosen designs"),
+           scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address (default: this process)"),
+           out: Path = typer.Option(Path("out/design"), help="folder for pareto.csv, design.json, problem files, figures"),
+           json_path: Optional[Path] = typer.Option(None, "--json", help="also write the summary JSON here"),
+           figures: bool = typer.Option(True, "--figures/--no-figures", help="draw the PNG figures")):
+    """Optimise the shoulder's geometry and mass model for the [design] task; the Pareto front and problem files."""
+    from .design import design_settings, run_design
+    from .problem import load_problem
+    from .report.design import write_design
+    from .report.figures import figures_enabled
+    with _options_named({"evaluations": "--evaluations", "max_seconds": "--max-seconds",
+                         "population": "--population", "seed": "--seed"}):
+        prob = load_problem(problem)
+        settings = design_settings(prob, evaluations=evaluations, max_seconds=max_seconds, population=population,
+                                   seed=seed, refine=refine)
+    result = run_design(prob, settings, scheduler=scheduler, progress=True)
+    with figures_enabled(figures):
+        write_design(result, prob, out, json_path=json_path)
+    s = result.summary()
+    objs = list(settings.objectives)
+    rows = [[f"design {r + 1}"] + [result.front[k].metrics[o] for o in objs] for r, k in enumerate(result.chosen)]
+    if result.baseline is not None and result.baseline.metrics:
+        rows.append([f"{prob.name} (own)"] + [result.baseline.metrics.get(o) for o in objs])
+    _echo_table(f"design of {prob.name}: {len(result.front)} Pareto designs, {s['evaluations']} evaluated "
+                f"({s['where']})", ["design"] + objs, rows)
+    typer.echo(f"evaluation: {s['designs_per_s']:.0f} designs/s; optimiser wall time {s['wall_s']:.2f} s")
+    _conclude(result, out)
+
+
 # --- workspace (issue 22 item 3) -------------------------------------------------------------
 @app.command()
 @guarded

@@ -187,7 +187,7 @@ class Problem:
 
 
 #: top-level tables that later stages read themselves (validated by those stages)
-EXTENSION_TABLES = ("path", "timing", "selection", "workspace")
+EXTENSION_TABLES = ("path", "timing", "selection", "workspace", "design")
 #: largest |angle| a motion or path may reach, rad (a few hundred turns; beyond, sin and cos of a float
 #: lose their digits and a 300-digit constant would pass as an angle)
 MAX_ANGLE = 1000.0
@@ -318,6 +318,9 @@ def _validate_extensions(problem: Problem) -> None:
     if "workspace" in raw:
         from .workspace import workspace_settings
         workspace_settings(problem)
+    if "design" in raw:
+        from .design.settings import design_settings
+        design_settings(problem)
 
 
 def _check_angles(node: Node, keys: list, psi: np.ndarray, grid: np.ndarray, var: str) -> None:

@@ -1,0 +1,250 @@
+"""The design study's files: ``pareto.csv`` (every variable and metric of the front's designs, units in
+the column names), ``design.json`` (the summary), one problem file per chosen design under
+``designs/`` (``shoulder-ctrl run`` takes each as it is), and figures: the front (objective pairs,
+the chosen designs and the problem's own design on the same axes), the chosen designs drawn on the
+sphere with their limbs at home, and the optimiser's history."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .figures import figures_on, legend_outside, new_figure, render_figure, wait_figures
+from .writers import write_csv, write_json, write_text
+
+if TYPE_CHECKING:
+    from ..design import DesignStudyResult
+
+FIGURES = ("design_front.png", "design_geometry.png", "design_history.png")
+_SUFFIX = {"rad": "rad", "m": "m", "kg/m": "kg_per_m", "s": "s", "kg": "kg", "N*m": "Nm", "1": "1"}
+
+
+def column(name: str, unit: str) -> str:
+    """A CSV column name with its unit, e.g. ``cycle_time_s``, ``linear_density_kg_per_m``, ``gci_1``."""
+    return f"{name}_{_SUFFIX[unit]}"
+
+
+def pareto_columns(result: DesignStudyResult) -> dict:
+    """The columns of ``pareto.csv``: ``design`` (1-based row), ``chosen`` (rank among the chosen, 0 = not),
+    every variable and every metric (SI, units in the names)."""
+    from ..design.evaluate import METRICS
+    from ..design.family import UNITS, VARIABLES
+    front = result.front
+    rank = {i: r + 1 for r, i in enumerate(result.chosen)}
+    cols = {"design": np.arange(1, len(front) + 1, dtype=float),
+            "chosen": np.array([rank.get(i, 0) for i in range(len(front))], float)}
+    for v in VARIABLES:
+        cols[column(v, UNITS[v])] = np.array([p.variables[v] for p in front], float)
+    for m, unit in METRICS.items():
+        cols[column(m, unit)] = np.array([p.metrics[m] for p in front], float)
+    return cols
+
+
+# ----------------------------------------------------------------------------- problem files
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        if not math.isfinite(v):
+            raise ValueError(f"not a finite number: {v}")
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def toml_text(data: dict, prefix: str = "") -> str:
+    """``data`` (nested dicts of numbers, strings, booleans, lists; lists of tables) as TOML."""
+    lines, tables, arrays = [], [], []
+    for k, v in data.items():
+        key = k if k.replace("_", "").isalnum() else json.dumps(k)
+        if isinstance(v, dict):
+            tables.append((key, v))
+        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            arrays.append((key, v))
+        else:
+            lines.append(f"{key} = {_toml_value(v)}")
+    out = "\n".join(lines) + ("\n" if lines else "")
+    for key, v in tables:
+        name = f"{prefix}{key}"
+        out += f"\n[{name}]\n" + toml_text(v, name + ".")
+    for key, items in arrays:
+        for item in items:
+            out += f"\n[[{prefix}{key}]]\n" + toml_text(item, f"{prefix}{key}.")
+    return out
+
+
+def _body_table(body) -> dict:
+    return {"mass": float(body.mass), "com": [float(x) for x in body.com],
+            "inertia": [[float(x) for x in row] for row in body.inertia]}
+
+
+def design_problem(result: DesignStudyResult, problem, k: int, rank: int) -> dict:
+    """The problem file (as a dict) of front design ``k``: the problem's tables with this design's
+    ``[mechanism]`` and a rigid ``[mass_model]`` (the arcs; the platform kept), without ``[design]``."""
+    fam = result.family
+    pt = result.front[k]
+    x = np.array([pt.variables[v] for v in fam.free])
+    mech = fam.mechanism(x)
+    raw = {key: value for key, value in problem.raw.items() if key != "design"}
+    raw["name"] = f"{problem.name}_design{rank}"
+    raw["description"] = (f"Design {rank} of the study of {problem.name} (front row {k + 1}): "
+                          + ", ".join(f"{v} = {pt.variables[v]:.6g}" for v in fam.free))
+    raw["mechanism"] = {"base_axes": [[float(x) for x in r] for r in mech.base_axes],
+                        "platform_axes": [[float(x) for x in r] for r in mech.platform_axes],
+                        "working_mode": [int(m) for m in mech.working_mode],
+                        "link_angles": [float(a) for a in mech.link_angle_pairs[0]]}
+    raw["mass_model"] = {"kind": "rigid", "frame_link": _body_table(mech.frame_links[0]),
+                         "connecting_link": _body_table(mech.connecting_links[0]),
+                         "platform": _body_table(mech.platform)}
+    motion = raw.get("motion")
+    if isinstance(motion, dict) and isinstance(motion.get("csv"), str):     # a table motion: its CSV from here
+        csv = Path(motion["csv"])
+        raw["motion"] = dict(motion, csv=str(csv if csv.is_absolute() else (Path(problem.path).parent / csv).resolve()))
+    return raw
+
+
+# ----------------------------------------------------------------------------- figures
+def front_data(result: DesignStudyResult) -> dict:
+    """Pure data of the front figure: the objectives of every front design, the chosen ones, the baseline."""
+    from ..design.settings import OBJECTIVES
+    objs = list(result.settings.objectives)
+    F = np.array([[p.metrics[o] for o in objs] for p in result.front], float).reshape(len(result.front), len(objs))
+    base = None
+    if result.baseline is not None and result.baseline.metrics:
+        base = [result.baseline.metrics.get(o, np.nan) for o in objs]
+    return {"objectives": objs, "units": [OBJECTIVES[o][0] for o in objs], "F": F, "chosen": list(result.chosen),
+            "baseline": base, "baseline_name": result.problem, "baseline_feasible": bool(result.baseline and
+                                                                                     result.baseline.feasible)}
+
+
+def draw_front(d: dict):
+    """Figure: each pair of objectives (one panel per pair; one objective: its values by design), the front's
+    designs as dots, the chosen ones numbered, the problem's own design as a star."""
+    objs, F = d["objectives"], d["F"]
+    pairs = [(i, j) for i in range(len(objs)) for j in range(i + 1, len(objs))] or [(None, 0)]
+    n = len(pairs)
+    fig, ax = new_figure(1, n, figsize=(4.2 * n + 1.8, 4.0), right=1.9, wspace=0.9, bottom=0.65)
+    for a, (i, j) in zip(ax[0], pairs):
+        xs = np.arange(1, len(F) + 1) if i is None else F[:, i]
+        a.plot(xs, F[:, j], "o", ms=3.5, color="tab:blue", label="Pareto designs")
+        for r, k in enumerate(d["chosen"]):
+            a.plot(xs[k], F[k, j], "o", ms=8, mfc="none", mec="tab:red", label="chosen" if r == 0 else None)
+            a.annotate(str(r + 1), (xs[k], F[k, j]), xytext=(4, 4), textcoords="offset points", fontsize=8, color="tab:red")
+        if d["baseline"] is not None and i is not None:
+            a.plot(d["baseline"][i], d["baseline"][j], "*", ms=12, color="black",
+                   label=f"{d['baseline_name']} (own design)" + ("" if d["baseline_feasible"] else ", infeasible"))
+        a.set_xlabel("design" if i is None else f"{objs[i]} ({d['units'][i]})")
+        a.set_ylabel(f"{objs[j]} ({d['units'][j]})")
+        a.grid(alpha=0.3)
+    legend_outside(ax[0, -1], fontsize=7)
+    return fig
+
+
+def geometry_data(result: DesignStudyResult, problem) -> dict:
+    """Pure data of the geometry figure: U, W0, V0 (3, 3) at home of each chosen design and of the problem's."""
+    from .. import kinematics as kin
+    from ..design.family import middle_axes
+    fam = result.family
+    designs = []
+    for r, k in enumerate(result.chosen):
+        pt = result.front[k]
+        x = np.array([[pt.variables[v] for v in fam.free]])
+        U, V0 = fam.axes(x)
+        W0 = middle_axes(U, V0, fam.working_mode[None, :], np.full((1, 3), pt.variables["alpha1"]),
+                         np.full((1, 3), pt.variables["alpha2"]))
+        designs.append({"title": f"design {r + 1}", "U": U[0], "W": W0[0], "V": V0[0]})
+    m = problem.mechanism
+    designs.append({"title": f"{problem.name} (own)", "U": np.asarray(m.base_axes, float),
+                    "W": kin.initial_middle_axes(m), "V": np.asarray(m.platform_axes, float)})
+    return {"designs": designs, "axis": fam.axis}
+
+
+def _arc(a, b, n=40):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ang = math.atan2(np.linalg.norm(np.cross(a, b)), a @ b)
+    if ang < 1e-9:
+        return np.array([a, b])
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    return (np.sin((1 - t) * ang) * a + np.sin(t * ang) * b) / math.sin(ang)
+
+
+def draw_geometry(d: dict):
+    """Figure: per design the unit sphere (wire), each limb's frame link U_i -> W_i (solid) and connecting
+    link W_i -> V_i (dashed) at home as great-circle arcs, the axes marked, the symmetry axis k grey."""
+    designs = d["designs"]
+    n = len(designs)
+    fig, ax = new_figure(1, n, figsize=(3.3 * n + 0.4, 3.9), left=0.2, right=0.2, wspace=0.2, bottom=0.2, top=0.45,
+                         subplot_kw={"projection": "3d"})
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 25), np.linspace(0, np.pi, 13))
+    colors = ("tab:blue", "tab:orange", "tab:green")
+    for a, g in zip(ax[0], designs):
+        a.plot_wireframe(np.cos(u) * np.sin(v), np.sin(u) * np.sin(v), np.cos(v), color="0.85", lw=0.4)
+        k = np.asarray(d["axis"])
+        a.plot(*np.stack([np.zeros(3), 1.2 * k]).T, color="0.5", lw=1.0)
+        for i in range(3):
+            c = colors[i]
+            fr, co = _arc(g["U"][i], g["W"][i]), _arc(g["W"][i], g["V"][i])
+            a.plot(*fr.T, color=c, lw=2.0)
+            a.plot(*co.T, color=c, lw=1.5, ls="--")
+            for p, mk in ((g["U"][i], "s"), (g["W"][i], "o"), (g["V"][i], "^")):
+                a.scatter(*p, color=c, marker=mk, s=18)
+        a.set_title(g["title"], fontsize=9)
+        a.set_box_aspect((1, 1, 1))
+        a.set_xlim(-1, 1), a.set_ylim(-1, 1), a.set_zlim(-1, 1)
+        a.set_xticks([]), a.set_yticks([]), a.set_zticks([])
+        a.view_init(elev=20, azim=35)
+    return fig
+
+
+def history_data(result: DesignStudyResult) -> dict:
+    """Pure data of the history figure: evaluations and the best feasible first objective."""
+    h = np.array(result.history, float).reshape(-1, 2)
+    return {"evaluations": h[:, 0], "best": h[:, 1], "objective": result.settings.objectives[0]}
+
+
+def draw_history(d: dict):
+    """Figure: the best feasible value of the first objective against the designs evaluated."""
+    fig, ax = new_figure(1, 1, figsize=(6, 3.2))
+    a = ax[0, 0]
+    a.plot(d["evaluations"], d["best"], "-o", ms=2.5)
+    a.set_xlabel("designs evaluated")
+    a.set_ylabel(f"best feasible {d['objective']} (sense-signed)")
+    a.grid(alpha=0.3)
+    return fig
+
+
+def write_design(result: DesignStudyResult, problem, out_dir, *, json_path=None) -> list[Path]:
+    """Write ``pareto.csv``, ``design.json``, ``designs/<name>_design<k>.toml`` for the chosen designs and the
+    figures into ``out_dir`` (the summary to ``json_path`` too); returns the files."""
+    out_dir = Path(out_dir)
+    summary = result.summary()
+    files = [write_csv(out_dir / "pareto.csv", pareto_columns(result), fmt="%.17g")]
+    written = []
+    for r, k in enumerate(result.chosen):
+        data = design_problem(result, problem, k, r + 1)
+        path = out_dir / "designs" / f"{data['name']}.toml"
+        header = (f"# Written by shoulder-ctrl design from {Path(problem.path).name}: chosen design {r + 1} "
+                  f"(pareto.csv row {k + 1}){' - the recommended one' if r == 0 else ''}.\n")
+        files.append(write_text(path, header + toml_text(data)))
+        written.append(str(path.relative_to(out_dir)))
+    summary["problem_files"] = written
+    files.append(write_json(out_dir / "design.json", summary))
+    if json_path is not None:
+        files.append(write_json(Path(json_path), summary))
+    if figures_on():
+        if result.front:
+            files.append(render_figure(draw_front, front_data(result), out_dir / FIGURES[0]))
+            files.append(render_figure(draw_geometry, geometry_data(result, problem), out_dir / FIGURES[1]))
+        files.append(render_figure(draw_history, history_data(result), out_dir / FIGURES[2]))
+        wait_figures()
+    return files
