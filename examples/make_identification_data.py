@@ -40,7 +40,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("out/identification_data"))
     args = ap.parse_args(argv)
 
-    from shoulder_ctrl.identification import ExcitationSettings, FourierExcitation, design_excitation
+    from shoulder_ctrl.identification import ExcitationSettings, design_excitation
+    from shoulder_ctrl.identification.excitation import excitation_from_dict
     from shoulder_ctrl.identification.simulated import DENSITY_FACTORS, simulate_measurements, true_parameters
     from shoulder_ctrl.problem import load_problem
     from shoulder_ctrl.report.writers import write_csv, write_json
@@ -49,11 +50,10 @@ def main(argv=None) -> int:
     model = problem.model
     model.compile()
     if args.excitation is not None:
-        c = json.loads(args.excitation.read_text())["coefficients"]
-        excitation = FourierExcitation(c["psi0"], c["period_s"], c["a"], c["b"], args.periods)
+        coefficients = json.loads(args.excitation.read_text())["coefficients"]
+        excitation = excitation_from_dict(coefficients, model, args.periods)
     else:
-        excitation = design_excitation(model, ExcitationSettings(starts=2, periods=args.periods)).trajectory
-        excitation = FourierExcitation(excitation.psi0, excitation.period, excitation.a, excitation.b, args.periods)
+        excitation = design_excitation(model, ExcitationSettings(starts=2)).trajectory.repeated(args.periods)
     p_true = true_parameters(model)
     truth = model.with_parameters(p_true)
     args.out.mkdir(parents=True, exist_ok=True)

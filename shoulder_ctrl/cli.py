@@ -556,6 +556,7 @@ def excite(problem: Path = typer.Argument(..., help="problem file (TOML)"),
            singularity_margin: float = typer.Option(0.1, "--singularity-margin",
                                                     help="least singularity measure (serial, parallel, Euler)"),
            criterion: str = typer.Option("cond", help="cond (condition number) | logdet"),
+           coordinates: str = typer.Option("task", help="task (Fourier series in psi) | joint (in theta)"),
            starts: int = typer.Option(4, help="random starts of the optimisation"),
            seed: int = typer.Option(0, help="seed of the random starts"),
            rate: float = typer.Option(1000.0, help="rate of the CSV export and of the limits' fine check, Hz"),
@@ -567,13 +568,14 @@ def excite(problem: Path = typer.Argument(..., help="problem file (TOML)"),
     from .report.identification import write_excitation
     names = {f"excitation.{k}": f"--{k.replace('_', '-')}" for k in
              ("period", "harmonics", "periods", "amplitude", "joint_range", "speed_fraction", "torque_fraction",
-              "singularity_margin", "criterion", "starts", "check_rate")}
+              "singularity_margin", "criterion", "starts", "check_rate", "coordinates")}
     names["excitation.check_rate"] = "--rate"
     with _options_named(names):
         settings = ExcitationSettings(period=period, harmonics=harmonics, periods=periods, amplitude=amplitude,
                                       joint_range=joint_range, speed_fraction=speed_fraction,
                                       torque_fraction=torque_fraction, singularity_margin=singularity_margin,
-                                      criterion=criterion, starts=starts, seed=seed, check_rate=rate)
+                                      criterion=criterion, starts=starts, seed=seed, check_rate=rate,
+                                      coordinates=coordinates)
     prob = load_problem(problem)
     prob.model.compile()
     result = design_excitation(prob.model, settings)

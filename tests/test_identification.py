@@ -69,7 +69,7 @@ def test_excitation_is_periodic_at_rest_and_within_the_limits(setup):
     # the reported condition numbers, recomputed on this grid, and the design beats the plain sinusoid
     W = stacked_regressor(model, setup["bp"], psi, dpsi, ddpsi)
     assert condition_number(W) == pytest.approx(ex.condition_number, rel=0.05)
-    Ws = stacked_regressor(model, setup["bp"], *plain_sinusoid(traj.psi0, ex.limits["psi_excursion"]["max"],
+    Ws = stacked_regressor(model, setup["bp"], *plain_sinusoid(traj.psi0, ex.limits["excursion"]["max"],
                                                                 traj.period, tf))
     assert condition_number(Ws) == pytest.approx(ex.sinusoid_condition_number, rel=0.05)
     assert ex.condition_number < ex.sinusoid_condition_number / 3
@@ -232,3 +232,24 @@ def test_cli_identify_writes_the_problem_file_and_bad_data_exits_2(setup, tmp_pa
     code = main(["excite", PROBLEM, "--harmonics", "1", "--out", str(tmp_path / "out3")])
     err = capsys.readouterr().err.strip()
     assert code == 2 and "--harmonics = 1" in err
+
+
+def test_joint_coordinate_excitation_maps_through_the_kinematics(setup):
+    model = setup["model"]
+    a = np.array([[0.2, -0.1, 0.0], [0.0, 0.1, -0.2 / 3], [-0.1, 0.05, 0.0]])
+    b = np.array([[0.1, -0.025, 0.0], [0.0, 0.09, -0.04], [-0.08, 0.02, 0.0]])
+    # at rest at t = 0: sum k a_k = 0 and sum k^2 b_k = 0 per joint
+    np.testing.assert_allclose(a @ [1, 2, 3], 0.0, atol=1e-15)
+    np.testing.assert_allclose(b @ [1, 4, 9], 0.0, atol=1e-15)
+    traj = FourierExcitation(np.zeros(3), 5.0, a, b, 1, "joint", model)
+    t = np.linspace(0.0, 5.0, 101)
+    psi, dpsi, ddpsi = traj.sample(t)
+    theta, dtheta, ddtheta = traj.series(t)
+    np.testing.assert_allclose(model.np.ik(psi), theta, atol=1e-10)
+    np.testing.assert_allclose(model.np.joint_rates(psi, dpsi), dtheta, atol=1e-10)
+    np.testing.assert_allclose(model.np.joint_accelerations(psi, dpsi, ddpsi), ddtheta, atol=1e-9)
+    np.testing.assert_allclose(dpsi[[0, -1]], 0.0, atol=1e-12)
+    ex = design_excitation(model, ExcitationSettings(coordinates="joint", harmonics=3, period=5.0, starts=1,
+                                                     max_iterations=3, design_samples=24, check_rate=200.0),
+                           setup["bp"])
+    assert ex.success and ex.trajectory.coordinates == "joint" and np.isfinite(ex.condition_number)

@@ -1,10 +1,12 @@
-"""An excitation trajectory for identification: a periodic Fourier series in the task coordinates psi.
+"""An excitation trajectory for identification: a periodic Fourier series in the task coordinates psi
+(``coordinates = "task"``) or in the joint angles theta (``"joint"``).
 
-Each coordinate j (Swevers et al. 1997, here with the start posture built in)::
+Each coordinate j of q = psi or theta (Swevers et al. 1997, here with the start posture built in)::
 
-    psi_j(t) = psi0_j + sum_k a_jk sin(k w t) + b_jk (cos(k w t) - 1),      w = 2 pi / T, k = 1..H
+    q_j(t) = q0_j + sum_k a_jk sin(k w t) + b_jk (cos(k w t) - 1),      w = 2 pi / T, k = 1..H
 
-is T-periodic, starts and ends (every period) at psi0, and is at rest there when
+is T-periodic, starts and ends (every period) at q0 (theta0 = ik(psi0) in joint coordinates), and is at
+rest there when
 sum_k k a_jk = 0 (dpsi(0) = 0) and sum_k k^2 b_jk = 0 (ddpsi(0) = 0): the coefficients live in the null
 space of those two rows, 2 H - 2 free numbers per coordinate. The design maximises the information of
 the stacked base-parameter regressor W (Y_b of :func:`shoulder_ctrl.regressor.base_parameters` over one
@@ -14,15 +16,19 @@ fixed norms from random states), by SLSQP (finite-difference gradients) from ``s
 each first scaled into the limits. The limits, on the design grid during the search and then on the
 fine grid of ``check_rate`` (the result's verdict):
 
-* |psi_j - psi0_j| <= ``amplitude`` (and |theta_j - theta_j(psi0)| <= ``joint_range`` when given);
+* |q_j - q0_j| <= ``amplitude`` (and |theta_j - theta_j(psi0)| <= ``joint_range`` when given);
 * |dtheta_j| <= ``speed_fraction`` max_speed_j, |ddtheta_j| <= max_acceleration_j (when the problem
   has one), |tau_j| <= ``torque_fraction`` max_torque_j with the model's inverse dynamics (friction in);
 * every singularity measure (serial, parallel, Euler; :meth:`ShoulderModel.singularity_measures`)
   >= ``singularity_margin``.
 
 If the fine grid finds a limit the design grid missed, the whole series is scaled down until it holds
-(reported in the message). The comparison: a plain sinusoid psi_j = psi0_j + A_j sin(w t + 2 pi j / 3)
+(reported in the message). The comparison: a plain sinusoid q_j = q0_j + A_j sin(w t + 2 pi j / 3)
 with A_j the design's own largest excursion, its regressor stacked on the same fine grid.
+
+In joint coordinates psi follows by the forward kinematics (Newton, warm-started sample to sample in
+time order from psi0: the working and assembly modes of psi0), dpsi = K^-1 dtheta and
+ddpsi = K^-1 (ddtheta - dK/dt dpsi); a sample where it fails is NaN (and violates the limits).
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ from ..errors import InputError
 from ..trajectory import Trajectory
 
 CRITERIA = ("cond", "logdet")
+COORDINATES = ("task", "joint")
 
 
 @dataclass(frozen=True)
@@ -53,7 +60,7 @@ class ExcitationSettings:
     periods : int
         Periods in the exported trajectory (the data file repeats the motion; more periods average noise).
     amplitude : float
-        Largest |psi_j - psi0_j|, rad.
+        Largest |q_j - q0_j| of the series' coordinates, rad.
     joint_range : float or None
         Largest |theta_j - theta_j(psi0)|, rad (None: not checked).
     speed_fraction, torque_fraction : float
@@ -72,6 +79,8 @@ class ExcitationSettings:
         SLSQP iterations per start.
     start_posture : tuple of 3 float
         psi0, rad.
+    coordinates : {"task", "joint"}
+        The series' coordinates: psi or theta.
     """
 
     period: float = 10.0
@@ -89,6 +98,7 @@ class ExcitationSettings:
     check_rate: float = 1000.0
     max_iterations: int = 60
     start_posture: tuple = (0.0, 0.0, 0.0)
+    coordinates: str = "task"
 
     def __post_init__(self):
         def rule(name, ok, text):
@@ -105,6 +115,7 @@ class ExcitationSettings:
         rule("singularity_margin", _finite(self.singularity_margin) and 0 <= self.singularity_margin < 1,
              "must be in [0, 1)")
         rule("criterion", self.criterion in CRITERIA, f"must be one of {', '.join(CRITERIA)}")
+        rule("coordinates", self.coordinates in COORDINATES, f"must be one of {', '.join(COORDINATES)}")
         rule("starts", _int(self.starts) and 1 <= self.starts <= 100, "must be an integer in [1, 100]")
         rule("design_samples", _int(self.design_samples) and 4 * self.harmonics <= self.design_samples <= 5000,
              f"must be an integer in [4 harmonics = {4 * self.harmonics}, 5000]")
@@ -136,14 +147,23 @@ class FourierExcitation(Trajectory):
     period : float
         s.
     a, b : array_like, shape (3, H)
-        Sine and cosine coefficients, rad.
+        Sine and cosine coefficients, rad (of psi, or of theta in joint coordinates).
     periods : int
+    coordinates : {"task", "joint"}
+    model : ShoulderModel
+        Needed in joint coordinates (the forward kinematics).
     """
 
     kind = "fourier"
 
-    def __init__(self, psi0, period: float, a, b, periods: int = 1):
+    def __init__(self, psi0, period: float, a, b, periods: int = 1, coordinates: str = "task", model=None):
+        if coordinates not in COORDINATES:
+            raise InputError(f"FourierExcitation: coordinates = {coordinates!r}: must be one of {', '.join(COORDINATES)}")
+        if coordinates == "joint" and model is None:
+            raise InputError("FourierExcitation: joint coordinates need the model (forward kinematics)")
+        self.coordinates, self.model = coordinates, model
         self.psi0 = np.asarray(psi0, float).reshape(3)
+        self.q0 = self.psi0 if coordinates == "task" else np.asarray(model.np.ik(self.psi0), float).reshape(3)
         self.period = float(period)
         self.a = np.asarray(a, float)
         self.b = np.asarray(b, float)
@@ -157,24 +177,69 @@ class FourierExcitation(Trajectory):
     def harmonics(self) -> int:
         return self.a.shape[1]
 
-    def sample(self, t):
-        """psi, dpsi, ddpsi at t (N,), each (N, 3); t clipped to [0, duration] (at rest outside)."""
+    def series(self, t):
+        """q, dq, ddq of the series' coordinates at t (N,), each (N, 3); t clipped to [0, duration]."""
         t = np.clip(np.atleast_1d(np.asarray(t, float)), 0.0, self.duration)
         k = np.arange(1, self.harmonics + 1)
         w = 2 * np.pi / self.period * k                     # (H,)
         s, c = np.sin(np.outer(t, w)), np.cos(np.outer(t, w))  # (N, H)
-        psi = self.psi0 + s @ self.a.T + (c - 1) @ self.b.T
-        dpsi = (c * w) @ self.a.T - (s * w) @ self.b.T
-        ddpsi = -(s * w ** 2) @ self.a.T - (c * w ** 2) @ self.b.T
-        return psi, dpsi, ddpsi
+        q = self.q0 + s @ self.a.T + (c - 1) @ self.b.T
+        dq = (c * w) @ self.a.T - (s * w) @ self.b.T
+        ddq = -(s * w ** 2) @ self.a.T - (c * w ** 2) @ self.b.T
+        return q, dq, ddq
+
+    def sample(self, t):
+        """psi, dpsi, ddpsi at t (N,), each (N, 3); t clipped to [0, duration] (at rest outside)."""
+        q, dq, ddq = self.series(t)
+        if self.coordinates == "task":
+            return q, dq, ddq
+        return joint_to_task(self.model, q, dq, ddq, self.psi0, np.atleast_1d(np.asarray(t, float)))
 
     def scaled(self, factor: float) -> "FourierExcitation":
         """The same series with every coefficient times ``factor``."""
-        return FourierExcitation(self.psi0, self.period, self.a * factor, self.b * factor, self.periods)
+        return FourierExcitation(self.psi0, self.period, self.a * factor, self.b * factor, self.periods,
+                                 self.coordinates, self.model)
+
+    def repeated(self, periods: int) -> "FourierExcitation":
+        """The same series over ``periods`` periods."""
+        return FourierExcitation(self.psi0, self.period, self.a, self.b, periods, self.coordinates, self.model)
 
     def to_dict(self) -> dict:
-        return {"kind": self.kind, "duration_s": self.duration, "period_s": self.period, "periods": self.periods,
-                "psi0": self.psi0, "a": self.a, "b": self.b}
+        return {"kind": self.kind, "coordinates": self.coordinates, "duration_s": self.duration,
+                "period_s": self.period, "periods": self.periods, "psi0": self.psi0, "q0": self.q0,
+                "a": self.a, "b": self.b}
+
+
+def excitation_from_dict(data: dict, model=None, periods: int | None = None) -> FourierExcitation:
+    """Rebuild a :class:`FourierExcitation` from :meth:`FourierExcitation.to_dict` (``excitation.json``'s
+    ``coefficients``), over ``periods`` periods (default its own)."""
+    return FourierExcitation(data["psi0"], data["period_s"], data["a"], data["b"],
+                             int(periods if periods is not None else data.get("periods", 1)),
+                             data.get("coordinates", "task"), model)
+
+
+def joint_to_task(model, theta, dtheta, ddtheta, psi0, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """psi, dpsi, ddpsi of joint motions (N, 3) at times t (N,): the forward kinematics warm-started in time
+    order from psi0; rows where it does not converge are NaN."""
+    order = np.argsort(t, kind="stable")
+    psi = np.full_like(theta, np.nan)
+    g = np.asarray(psi0, float)
+    fk = model.np.fk
+    for k in order:
+        x = np.asarray(fk(theta[k], g), float).reshape(3)
+        if np.all(np.isfinite(x)):
+            psi[k] = g = x
+    res = np.abs(np.angle(np.exp(1j * (np.reshape(model.np.ik(np.nan_to_num(psi)), (-1, 3)) - theta)))).max(axis=1)
+    psi[~(res <= 1e-8)] = np.nan
+    K = np.reshape(model.np.velocity_map(np.nan_to_num(psi)), (-1, 3, 3))
+    with np.errstate(all="ignore"):
+        dpsi = np.linalg.solve(K, dtheta[..., None])[..., 0]
+        bias = np.reshape(model.np.joint_accelerations(np.nan_to_num(psi), np.nan_to_num(dpsi),
+                                                      np.zeros_like(psi)), (-1, 3))
+        ddpsi = np.linalg.solve(K, (ddtheta - bias)[..., None])[..., 0]
+    bad = ~np.isfinite(psi).all(axis=1)
+    dpsi[bad] = ddpsi[bad] = np.nan
+    return psi, dpsi, ddpsi
 
 
 def rest_null_space(harmonics: int) -> np.ndarray:
@@ -243,6 +308,8 @@ def stacked_regressor(model, bp, psi, dpsi, ddpsi) -> np.ndarray:
 
 def condition_number(W: np.ndarray) -> float:
     """cond of W with its columns scaled to unit 2-norm (inf when a column is zero or W rank-deficient)."""
+    if not np.all(np.isfinite(W)):
+        return math.inf
     norms = np.linalg.norm(W, axis=0)
     if np.any(norms == 0):
         return math.inf
@@ -251,7 +318,7 @@ def condition_number(W: np.ndarray) -> float:
 
 
 def plain_sinusoid(psi0, amplitudes, period: float, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """psi_j = psi0_j + A_j sin(w t + 2 pi j / 3) and its derivatives at t (N,), each (N, 3)."""
+    """q_j = q0_j + A_j sin(w t + 2 pi j / 3) and its derivatives at t (N,), each (N, 3) (``psi0``: q0)."""
     w = 2 * np.pi / period
     ph = 2 * np.pi * np.arange(3) / 3
     arg = w * np.asarray(t, float)[:, None] + ph
@@ -269,7 +336,7 @@ class _Problem:
         self.N = rest_null_space(self.H)
         self.psi0 = np.asarray(settings.start_posture, float)
         self.theta0 = np.asarray(model.np.ik(self.psi0), float).reshape(3)
-        self.bounds = {"psi_excursion": np.full(3, settings.amplitude),
+        self.bounds = {"excursion": np.full(3, settings.amplitude),
                        "joint_rate": settings.speed_fraction * np.asarray(act.max_speed, float),
                        "torque": settings.torque_fraction * np.asarray(act.max_torque, float)}
         if act.max_acceleration is not None:
@@ -280,13 +347,17 @@ class _Problem:
 
     def trajectory(self, z, periods: int = 1) -> FourierExcitation:
         c = (self.N @ np.reshape(z, (3, -1)).T).T          # (3, 2H)
-        return FourierExcitation(self.psi0, self.s.period, c[:, :self.H], c[:, self.H:], periods)
+        return FourierExcitation(self.psi0, self.s.period, c[:, :self.H], c[:, self.H:], periods, self.s.coordinates,
+                                 self.model)
 
     def evaluate(self, traj: FourierExcitation, t) -> dict:
         """Maxima of the limited quantities, the singularity measures and the stacked regressor at t."""
+        q = traj.series(t)[0]
         psi, dpsi, ddpsi = traj.sample(t)
+        if not np.all(np.isfinite(psi)) or not np.all(np.isfinite(ddpsi)):
+            return None                    # the forward kinematics failed somewhere: every limit violated
         npm = self.model.np
-        out = {"psi_excursion": np.abs(psi - self.psi0).max(axis=0),
+        out = {"excursion": np.abs(q - traj.q0).max(axis=0),
                "joint_rate": np.abs(np.reshape(npm.joint_rates(psi, dpsi), (-1, 3))).max(axis=0),
                "torque": np.abs(np.reshape(npm.inverse_dynamics(psi, dpsi, ddpsi), (-1, 3))).max(axis=0)}
         if "joint_acceleration" in self.bounds:
@@ -301,8 +372,10 @@ class _Problem:
         out["W"] = stacked_regressor(self.model, self.bp, psi, dpsi, ddpsi)
         return out
 
-    def margins(self, ev: dict) -> np.ndarray:
-        """g >= 0 when every limit holds (relative margins)."""
+    def margins(self, ev: dict | None) -> np.ndarray:
+        """g >= 0 when every limit holds (relative margins; -1 everywhere after a failed kinematics)."""
+        if ev is None:
+            return np.full(3 * len(self.bounds) + 3 * (self.s.singularity_margin > 0), -1.0)
         g = [1.0 - ev[k] / b for k, b in self.bounds.items()]
         if self.s.singularity_margin > 0:
             g.append(ev["singularity"] / self.s.singularity_margin - 1.0)
@@ -375,7 +448,7 @@ def design_excitation(model, settings: ExcitationSettings | None = None, bp=None
         z0 = rng.standard_normal(nz)
         traj0 = prob.trajectory(z0)
         # into the limits with a 5 % margin (a scale of the whole series), then the search
-        big = settings.amplitude / max(np.abs(traj0.sample(td)[0] - prob.psi0).max(), 1e-12)
+        big = settings.amplitude / max(np.abs(traj0.series(td)[0] - traj0.q0).max(), 1e-12)
         z0 = z0 * prob.fit_scale(traj0, td, 0.05, big)
         cache = {}
 
@@ -388,11 +461,11 @@ def design_excitation(model, settings: ExcitationSettings | None = None, bp=None
                 cache[key] = prob.evaluate(prob.trajectory(z), td)
             return cache[key]
 
-        res = minimize(lambda z: prob.criterion(ev(z)["W"]), z0, method="SLSQP",
+        res = minimize(lambda z: prob.criterion(ev(z)["W"]) if ev(z) is not None else 1e3, z0, method="SLSQP",
                        constraints=[{"type": "ineq", "fun": lambda z: prob.margins(ev(z))}],
                        options={"maxiter": settings.max_iterations, "ftol": 1e-6, "eps": 1e-7})
         z = res.x if np.all(prob.margins(ev(res.x)) >= -1e-6) else z0
-        value = prob.criterion(ev(z)["W"])
+        value = prob.criterion(ev(z)["W"]) if ev(z) is not None else np.inf
         starts.append({"start": k, "criterion": value, "status": int(res.status), "solver_message": str(res.message),
                        "iterations": int(res.nit)})
         if best is None or value < best[0]:
@@ -419,8 +492,11 @@ def design_excitation(model, settings: ExcitationSettings | None = None, bp=None
     cond = condition_number(W)
     s = np.linalg.svd(W / prob.column_scale, compute_uv=False)
     logdet = float(2 * np.sum(np.log(np.maximum(s, 1e-300))) - W.shape[1] * np.log(len(W)))
-    amp = ev_fine["psi_excursion"]
-    Ws = stacked_regressor(model, bp, *plain_sinusoid(prob.psi0, amp, settings.period, tf))
+    amp = ev_fine["excursion"]
+    q_sin = plain_sinusoid(traj.q0, amp, settings.period, tf)
+    if settings.coordinates == "joint":
+        q_sin = joint_to_task(model, *q_sin, prob.psi0, tf)
+    Ws = stacked_regressor(model, bp, *q_sin)
     sin_cond = condition_number(Ws)
     message += f": cond {cond:.4g} against {sin_cond:.4g} for a plain sinusoid of the same amplitude"
     return ExcitationResult(success, message, traj, settings.criterion, cond, sin_cond, logdet,

@@ -41,7 +41,7 @@ def excitation_data(result, model) -> dict:
 def draw_excitation(d: dict):
     """Figure: psi (rad), dtheta (rad/s) and the feed-forward torque (N*m) over one period, limits dashed."""
     fig, ax = new_figure(3, 1, figsize=(9, 8), sharex=True, right=1.6)
-    rows = (("psi", "psi (rad)", "psi_excursion"), ("dtheta", "dtheta (rad/s)", "joint_rate"),
+    rows = (("psi", "psi (rad)", "excursion"), ("dtheta", "dtheta (rad/s)", "joint_rate"),
             ("tau", "tau (N*m)", "torque"))
     names = {"psi": ("alpha", "beta", "gamma")}
     for k, (key, label, lim) in enumerate(rows):
@@ -62,16 +62,17 @@ def draw_excitation(d: dict):
 
 def singular_value_data(result, model) -> dict:
     """Singular values (relative) of the column-scaled stacked base regressor: design and plain sinusoid."""
-    from ..identification.excitation import plain_sinusoid, stacked_regressor
+    from ..identification.excitation import joint_to_task, plain_sinusoid, stacked_regressor
     from ..regressor import base_parameters
     bp = base_parameters(model)
     traj = result.trajectory
     t = np.linspace(0.0, traj.period, 400, endpoint=False)
+    sinusoid = plain_sinusoid(traj.q0, result.limits["excursion"]["max"], traj.period, t)
+    if traj.coordinates == "joint":
+        sinusoid = joint_to_task(model, *sinusoid, traj.psi0, t)
     out = {}
-    for name, motion in (("designed", traj.sample(t)),
-                         ("plain sinusoid", plain_sinusoid(traj.psi0, result.limits["psi_excursion"]["max"],
-                                                           traj.period, t))):
-        W = stacked_regressor(model, bp, *motion)
+    for name, motion in (("designed", traj.sample(t)), ("plain sinusoid", sinusoid)):
+        W = np.nan_to_num(stacked_regressor(model, bp, *motion))
         n = np.linalg.norm(W, axis=0)
         s = np.linalg.svd(W / np.where(n > 0, n, 1.0), compute_uv=False)
         out[name] = s / s[0]
