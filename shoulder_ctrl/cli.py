@@ -209,14 +209,16 @@ def run(problem: Path = typer.Argument(..., help="problem file (TOML)"),
         exact_state: bool = typer.Option(False, "--exact-state",
                                          help="simulate with exact state instead of encoders, delay and "
                                               "differenced velocity"),
-        figures: bool = typer.Option(True, "--figures/--no-figures", help="draw the PNG figures (off for studies)")):
+        figures: bool = typer.Option(True, "--figures/--no-figures", help="draw the PNG figures (off for studies)"),
+        deploy_build: bool = typer.Option(True, "--deploy-build/--no-deploy-build",
+                                          help="build deploy/'s C folders and run their closed-loop check")):
     """The main job: every stage on one problem; writes index.md (decision first) and summary.json.
 
     Exit code 0 when every criterion passes (warnings allowed), 1 when any fails, 2 on bad input.
     """
     from .pipeline import run as run_pipeline
     result = run_pipeline(problem, out, progress=_stage_progress(), realistic_sensing=not exact_state,
-                          figures=figures)
+                          figures=figures, deploy_build=deploy_build)
     for s in result.stages:
         typer.echo(f"{s.name}: {s.status}" + (f" ({s.deciding()})" if s.status != "pass" and s.deciding() else ""))
     for v in result.decision.verdicts:

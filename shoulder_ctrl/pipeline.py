@@ -120,6 +120,19 @@ def _select_motors(problem: Problem, out_dir: Path, context: dict) -> StageRepor
     return selection_report(result, out_dir)
 
 
+def _deploy(problem: Problem, out_dir: Path, context: dict) -> StageReport:
+    """The deploy bundle ``deploy/`` (:func:`shoulder_ctrl.export.deploy.deploy_bundle`): the planned
+    trajectory, the designed controllers in C with the closed-loop check (built and run unless
+    ``context["deploy_build"]`` is False), a scenario per controller. Skipped without a plan tracked."""
+    from .export.deploy import deploy_bundle
+    from .report.deploy import TITLE, deploy_report
+    if context.get("trajectory") is None or context.get("simulation") is None:
+        return skipped_stage("deploy", TITLE, "no planned trajectory tracked in closed loop")
+    problem = context.get("selected_problem", problem)     # the drive the simulate stage ran
+    result = deploy_bundle(problem, context, out_dir / "deploy", build=context.get("deploy_build", True))
+    return deploy_report(result, problem.model, out_dir)
+
+
 #: (name, stage function) in the order they run
 STAGES: list[tuple[str, Callable[[Problem, Path, dict], StageReport]]] = [
     ("analysis", _analysis),
@@ -128,6 +141,7 @@ STAGES: list[tuple[str, Callable[[Problem, Path, dict], StageReport]]] = [
     ("select-motors", _select_motors),
     ("tune", _tune),
     ("simulate", _simulate),
+    ("deploy", _deploy),
 ]
 
 
@@ -155,7 +169,8 @@ class RunResult:
 
 
 def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[..., None] | None = None,
-        compile: bool = True, realistic_sensing: bool = True, figures: bool = True) -> RunResult:
+        compile: bool = True, realistic_sensing: bool = True, figures: bool = True,
+        deploy_build: bool = True) -> RunResult:
     """Run every stage on a problem file and write the report folder.
 
     Parameters
@@ -173,6 +188,8 @@ def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[...
         Simulate with encoders, the designed delay and differenced velocity (default); False: exact state.
     figures : bool
         Write the PNG figures (False for studies: the page then links no figure).
+    deploy_build : bool
+        Build the deploy bundle's C folders and run their closed-loop checks (False: write them only).
 
     Returns
     -------
@@ -185,7 +202,7 @@ def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[...
     final = check_output_folder(Path(out_dir), "--out", must_be_report=True)
     if compile:
         problem.model.compile()
-    context: dict = {"realistic_sensing": realistic_sensing}
+    context: dict = {"realistic_sensing": realistic_sensing, "deploy_build": deploy_build}
     reports = []
     with StagedFolder(final) as tmp, figures_enabled(figures):
         # each stage's figures are drawn by a worker process while the next stage computes; the

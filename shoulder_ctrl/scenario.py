@@ -18,6 +18,8 @@ Schema (SI units, angles in rad; every table but ``[controller]`` is optional)::
     # kind = "plan", method = "topp"      # ... shoulder_ctrl.timing.plan(problem, method=...) ...
     # kind = "csv", file = "ref.csv"      # ... columns t, alpha, beta, gamma
     #                                     #     [, dalpha, dbeta, dgamma[, ddalpha, ddbeta, ddgamma]]
+    # kind = "trajectory", file = "timing_law.json"   # ... a planned trajectory's exact timing law
+    #                                     #     (shoulder_ctrl.timing.law; the main job's deploy/)
 
     [controller]
     kind = "computed_torque"              # pd_feedforward | computed_torque | qp_computed_torque | zero_torque
@@ -174,6 +176,29 @@ def read_csv_reference(path: Path, node: Node | None = None, key: str = "file") 
                           data[:, 7:10] if has_dd else None)
 
 
+def read_timing_law(path: Path, node: Node | None = None, key: str = "file"):
+    """The trajectory of a timing-law JSON file (:func:`shoulder_ctrl.timing.law.trajectory_from_law`).
+
+    Raises
+    ------
+    ProblemFileError
+        One line naming the key: missing, not JSON, or not a timing law (the file's content is never quoted).
+    """
+    import json
+    where = node.where(key) if node is not None else str(path)
+    if not Path(path).is_file():
+        raise ProblemFileError(f"{where}: file not found")
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise ProblemFileError(f"{where}: not a readable JSON file ({type(exc).__name__})") from None
+    from .timing.law import trajectory_from_law
+    try:
+        return trajectory_from_law(data)
+    except InputError as exc:
+        raise ProblemFileError(f"{where}: {exc}") from None
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A validated scenario file (see the module docstring for the schema).
@@ -184,7 +209,7 @@ class Scenario:
     path : Path
     problem : Problem
     reference : dict
-        {"kind": "motion"} | {"kind": "plan", "method": str} | {"kind": "csv", "file": Path}
+        {"kind": "motion"} | {"kind": "plan", "method": str} | {"kind": "csv" or "trajectory", "file": Path}
     controller : dict
         {"kind", "kp", "kd", "bandwidth", "damping", "weight", "eps"} (absent keys omitted)
     settings : SimulationSettings
@@ -254,7 +279,7 @@ def load_scenario(path: str | Path) -> Scenario:
     ref, csv_duration = {"kind": "motion"}, 0.0
     if root.has("reference"):
         rn = root.table("reference")
-        kind = rn.str("kind", choices=("motion", "plan", "csv"))
+        kind = rn.str("kind", choices=("motion", "plan", "csv", "trajectory"))
         ref = {"kind": kind}
         if kind == "plan":
             from .timing.options import METHODS
@@ -262,6 +287,9 @@ def load_scenario(path: str | Path) -> Scenario:
         elif kind == "csv":
             ref["file"] = resolve_inside(rn, "file", path.parent)
             csv_duration = read_csv_reference(ref["file"], rn, "file").duration     # validate now
+        elif kind == "trajectory":
+            ref["file"] = resolve_inside(rn, "file", path.parent)
+            csv_duration = read_timing_law(ref["file"], rn, "file").duration      # validate now
         rn.finish(SCHEMA["reference"])
     if ref["kind"] == "motion" and problem.motion is None:
         raise ProblemFileError(f"{path}: reference.kind = 'motion': the problem {prob_rel} has no [motion]")
@@ -363,7 +391,7 @@ def load_scenario(path: str | Path) -> Scenario:
 
     span = duration if duration is not None else (
         problem.motion.duration + extra_time if ref["kind"] == "motion" else
-        csv_duration + extra_time if ref["kind"] == "csv" else None)
+        csv_duration + extra_time if ref["kind"] in ("csv", "trajectory") else None)
     if sampling == "continuous" and (sensors.kind != "exact" or lag > 0):
         raise ProblemFileError(f"{path}: control.sampling = 'continuous': needs sensors.kind = 'exact' and "
                                "actuators.lag = 0")
@@ -398,6 +426,8 @@ def build_reference(scenario: Scenario):
         return scenario.problem.motion
     if ref["kind"] == "csv":
         return read_csv_reference(Path(ref["file"]))
+    if ref["kind"] == "trajectory":
+        return read_timing_law(Path(ref["file"]))
     try:
         from . import timing
     except ImportError as exc:

@@ -10,11 +10,11 @@ from __future__ import annotations
 import ctypes
 import os
 import shutil
-import subprocess
 from pathlib import Path
 
 import numpy as np
 
+from .. import interrupts
 from ..errors import InputError, ShoulderCtrlError
 
 #: flags of the shared library built here (as the Makefile's defaults)
@@ -54,7 +54,7 @@ def build_shared_library(result, cc: str | None = None) -> Path:
     out = Path(result.out_dir)
     lib = out / f"lib{result.prefix}.so"
     cmd = [cc, *CFLAGS, "-shared", *[f"-I{d}" for d in result.include_dirs], *result.sources, "-o", lib.name, "-lm"]
-    proc = subprocess.run(cmd, cwd=out, capture_output=True, text=True)
+    proc = interrupts.run(cmd, cwd=out, text=True)      # killed whole at Ctrl-C
     if proc.returncode != 0:
         first = next((ln for ln in proc.stderr.splitlines() if "error" in ln), proc.stderr.strip()[:300])
         raise BuildError(f"{cc}: building {lib.name} failed (exit {proc.returncode}): {first}")

@@ -147,6 +147,7 @@ _PLANT_DECL = Template(r'''/* Hardware-in-the-loop plant (generated from the sim
  * ${P_UP}_DT under the held command. x[9] = (psi rad, dpsi rad/s, delivered torque N*m),
  * u[6] = (tau_cmd N*m, external joint torque N*m); writes x_next[9] and tau_sat[3]. Returns 0. */
 int ${P}_plant_tick(${P}_ctx *ctx, const double x[9], const double u[6], double x_next[9], double tau_sat[3]);
+
 ''')
 
 # ----------------------------------------------------------------------------- source
@@ -445,7 +446,7 @@ static void ref_eval(${P}_ctx *c, double t, double r[9]) {
 ''')
 
 _REF_PATH = Template(r'''/* planned path trajectory: s(t) piecewise quadratic (constant sddot per interval), psi(s) from
- * ${P}_cg_path; t clipped to [0, DURATION]; after the end the final posture is held at rest */
+ * path_eval; t clipped to [0, DURATION]; after the end the final posture is held at rest */
 static void ref_eval(${P}_ctx *c, double t, double r[9]) {
     double tc = fmin(fmax(t, 0.0), ${P_UP}_DURATION), tau, u, s, sd, p[9];
     size_t lo = 0, hi = N_KNOTS, mid, i;
@@ -461,9 +462,7 @@ static void ref_eval(${P}_ctx *c, double t, double r[9]) {
     s = S_KNOTS[i] + SDOT[i] * tau + 0.5 * u * (tau * tau);
     s = fmin(fmax(s, S_KNOTS[i]), S_KNOTS[i + 1]);
     sd = fmax(SDOT[i] + u * tau, 0.0);
-    c->arg[0] = &s;
-    c->res[0] = p; c->res[1] = p + 3; c->res[2] = p + 6;
-    CALL(${P}_cg_path, c);
+    path_eval(c, s, p);
     for (j = 0; j < 3; j++) {
         r[j] = p[j];
         r[3 + j] = p[3 + j] * sd;
@@ -479,6 +478,7 @@ int ${P}_plant_tick(${P}_ctx *c, const double x[9], const double u[6], double x_
     c->res[0] = x_next; c->res[1] = tau_sat;
     return CALL(${P}_cg_plant_step, c);
 }
+
 ''')
 
 _MAKEFILE = Template('''# Builds lib${P}.a and lib${P}.so (C99, libm only${qp_make_note}).
@@ -499,7 +499,7 @@ all: lib${P}.a lib${P}.so
 strict:
 \t$$(MAKE) clean
 \t$$(MAKE) all WARNINGS="-Wall -Wextra -pedantic -Werror"
-
+${check_rules}
 lib${P}.a: $$(OBJS)
 \tar rcs $$@ $$^
 
@@ -512,9 +512,9 @@ $$(GEN_SRCS:.c=.o): EXTRA_FLAGS = $$(GEN_FLAGS)
 \t$$(CC) $$(ALL_CFLAGS) $$(EXTRA_FLAGS) -c $$< -o $$@
 
 clean:
-\trm -f $$(OBJS) lib${P}.a lib${P}.so
+\trm -f $$(OBJS) lib${P}.a lib${P}.so${check_clean}
 
-.PHONY: all strict clean
+.PHONY: all strict clean${check_phony}
 ''')
 
 _README = Template('''# ${P}: exported controller of scenario `${scenario}`
@@ -617,6 +617,26 @@ def _array(name: str, values) -> str:
     return f"static const double {name}[{len(np.asarray(values).reshape(-1))}] = {{{vals}}};"
 
 
+def _plant_decl(common) -> str:
+    from .check_loop import HIL_DECL
+    return _PLANT_DECL.substitute(common) + HIL_DECL.substitute(common)
+
+
+def _plant_code(common) -> str:
+    from .check_loop import HIL_CODE
+    return _PLANT_CODE.substitute(common) + HIL_CODE.substitute(common)
+
+
+def _check_make(spec, common) -> dict:
+    """The Makefile's check target, its clean files and phony name (with the check program only)."""
+    if not getattr(spec, "check", False):
+        return {"check_rules": "", "check_clean": "", "check_phony": ""}
+    from .check_loop import CHECK_RULES
+    P = common["P"]
+    return {"check_rules": CHECK_RULES.substitute(common), "check_clean": f" {P}_check.o {P}_check",
+            "check_phony": " check"}
+
+
 def render_sources(spec) -> dict[str, str]:
     """{file name: text} of the header, the step source, the Makefile and the README.
 
@@ -644,13 +664,9 @@ def render_sources(spec) -> dict[str, str]:
         theta_min=f"{spec.theta_range[0]:.10g}", theta_max=f"{spec.theta_range[1]:.10g}",
         after_text=("sampled beyond it" if spec.ref_kind == "expression" else "then the final posture at rest"),
         sz_arg=spec.sizes.arg, sz_res=spec.sizes.res, sz_iw=spec.sizes.iw, sz_w=spec.sizes.w,
-        plant_decl=_PLANT_DECL.substitute(common) if spec.with_plant else "")
-    if spec.ref_kind == "path":
-        tables = "\n".join([f"#define N_KNOTS {len(spec.t_knots)}", _array("T_KNOTS", spec.t_knots),
-                            _array("S_KNOTS", spec.s), _array("SDOT", spec.sdot), _array("SDDOT", spec.sddot)])
-        ref_eval = _REF_PATH.substitute(common)
-    else:
-        tables, ref_eval = "", _REF_EXPRESSION.substitute(common)
+        plant_decl=_plant_decl(common) if spec.with_plant else "")
+    from .reference_c import reference_code
+    tables, ref_eval = reference_code(spec, common)
     source = _SOURCE.substitute(
         common, qp_note="and OSQP's generated solver (osqp/)" if qp else "",
         qp_include=(f'#include "osqp.h"\n#include "{P}_workspace.h"\n' if qp else ""),
@@ -663,13 +679,14 @@ def render_sources(spec) -> dict[str, str]:
         parallel_tol=c_double(spec.parallel_tol), euler_tol=c_double(spec.euler_tol), ref_tables=tables,
         ref_eval=ref_eval, qp_code=_QP_CODE.substitute(common, rho=c_double(spec.rho)) if qp else "",
         law_call=(_QP_CALL if qp else _LAW_CALL).substitute(common),
-        plant_code=_PLANT_CODE.substitute(common) if spec.with_plant else "")
+        plant_code=_plant_code(common) if spec.with_plant else "")
     includes = " ".join(f"-I{d}" for d in spec.include_dirs)
     sources = " ".join(spec.sources)
     gen = [f for f in spec.sources if f != f"{P}.c"]
     makefile = _MAKEFILE.substitute(common, includes=includes, sources=sources, gen_sources=" ".join(gen),
                                     gen_flags=" ".join(GEN_FLAGS + (GEN_FLAGS_OSQP if qp else ())),
-                                    qp_make_note=", plus OSQP's generated sources" if qp else "")
+                                    qp_make_note=", plus OSQP's generated sources" if qp else "",
+                                    **_check_make(spec, common))
     readme = _README.substitute(common, sources=sources,
                                 qp_readme=" and OSQP's generated sources in `osqp/`" if qp else "",
                                 qp_build=f" (include paths {includes}) " if qp else " ")

@@ -79,6 +79,10 @@ class CSpec:
         Good ticks after which a latched fault clears.
     sources, include_dirs : tuple of str
         C files and include folders, relative to the export folder.
+    reference : ReferenceSpec or None
+        The reference in exportable form (its tables; :mod:`.reference_c` renders them).
+    check : bool
+        The bundle has the closed-loop check program (``make check``, :mod:`.check_loop`).
     """
 
     prefix: str
@@ -111,6 +115,8 @@ class CSpec:
     jump_speed: tuple = (math.inf, math.inf, math.inf)
     jump_slack: tuple = (0.0, 0.0, 0.0)
     fault_clear_ticks: int = 1
+    reference: object = None
+    check: bool = False
 
 
 @dataclass(frozen=True)
@@ -143,6 +149,8 @@ class ExportResult:
     sizes : WorkSizes
     initial_state : dict
         {"psi", "dpsi"}: the scenario's initial platform state (rad, rad/s), for resets in tests.
+    check : bool
+        The folder has the closed-loop check (``make check``: ``<prefix>_check.c``).
     """
 
     success: bool
@@ -159,6 +167,7 @@ class ExportResult:
     include_dirs: tuple
     sizes: WorkSizes
     initial_state: dict
+    check: bool = False
 
 
 def _check_prefix(prefix: str) -> str:
@@ -166,6 +175,21 @@ def _check_prefix(prefix: str) -> str:
         raise InputError(f"prefix = {_fmt(prefix)}: must be a C identifier of lowercase letters, digits and _ "
                          "(starting with a letter, at most 31 characters)")
     return prefix
+
+
+def _reference_text(ref: ReferenceSpec, reference) -> str:
+    """The reference in one line, for the header and README."""
+    if ref.kind == "expression":
+        return "expression motion " + ", ".join(reference.expressions) + " (t in s)"
+    if ref.kind == "poly":
+        return (f"planned trajectory psi(t) of {getattr(reference, 'kind', 'poly')} ({len(ref.law_breaks) - 1} polynomial "
+                f"pieces of order {ref.law_coefficients.shape[0]}, {ref.duration:.6g} s)")
+    path = reference.path
+    where = (", ".join(path.expressions) if ref.geometry == "expression" else
+             f"a {path.kind} spline through {len(path.points)} postures")
+    law = (f"{len(ref.t_knots) - 1} intervals of constant sddot" if ref.kind == "path" else
+           f"s(t) in {len(ref.law_breaks) - 1} polynomial pieces of order {ref.law_coefficients.shape[0]}")
+    return f"planned path trajectory ({law}, {ref.duration:.6g} s) on the path {where} (s in [0, 1])"
 
 
 def _generate_casadi(functions: list[ca.Function], prefix: str) -> dict[str, str]:
@@ -203,7 +227,7 @@ def _generate_osqp(controller, qp_pre: ca.Function, psi0, dpsi0, r0, prefix: str
 
 
 def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "zero", with_plant: bool = False,
-                      reference=None) -> ExportResult:
+                      reference=None, check: bool = False, expected: dict | None = None) -> ExportResult:
     """Write a C99 library of ``scenario``'s controller into ``out_dir``.
 
     The library runs, at one tick, what the simulator's controller side runs: the encoder
@@ -224,6 +248,12 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
         Also export the plant's tick (forward dynamics, RK4) for hardware-in-the-loop tests.
     reference : object, optional
         The scenario's reference when already built (``scenario.build_reference``).
+    check : bool
+        Also write the closed loop in C that proves the export (implies ``with_plant``):
+        ``<prefix>_check.c`` and ``make check`` (see :mod:`.check_loop`).
+    expected : dict, optional
+        With ``check``: the figures ``max_error_deg``, ``rms_error_deg`` and ``saturated_fraction``
+        (worst joint) the check must reproduce (its exit status says whether it did).
 
     Returns
     -------
@@ -239,6 +269,7 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
     from ..scenario import Scenario, build_controller, build_reference, load_scenario, plant_model_for
     from ..simulation import FK_TOL, plant_step_function
     from .c_sources import render_sources
+    from .check_loop import check_data, check_functions, render_check
 
     prefix = _check_prefix(prefix)
     if fault not in ("zero", "hold"):
@@ -258,10 +289,12 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
     tau_max = np.asarray(model.mechanism.actuators.max_torque, float).reshape(3)
 
     cg = f"{prefix}_cg_"
-    ref_fun = ref.function
-    ref_fun = ca.Function(cg + ("reference" if ref.kind == "expression" else "path"), ref_fun.sx_in(),
-                          ref_fun(*ref_fun.sx_in()), ref_fun.name_in(), ref_fun.name_out())
-    functions = [estimator_function(model, cg), posture_function(model, cg), ref_fun]
+    functions = [estimator_function(model, cg), posture_function(model, cg)]
+    if ref.function is not None:
+        ref_fun = ref.function
+        functions.append(ca.Function(cg + ("reference" if ref.kind == "expression" else "path"), ref_fun.sx_in(),
+                                     ref_fun(*ref_fun.sx_in()), ref_fun.name_in(), ref_fun.name_out()))
+    with_plant = with_plant or check
     qp = kind == "qp_computed_torque"
     if qp:
         qp_pre = qp_pre_function(controller, cg)
@@ -278,6 +311,7 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
                                    plant.mechanism.actuators.max_torque, settings.saturate)
         x, u = ca.MX.sym("x", 9), ca.MX.sym("u", 6)
         functions.append(ca.Function(cg + "plant_step", [x, u], step(x, u), ["x", "u"], ["x_next", "tau_sat"]))
+        functions += check_functions(plant, cg)
     sizes = work_sizes(functions)
     texts = _generate_casadi(functions, prefix)
 
@@ -305,11 +339,7 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
            "psi by warm-started Newton FK" if encoders else
            "the scenario simulates exact state (use <prefix>_step_state); <prefix>_step estimates from "
            "encoders by raw differences and warm-started Newton FK")
-    if ref.kind == "expression":
-        ref_text = "expression motion " + ", ".join(reference.expressions) + " (t in s)"
-    else:
-        ref_text = (f"planned path trajectory ({len(ref.t_knots) - 1} intervals, {ref.duration:.6g} s) on the path "
-                    + ", ".join(reference.path.expressions) + " (s in [0, 1])")
+    ref_text = _reference_text(ref, reference)
     spec = CSpec(prefix=prefix, scenario=sc.name, law=kind, law_text=_LAW_TEXT[kind], ref_text=ref_text,
                  est_text=est.replace("<prefix>", prefix), dt=dt, duration=ref.duration, fk_tol=float(FK_TOL),
                  tau_max=tuple(tau_max), saturate=bool(settings.saturate), fault_hold=fault == "hold",
@@ -319,8 +349,10 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
                  alpha=alpha, theta_range=THETA_RANGE, fault_clear_ticks=fault_clear_ticks(dt),
                  jump_speed=tuple(SPEED_MARGIN * np.asarray(model.mechanism.actuators.max_speed, float) * np.ones(3)),
                  jump_slack=tuple(JUMP_COUNTS * model.mechanism.actuators.encoder_resolution(sensors.counts_per_rev)
-                                  + JUMP_FLOOR_RAD))
+                                  + JUMP_FLOOR_RAD), reference=ref, check=check)
     texts.update(render_sources(spec))
+    if check:
+        texts.update(render_check(prefix, check_data(sc, reference, model, plant, psi0, dpsi0, expected)))
     files = [write_text(out_dir / name, text) for name, text in sorted(texts.items())]
     manifest = {"scenario": sc.name, "scenario_file": str(sc.path), "prefix": prefix, "controller": controller.describe(),
                 "reference": ref.kind, "duration_s": ref.duration, "dt_s": dt, "tau_max_Nm": tau_max,
@@ -329,8 +361,10 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
                 "work": {"arg": sizes.arg, "res": sizes.res, "iw": sizes.iw, "w": sizes.w},
                 "initial_state": {"psi": psi0, "dpsi": dpsi0},
                 "plausibility": {"theta_range_rad": list(spec.theta_range), "jump_speed_rad_s": list(spec.jump_speed),
-                                 "jump_slack_rad": list(spec.jump_slack), "fault_clear_ticks": spec.fault_clear_ticks}}
+                                 "jump_slack_rad": list(spec.jump_slack), "fault_clear_ticks": spec.fault_clear_ticks},
+                "check": ({"program": f"{prefix}_check.c", "command": "make check", "expected": expected} if check
+                          else None)}
     files.append(write_json(out_dir / "export.json", manifest))
     message = f"exported {kind} of {sc.name} as {prefix}_step ({len(files)} files in {out_dir})"
     return ExportResult(True, message, out_dir, prefix, kind, ref.kind, encoders, dt, tau_max, tuple(files),
-                        tuple(sources), tuple(include_dirs), sizes, {"psi": psi0, "dpsi": dpsi0})
+                        tuple(sources), tuple(include_dirs), sizes, {"psi": psi0, "dpsi": dpsi0}, check)

@@ -1,0 +1,225 @@
+"""The deploy bundle (issue 21 items 1, 4): the exact timing law of every planner, the export of every
+reference kind on every path kind, and ``make check`` (the exported controller against the exported plant
+in C) against the simulator, for a PD + feedforward and a computed-torque design.
+
+Short references keep it fast: the point-to-point move (0.3-0.6 s) held 0.2 s, each C build once (module
+fixtures; the compiled-simulator cache is shared)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shoulder_ctrl.cli import main
+from shoulder_ctrl.problem import load_problem
+from shoulder_ctrl.report.writers import write_json
+from shoulder_ctrl.timing import plan
+from shoulder_ctrl.timing.law import FORMAT, timing_law, trajectory_from_law
+
+ROOT = Path(__file__).resolve().parents[1]
+P2P = ROOT / "problems" / "shoulder_point_to_point.toml"
+WAYPOINTS = ROOT / "problems" / "shoulder_waypoints.toml"
+PAPER = ROOT / "problems" / "zhang2015_shoulder.toml"
+
+needs_cc = pytest.mark.skipif(shutil.which("cc") is None or shutil.which("make") is None,
+                              reason="no C compiler or make: the exported C cannot be built")
+
+#: (problem, method): every planner output kind on every path kind (expression, waypoints, point_to_point)
+PLANS = [(PAPER, "topp"), (PAPER, "ruckig"), (WAYPOINTS, "smooth"), (WAYPOINTS, "collocation"), (P2P, "topp"),
+         (P2P, "smooth")]
+_PLANS: dict = {}
+
+
+def _plan(problem_path: Path, method: str):
+    key = (problem_path.stem, method)
+    if key not in _PLANS:
+        problem = load_problem(problem_path)
+        result = plan(problem, method)
+        assert result.success, result.message
+        _PLANS[key] = (problem, result.trajectory)
+    return _PLANS[key]
+
+
+def _horner(breaks, coefficients, t):
+    """An independent evaluation of the JSON's piecewise polynomial: value and two derivatives (numpy
+    polyval per interval), the interval found with the file's rule (breaks[i] <= t < breaks[i + 1])."""
+    b = np.asarray(breaks, float)
+    c = np.asarray(coefficients, float)
+    i = np.clip(np.searchsorted(b, t, side="right") - 1, 0, len(b) - 2)
+    out = []
+    for d in range(3):
+        vals = []
+        for tk, ik in zip(t, i):
+            poly = c[:, ik]
+            for _ in range(d):
+                poly = np.polyder(poly) if poly.ndim == 1 else np.array([np.polyder(poly[:, j]) for j in range(3)]).T
+            x = tk - b[ik]
+            vals.append(np.polyval(poly, x) if poly.ndim == 1 else [np.polyval(poly[:, j], x) for j in range(3)])
+        out.append(np.asarray(vals, float))
+    return out
+
+
+@pytest.mark.parametrize("problem_path,method", PLANS, ids=lambda v: getattr(v, "stem", v))
+def test_timing_law_resamples_to_the_planner_samples(problem_path, method, tmp_path):
+    problem, traj = _plan(problem_path, method)
+    path = write_json(tmp_path / "timing_law.json", timing_law(traj))
+    data = json.loads(path.read_text())
+    assert data["format"] == FORMAT and data["planner_kind"] == traj.kind
+    t = np.concatenate([traj.time_grid(1000.0), np.linspace(0.0, traj.duration, 37)])
+    psi, dpsi, ddpsi = traj.sample(t)
+    scale = [max(1.0, np.abs(a).max()) for a in (psi, dpsi, ddpsi)]
+    # independently of scipy: the file's coefficients by polyval give s(t) (then the path) or psi(t)
+    if data["kind"] == "path":
+        law = data["time_law"]
+        s, sd, sdd = _horner(law["breaks"], law["coefficients"], t)
+        s_ref, sd_ref, sdd_ref = traj.path_state(t)
+        # s in [0, 1], sdot up to ~10 1/s, sddot up to ~1e3 1/s^2: rounding of each magnitude
+        for a, b in ((s, s_ref), (sd, sd_ref), (sdd, sdd_ref)):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * max(1.0, np.abs(b).max()))
+    else:
+        law = data["psi_law"]
+        for a, b, sc in zip(_horner(law["breaks"], law["coefficients"], t), (psi, dpsi, ddpsi), scale):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * sc)
+    # the loader: the same samples (the path rebuilt from its definition) to rounding
+    back = trajectory_from_law(data)
+    assert back.duration == traj.duration
+    for a, b, sc in zip(back.sample(t), (psi, dpsi, ddpsi), scale):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * sc)
+
+
+def test_timing_law_refuses_what_it_cannot_rebuild():
+    from shoulder_ctrl.errors import InputError
+    with pytest.raises(InputError, match="format = 'other'"):
+        trajectory_from_law({"format": "other"})
+    with pytest.raises(InputError, match="reference kind 'expression'"):
+        timing_law(load_problem(PAPER).motion)
+
+
+def _scenario_for(traj, folder: Path, problem_path: Path, extra: str = ""):
+    from shoulder_ctrl.scenario import load_scenario
+    write_json(folder / "timing_law.json", timing_law(traj))
+    text = (f'problem = "{problem_path}"\nextra_time = 0.2\n[reference]\nkind = "trajectory"\nfile = "timing_law.json"\n'
+            f'[controller]\nkind = "pd_feedforward"\n{extra}')
+    (folder / "scenario.toml").write_text(text)
+    return load_scenario(folder / "scenario.toml")
+
+
+@needs_cc
+@pytest.mark.parametrize("problem_path,method", [(PAPER, "ruckig"), (WAYPOINTS, "smooth"), (WAYPOINTS, "collocation"),
+                                                 (P2P, "topp")], ids=lambda v: getattr(v, "stem", v))
+def test_export_evaluates_every_planner_kind_as_python(problem_path, method, tmp_path):
+    from shoulder_ctrl.export import ExportedLibrary, build_shared_library, export_controller
+    from shoulder_ctrl.simulation import sample_reference
+    problem, traj = _plan(problem_path, method)
+    sc = _scenario_for(traj, tmp_path, problem_path)
+    result = export_controller(sc, tmp_path / "c", reference=traj)     # the planner's own object
+    assert result.reference_kind == {"path": "path", "path_spline": "path_spline"}.get(traj.kind, "poly")
+    lib = ExportedLibrary(result, build_shared_library(result))
+    t = np.concatenate([np.linspace(0.0, traj.duration, 301), [traj.duration, traj.duration + 0.05]])
+    want = sample_reference(traj, t)
+    for k, tk in enumerate(t):
+        for a, b in zip(lib.reference(tk), want):
+            # C against numpy: rounding of each magnitude (ddpsi up to ~300 rad/s^2)
+            np.testing.assert_allclose(a, b[k], rtol=0, atol=1e-12 * max(1.0, np.abs(b).max()))
+
+
+# ---------------------------------------------------------------------------------- the bundle
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    """The deploy bundle of a short planned move tracked by PD + feedforward and computed torque, with
+    encoders, a delay, a velocity filter and seeded noise (so the noise table is exercised)."""
+    if shutil.which("cc") is None or shutil.which("make") is None:
+        pytest.skip("no C compiler or make")
+    from shoulder_ctrl.export.deploy import deploy_bundle
+    from shoulder_ctrl.report.deploy import deploy_report
+    from shoulder_ctrl.simulation import SensorSettings
+    from shoulder_ctrl.simulation.stage import simulate_controllers
+    problem, traj = _plan(P2P, "topp")
+    sensors = SensorSettings("encoders", counts_per_rev=(16384.0, 16384.0, 4096.0), noise_std=(2e-4, 1e-4, 3e-4),
+                             delay_ticks=1, velocity_cutoff=150.0, seed=5)
+    runs = simulate_controllers(problem, traj, None, extra_time=0.2, sensors=sensors,
+                                kinds=("pd_feedforward", "computed_torque"))
+    assert runs.success
+    out = tmp_path_factory.mktemp("report")
+    result = deploy_bundle(problem, {"trajectory": traj, "simulation": runs}, out / "deploy",
+                           kinds=("pd_feedforward", "computed_torque"))
+    report = deploy_report(result, problem.model, out)
+    return problem, traj, runs, result, report
+
+
+def test_make_check_matches_the_simulator(bundle):
+    problem, traj, runs, result, report = bundle
+    assert result.success and report.status == "pass", result.message
+    assert [c.kind for c in result.checks] == ["pd_feedforward", "computed_torque"]
+    for check, run in zip(result.checks, runs.results):
+        m = run.metrics()
+        assert check.status == "match", check.output
+        # measured on this machine: identical to the last few ulps (<= 1e-13 deg); the issue's bound is 1e-6 deg
+        assert abs(check.measured["max_error_deg"] - m["max_error_deg"]) <= 1e-6
+        assert abs(check.measured["rms_error_deg"] - m["rms_error_deg"]) <= 1e-6
+        assert check.measured["saturated_fraction"] == max(m["saturated_fraction"])
+        assert m["max_error_deg"] > 0.01           # a loop that tracks with an error to reproduce
+        assert "match (1e-6 deg)" in check.output
+        data = (result.folder / check.folder / "shc_check_data.h").read_text()
+        assert "#define CHECK_NOISE_ROWS 0 " not in data and "#define CHECK_DELAY 1 " in data
+
+
+def test_check_fails_when_the_figures_differ(bundle):
+    """The check can fail: the report's max error moved by 2e-6 deg (beyond the 1e-6 bound) gives exit 1."""
+    problem, traj, runs, result, report = bundle
+    folder = result.folder / result.checks[0].folder
+    data = folder / "shc_check_data.h"
+    text = data.read_text()
+    line = next(ln for ln in text.splitlines() if ln.startswith("static const double EXPECTED[3]"))
+    values = [float(v) for v in line.split("{")[1].split("}")[0].split(",")]
+    values[0] += 2e-6
+    data.write_text(text.replace(line, "static const double EXPECTED[3] = {" + ", ".join(repr(v) for v in values) + "};"))
+    try:
+        for name in ("shc_check.o", "shc_check"):
+            (folder / name).unlink(missing_ok=True)
+        build = subprocess.run(["make", "-s", "shc_check", "WARNINGS=-Wall -Wextra -pedantic -Werror"], cwd=folder,
+                               capture_output=True, text=True)
+        assert build.returncode == 0, build.stderr
+        res = subprocess.run(["./shc_check"], cwd=folder, capture_output=True, text=True)
+        assert res.returncode == 1 and "MISMATCH" in res.stdout, res.stdout
+    finally:
+        data.write_text(text)
+
+
+def test_scenario_reproduces_the_closed_loop(bundle, tmp_path):
+    problem, traj, runs, result, report = bundle
+    for check, run in zip(result.checks, runs.results):
+        summary = tmp_path / f"{check.kind}.json"
+        assert main(["simulate", str(result.folder / check.scenario), "--out", str(tmp_path / check.kind),
+                     "--json", str(summary)]) == 0
+        s = json.loads(summary.read_text())
+        m = run.metrics()
+        # the same reference (the timing law), gains, sensing and seed: the same run (measured: bit for bit)
+        assert abs(s["max_error_deg"] - m["max_error_deg"]) <= 1e-9
+        assert abs(s["rms_error_deg"] - m["rms_error_deg"]) <= 1e-9
+        assert s["saturated_fraction"] == m["saturated_fraction"]
+
+
+def test_bundle_files_and_units(bundle):
+    problem, traj, runs, result, report = bundle
+    folder = result.folder
+    manifest = json.loads((folder / "deploy.json").read_text())
+    for rel in manifest["files"]:
+        assert (folder / rel).is_file(), rel
+    for name in ("timing_law.json", "trajectory.csv", "trajectory_joint_trajectory.json", "scenario_pd_feedforward.toml",
+                 "c_pd_feedforward/Makefile", "c_computed_torque/shc_check.c"):
+        assert name in manifest["files"], name
+    with open(folder / "trajectory.csv") as f:
+        rows = list(csv.reader(f))
+    assert rows[0][:2] == ["t (s)", "theta1 (rad)"] and rows[0][-1] == "tau_ff3 (N*m)"
+    t = np.array([float(r[0]) for r in rows[1:]])
+    np.testing.assert_array_equal(t, traj.time_grid(runs.rate_hz))         # k / rate, then the end
+    jt = json.loads((folder / "trajectory_joint_trajectory.json").read_text())
+    assert len(jt["points"]) == len(t)
+    assert "deploy/c_pd_feedforward/" in report.markdown and "match" in report.markdown
