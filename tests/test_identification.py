@@ -253,3 +253,43 @@ def test_joint_coordinate_excitation_maps_through_the_kinematics(setup):
                                                      max_iterations=3, design_samples=24, check_rate=200.0),
                            setup["bp"])
     assert ex.success and ex.trajectory.coordinates == "joint" and np.isfinite(ex.condition_number)
+
+
+def test_consistent_projection_enforces_the_constraints(setup):
+    """A target with a negative viscous friction (unphysical) is projected onto the boundary friction = 0,
+    while an estimate that is already physical is left where the data put it."""
+    from shoulder_ctrl.identification.consistent import consistent_parameters
+    from shoulder_ctrl.identification.estimate import _weighted_rows
+    res, bp, model = setup["result"], setup["bp"], setup["model"]
+    Y, tau, joint = _weighted_rows(model, bp, res.prepared)
+    w = 1.0 / res.sigma[joint]
+    Yw = Y * w[:, None]
+    k = res.names.index("viscous_friction[0]")
+    target = res.beta.copy()
+    target[k] = -0.01                                  # N*m*s/rad: no real joint pushes along its motion
+    proj = consistent_parameters(model, bp, Yw, Yw @ target)
+    assert proj.success, proj.status
+    beta_c = bp.beta(proj.pi)
+    assert -1e-9 <= proj.pi[83] <= 1e-6                 # on the boundary (Clarabel's tolerance)
+    assert abs(beta_c[k]) <= 1e-6
+    # the physical target itself: reproduced to a small fraction of its standard deviations
+    proj = consistent_parameters(model, bp, Yw, Yw @ bp.beta(setup["p_true"][INERTIAL]))
+    z = (bp.beta(proj.pi) - bp.beta(setup["p_true"][INERTIAL])) / res.std
+    assert np.abs(z).max() < 0.5
+
+
+def test_two_files_and_speed_reversals_dropped(setup):
+    model, cols = setup["model"], setup["cols"]
+    one = setup["result"]
+    half = len(cols["t"]) // 2
+    parts = [measurements_of({k: v[:half] for k, v in cols.items()}, "a.csv"),
+             measurements_of({k: v[half:] - (cols["t"][half] if k == "t" else 0) for k, v in cols.items()}, "b.csv")]
+    two = identify(model, parts, IdentifySettings(consistent=False), setup["bp"])
+    assert [f["path"] for f in two.files] == ["a.csv", "b.csv"]
+    # the same data in two files: the same estimate within a fraction of its deviations (edges dropped twice)
+    assert np.all(np.abs(two.beta - one.beta) < 1.0 * one.std)
+    slow = identify(model, [measurements_of(cols, "ident.csv")], IdentifySettings(min_speed=0.05, consistent=False),
+                    setup["bp"])
+    assert slow.equations < one.equations
+    dtheta = np.concatenate([p.dtheta[p.use] for p in slow.prepared])
+    assert np.abs(dtheta).min() >= 0.05
