@@ -486,7 +486,7 @@ def validate(nominal, identified, meas: Measurements, settings: IdentifySettings
     total = [float(np.sqrt(np.sum(r ** 2))) for r in rms]
     better = bool(total[1] <= IMPROVEMENT * total[0] and np.all(rms[1] <= JOINT_TOLERANCE * rms[0]))
     message = (f"torque prediction RMS over the joints: nominal {total[0]:.4g} N*m, identified {total[1]:.4g} N*m "
-               f"({total[1] / total[0]:.2%}): " + ("the identified model is better" if better else
+               f"({total[1] / total[0] if total[0] > 0 else math.inf:.2%}): " + ("the identified model is better" if better else
                                                    f"the identified model is not better by the criterion "
                                                    f"(<= {IMPROVEMENT:g} x overall, no joint above "
                                                    f"{JOINT_TOLERANCE:g} x)"))
