@@ -211,14 +211,16 @@ def run(problem: Path = typer.Argument(..., help="problem file (TOML)"),
                                               "differenced velocity"),
         figures: bool = typer.Option(True, "--figures/--no-figures", help="draw the PNG figures (off for studies)"),
         deploy_build: bool = typer.Option(True, "--deploy-build/--no-deploy-build",
-                                          help="build deploy/'s C folders and run their closed-loop check")):
+                                          help="build deploy/'s C folders and run their closed-loop check"),
+        scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address for the selection's closed "
+                                                "loop (default: this process)")):
     """The main job: every stage on one problem; writes index.md (decision first) and summary.json.
 
     Exit code 0 when every criterion passes (warnings allowed), 1 when any fails, 2 on bad input.
     """
     from .pipeline import run as run_pipeline
     result = run_pipeline(problem, out, progress=_stage_progress(), realistic_sensing=not exact_state,
-                          figures=figures, deploy_build=deploy_build)
+                          figures=figures, deploy_build=deploy_build, scheduler=scheduler)
     for s in result.stages:
         typer.echo(f"{s.name}: {s.status}" + (f" ({s.deciding()})" if s.status != "pass" and s.deciding() else ""))
     for v in result.decision.verdicts:

@@ -223,6 +223,7 @@ def decide(problem, context: dict, stages) -> Decision:
         stage) the decision's list.
     """
     cycle = gains = tracking = drives = None
+    problem = context.get("selected_problem", problem)   # the drive the selection recommends, planned with
     timing = context.get("timing")
     if timing is not None and timing.success and timing.trajectory is not None:
         cycle = cycle_figures(timing, problem.model, actuators=problem.actuators)

@@ -299,6 +299,10 @@ def drive_from_catalog(catalog, motor_id: str, gearhead_id: str | None = None, *
             v = row.get(k)
             if math.isfinite(v):
                 return v
+            v = row.value_or_assumed(k)      # unpublished: the value the row states it assumes (as the sizing)
+            if math.isfinite(v):
+                notes.append(f"{'motor' if row is motor else 'gearhead'}.{k} unpublished: assumed {v:.6g}")
+                return v
         if required:
             raise InputError(f"{'motor' if row is motor else 'gearhead'} {row.id!r} of {catalog.path}: "
                              f"{' / '.join(keys)}: not given, but the drive model needs the {what}")

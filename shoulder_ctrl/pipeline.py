@@ -44,8 +44,10 @@ def _plan(problem: Problem, out_dir: Path, context: dict) -> StageReport:
     from .timing import model_for, plan
     if "path" not in problem.raw:
         return skipped_stage("plan", TITLE, "the problem has no [path] table to time")
+    problem = context.get("selected_problem", problem)     # the drive the selection recommends
     try:
-        result = plan(problem)
+        done = context.get("selected_artifacts") or {}     # the closed loop's own plan of that drive
+        result = done["timing"] if done.get("problem") is problem and done.get("timing") is not None else plan(problem)
     except InfeasibleError as exc:
         return infeasible_report(exc)
     if result.success:
@@ -69,6 +71,7 @@ def _simulate(problem: Problem, out_dir: Path, context: dict, *, extra_time: flo
     from .report.simulation import stage_report
     from .simulation import simulate_controllers
     from .simulation.stage import realistic_sensors
+    problem = context.get("selected_problem", problem)     # the drive the selection recommends
     sensors = (realistic_sensors(context.get("tuning"), problem.sensing) if context.get("realistic_sensing", True)
                else None)
     runs = simulate_controllers(problem, context.get("trajectory"), context.get("gains"), extra_time=extra_time,
@@ -90,6 +93,7 @@ def _tune(problem: Problem, out_dir: Path, context: dict) -> StageReport:
     :class:`~shoulder_ctrl.tuning.TuningResult` in ``context["tuning"]``. Runs before ``_simulate``."""
     from .report.tuning import figures, tuning_report
     from .tuning import DesignTarget, tune_and_verify
+    problem = context.get("selected_problem", problem)     # the drive the selection recommends
     sensing = problem.sensing            # the gains are designed for the loop the problem's drive runs
     target = DesignTarget(delay_ticks=sensing.delay_ticks, velocity_filter_hz=sensing.velocity_cutoff)
     drawn: list = []                     # the design's figures go to the figure worker before the verification
@@ -117,6 +121,17 @@ def _select_motors(problem: Problem, out_dir: Path, context: dict) -> StageRepor
     except (InfeasibleError, SolverError, InputError) as exc:
         return selection_failure(exc)
     context["motors"] = result
+    if not problem.drives_given and result.success:       # the top configurations through the closed loop
+        from .selection_loop import closed_loop_selection, loop_settings, problem_with_drives, with_closed_loop
+        loop_set = loop_settings(problem, settings.sizing.objective)
+        if loop_set.candidates:
+            loop = closed_loop_selection(problem, result, loop_set, scheduler=context.get("scheduler"),
+                                         dt=settings.dt, dwell=settings.dwell)
+            result = context["motors"] = with_closed_loop(result, loop)
+            if loop.pick is not None:
+                done = loop.pick.artifacts or {}
+                context["selected_problem"] = done.get("problem") or problem_with_drives(problem, loop.pick.drives)
+                context["selected_artifacts"] = done
     return selection_report(result, out_dir)
 
 
@@ -136,9 +151,10 @@ def _deploy(problem: Problem, out_dir: Path, context: dict) -> StageReport:
 #: (name, stage function) in the order they run
 STAGES: list[tuple[str, Callable[[Problem, Path, dict], StageReport]]] = [
     ("analysis", _analysis),
-    ("plan", _plan),
-    # motors need only the plan: sized before the tuning, their figures are drawn while it computes
+    # the drive first (sized on the problem's own plan, then the top configurations in closed loop): plan,
+    # tune and simulate then describe the drive it recommends (context["selected_problem"])
     ("select-motors", _select_motors),
+    ("plan", _plan),
     ("tune", _tune),
     ("simulate", _simulate),
     ("deploy", _deploy),
@@ -170,7 +186,7 @@ class RunResult:
 
 def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[..., None] | None = None,
         compile: bool = True, realistic_sensing: bool = True, figures: bool = True,
-        deploy_build: bool = True) -> RunResult:
+        deploy_build: bool = True, scheduler=None) -> RunResult:
     """Run every stage on a problem file and write the report folder.
 
     Parameters
@@ -188,6 +204,8 @@ def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[...
         Simulate with encoders, the designed delay and differenced velocity (default); False: exact state.
     figures : bool
         Write the PNG figures (False for studies: the page then links no figure).
+    scheduler : str or distributed.Client, optional
+        Dask scheduler for the selection's closed loop (default: local).
     deploy_build : bool
         Build the deploy bundle's C folders and run their closed-loop checks (False: write them only).
 
@@ -202,7 +220,7 @@ def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[...
     final = check_output_folder(Path(out_dir), "--out", must_be_report=True)
     if compile:
         problem.model.compile()
-    context: dict = {"realistic_sensing": realistic_sensing, "deploy_build": deploy_build}
+    context: dict = {"scheduler": scheduler, "realistic_sensing": realistic_sensing, "deploy_build": deploy_build}
     reports = []
     with StagedFolder(final) as tmp, figures_enabled(figures):
         # each stage's figures are drawn by a worker process while the next stage computes; the

@@ -136,8 +136,15 @@ def test_drive_validation_messages():
 
 
 def test_catalogue_row_lacking_a_needed_value(catalog):
+    # an unpublished value the row states an assumption for is taken as the sizing takes it, and noted
+    d = drive_from_catalog(catalog, MOTOR, "harmonicdrive-CSF-17-50-2UH")
+    row = next(g for g in catalog.gearheads if g.id == "harmonicdrive-CSF-17-50-2UH")
+    assert "efficiency" in row.unpublished and d.efficiency == row.value_or_assumed("efficiency")
+    assert any(n.startswith("gearhead.efficiency unpublished: assumed") for n in d.notes)
+    bare = dataclasses.replace(catalog, gearheads=tuple(dataclasses.replace(g, assumed={}) if g is row else g
+                                                        for g in catalog.gearheads))
     with pytest.raises(InputError, match=r"gearhead 'harmonicdrive-CSF-17-50-2UH'.*efficiency: not given"):
-        drive_from_catalog(catalog, MOTOR, "harmonicdrive-CSF-17-50-2UH")
+        drive_from_catalog(bare, MOTOR, "harmonicdrive-CSF-17-50-2UH")
     with pytest.raises(InputError, match=r"did you mean 'maxon-GP32C-166936'"):
         drive_from_catalog(catalog, MOTOR, "maxon-GP32C-16693")
 

@@ -369,7 +369,11 @@ def test_undersized_motor_is_rejected_for_the_right_reason(paper_problem, test_c
         assert res.rankings[j].verdict[ample] == mo.FEASIBLE and res.rankings[j].best == ample
     s = res.summary()
     assert s["joints"][0]["best"]["motor"] == "ample" and s["joints"][0]["best"]["gearhead"] == "g20"
-    assert s["joints"][0]["n_feasible"] == 1 and 0 < s["joints"][0]["peak_torque_margin"] < 1
+    # one margin everywhere (issue 20 item 6): rating / need, >= 1 passes; 1 / (1 - fraction of the limit left)
+    frac = res.checks["peak_torque.margin"][ample, 0]
+    assert 0 < frac < 1 and s["joints"][0]["n_feasible"] == 1
+    assert s["joints"][0]["peak_torque_margin"] == pytest.approx(1.0 / (1.0 - frac), rel=1e-12)
+    assert s["joints"][0]["peak_torque_margin"] > 1
 
 
 def test_ranking_by_mass_and_by_margin():
@@ -538,7 +542,7 @@ def test_cli_select_motors_writes_tables_csv_json(tmp_path, test_catalog_path):
     assert best["mass_kg"] == pytest.approx(0.3 + 0.15)
     rows = (out / "candidates.csv").read_text().strip().splitlines()
     assert len(rows) == 1 + 3 * 4                        # 2 motors x (1 gearhead + direct) x 3 joints
-    assert "peak_torque_margin" in rows[0] and "reason" in rows[0]
+    assert "peak_torque_rating_need" in rows[0] and "reason" in rows[0]     # rating / need (issue 20 item 6)
     assert (out / "operating_points.png").is_file() and (out / "thermal.png").is_file()
     assert "tiny" in res.output and "fails" in res.output
 
@@ -577,7 +581,9 @@ def test_main_job_stage(tmp_path, paper_problem):
     from shoulder_ctrl.pipeline import STAGES
     assert "select-motors" in [name for name, _ in STAGES]
     import dataclasses
-    prob = dataclasses.replace(paper_problem, raw=dict(paper_problem.raw, selection={"cycles": ["motion"], "dt": 0.005}))
+    # the sizing stage alone: the closed loop over its top configurations (tests/test_selection_loop.py) off
+    prob = dataclasses.replace(paper_problem, raw=dict(paper_problem.raw, selection={"cycles": ["motion"], "dt": 0.005,
+                                                                                      "closed_loop_candidates": 0}))
     rep = dict(STAGES)["select-motors"](prob, tmp_path, {})
     assert rep.success and rep.name == "select-motors"
     assert len(rep.summary["joints"]) == 3 and "Joint 1" in rep.markdown

@@ -97,7 +97,7 @@ def test_verdicts_pass_on_the_paper_problem_and_decision_keys(paper_selection):
     assert [e["joint"] for e in d] == [1, 2, 3]
     for j, e in enumerate(d):
         assert set(e) == {"joint", "motor_id", "motor_name", "gearhead_id", "gearhead_name", "ratio", "mass_kg",
-                          "cost", "cost_currency", "margins", "status"}
+                          "cost", "cost_currency", "margins", "status", "binding_check", "binding_margin"}
         assert e["status"] == "pass" and e["motor_id"] == r.best(j)["motor"] and e["ratio"] == r.best(j)["ratio"]
         assert e["mass_kg"] == pytest.approx(r.best(j)["mass_kg"]) and e["mass_kg"] > 0
         assert e["cost"] is None                                          # unpublished: None, not NaN, not 0

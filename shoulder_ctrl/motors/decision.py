@@ -179,7 +179,7 @@ def decision_entry(catalog, cand, checks: dict, c: int | None, j: int) -> dict:
     """
     entry = {"joint": j + 1, "motor_id": None, "motor_name": None, "gearhead_id": None, "gearhead_name": None,
              "ratio": None, "mass_kg": None, "cost": None, "cost_currency": None,
-             "margins": {f"{n}_margin": None for n in MARGIN_CHECKS}}
+             "margins": {f"{n}_margin": None for n in MARGIN_CHECKS}, "binding_check": None, "binding_margin": None}
     if c is None:
         return entry
     motor = catalog.motors[int(cand.motor_index[c])]
@@ -198,7 +198,22 @@ def decision_entry(catalog, cand, checks: dict, c: int | None, j: int) -> dict:
                                     else rating_ratio(checks[f"{chk}.margin"][c, j]))
                     for n, (chk, _) in MARGIN_CHECKS.items()},
     })
+    entry["binding_check"], entry["binding_margin"] = binding(checks, c, j)
     return entry
+
+
+def binding(checks: dict, c: int, j: int) -> tuple:
+    """The check with the least rating / need of candidate ``c`` at joint ``j``, and that ratio
+    (``(None, None)`` when no check ran)."""
+    from .checks import CHECKS
+    name, best = None, math.inf
+    for chk in CHECKS:
+        if int(checks[f"{chk}.status"][c, j]) in (NA, SKIP):
+            continue
+        r = rating_ratio(checks[f"{chk}.margin"][c, j])
+        if name is None or r < best:
+            name, best = chk, r
+    return name, (None if name is None else best)
 
 
 def objective_note(cand, objective: str) -> str:

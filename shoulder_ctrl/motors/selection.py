@@ -20,7 +20,7 @@ from ..errors import InputError
 from .catalog import Catalog, CandidateSet, candidates, load_catalog
 from .checks import (CHECKS, FAIL, FEASIBLE, NA, REJECTED, SKIP, UNVERIFIED, VERDICTS, _load_features,
                      assumption_notes, missing_keys, pick_assumptions)
-from .decision import VariantGroups, decision_entry, joint_verdicts, objective_note, variant_groups
+from .decision import VariantGroups, decision_entry, joint_verdicts, objective_note, rating_ratio, variant_groups
 from .loads import DutyCycle, JointLoad, duty_cycle, joint_loads, load_model
 from .options import OBJECTIVES, SizingOptions
 from .runner import _chunks, _Progress, _Runner
@@ -133,6 +133,9 @@ class SelectionResult:
     verdicts: tuple = ()
     variants: VariantGroups | None = None
     motor_margin: float = 1.0
+    #: the closed loop over the top configurations (:class:`shoulder_ctrl.selection_loop.ClosedLoopSelection`),
+    #: when it ran: the decision is then its pick, with the margins on the pick's own planned cycle
+    closed_loop: Any = None
 
     # ------------------------------------------------------------------ queries
     def status(self, check: str) -> np.ndarray:
@@ -215,9 +218,9 @@ class SelectionResult:
         r = self.rankings[joint]
         cs = self.candidates
         if compact:
-            header = ["#", "motor", "gearhead", "N", "kg", "verdict", "margin", "checks", "variants"]
+            header = ["#", "motor", "gearhead", "N", "kg", "verdict", "rating/need", "checks", "variants"]
         else:
-            header = ["rank", "motor", "gearhead", "N", "mass kg", "verdict", "min margin", "binding",
+            header = ["rank", "motor", "gearhead", "N", "mass kg", "verdict", "min rating/need", "binding",
                       "peak tau_m N*m", "rms tau_m N*m", "T_w degC", "reason / note", "variants"]
         rows, counts = [], {FEASIBLE: 0, UNVERIFIED: 0, REJECTED: 0}
         for rank_, (v, c, others) in enumerate(self._grouped(joint), start=1):
@@ -225,7 +228,8 @@ class SelectionResult:
             if (v != REJECTED and top is not None and counts[v] > top) or (v == REJECTED and not include_rejected):
                 continue
             mass = cs.mass[c]
-            margin = float(r.min_margin[c]) if np.isfinite(r.min_margin[c]) else "-"
+            # one margin everywhere: rating / need (>= 1 passes) of the binding check
+            margin = rating_ratio(r.min_margin[c]) if np.isfinite(r.min_margin[c]) else "-"
             if compact:
                 rows.append([rank_, cs.motor_ids[c], cs.gear_ids[c], float(cs.ratio[c]),
                              float(mass) if np.isfinite(mass) else "?", VERDICTS[v], margin,
@@ -271,9 +275,16 @@ class SelectionResult:
             ``cost_currency``, ``margins``), plus ``status``: the worst of the joint's verdicts.
         """
         out = []
+        loop = self.closed_loop
+        pick = loop.pick if loop is not None else None
         for j, r in enumerate(self.rankings):
-            entry = decision_entry(self.catalog, self.candidates, self.checks, r.best, j)
-            entry["status"] = worst(self.verdicts[j]) if self.verdicts else ("pass" if r.best is not None else "fail")
+            c = r.best if loop is None else (None if pick is None else pick.candidates[j])
+            entry = decision_entry(self.catalog, self.candidates, self.checks, c, j)
+            if pick is not None:         # margins on the cycle the pick was planned with (rating / need)
+                own = pick.margins[j] if pick.margins else {}
+                entry["margins"] = {k: own.get(k) for k in entry["margins"]}
+                entry["binding_check"], entry["binding_margin"] = own.get("binding_check"), own.get("binding_margin")
+            entry["status"] = worst(self.verdicts[j]) if self.verdicts else ("pass" if c is not None else "fail")
             out.append(entry)
         return out
 
@@ -286,12 +297,12 @@ class SelectionResult:
                      "n_unverified": r.n_unverified, "n_rejected": r.n_rejected,
                      "peak_torque_margin": None, "rms_torque_margin": None}
             if c is not None:
-                entry.update({
-                    "peak_torque_margin": self.checks["peak_torque.margin"][c, j],
-                    "rms_torque_margin": self.checks["rms_torque.margin"][c, j],
-                    "min_margin": r.min_margin[c], "binding_check": self.binding_check(c, j),
+                entry.update({            # margins as rating / need (>= 1 passes)
+                    "peak_torque_margin": rating_ratio(self.checks["peak_torque.margin"][c, j]),
+                    "rms_torque_margin": rating_ratio(self.checks["rms_torque.margin"][c, j]),
+                    "min_margin": rating_ratio(r.min_margin[c]), "binding_check": self.binding_check(c, j),
                     "winding_temperature_C": self.checks["winding_max_C"][c, j],
-                    "margins": {k: self.checks[f"{k}.margin"][c, j] for k in CHECKS},
+                    "margins": {k: rating_ratio(self.checks[f"{k}.margin"][c, j]) for k in CHECKS},
                     "motor_peak_torque_Nm": self.checks["peak_torque.value"][c, j],
                     "motor_rms_torque_Nm": self.checks["rms_torque.value"][c, j],
                     "motor_peak_speed_rad_s": self.checks["motor_speed.value"][c, j]})
@@ -312,7 +323,8 @@ class SelectionResult:
                             "n_samples": len(e.cycle.t)} for e in self.evaluations],
                 "options": dataclasses.asdict(self.options), "backend": self.backend,
                 "elapsed_s": self.elapsed_s, "joints": joints, "notes": list(self.notes),
-                "codesign": self.codesign.summary() if self.codesign is not None else None}
+                "codesign": self.codesign.summary() if self.codesign is not None else None,
+                "closed_loop": self.closed_loop.summary() if self.closed_loop is not None else None}
 
 
 def _num(x):

@@ -41,7 +41,9 @@ MAX_CYCLES = 20
 #: every key of a problem's ``[selection]`` table (its one definition; messages list them all)
 SELECTION_KEYS = ("catalog", "cycles", "dt", "dwell", "objective", "ambient_temperature_C", "copper_coefficient",
                   "magnet_coefficient", "max_inertia_ratio", "supply_voltage_V", "direct_drive", "thermal_bins",
-                  "codesign", "codesign_method", "codesign_candidates", "codesign_refine")
+                  "codesign", "codesign_method", "codesign_candidates", "codesign_refine",
+                  # the closed loop over the top candidates (shoulder_ctrl.selection_loop.loop_settings)
+                  "closed_loop_candidates", "closed_loop_objective", "weights")
 
 
 @dataclass(frozen=True)
@@ -129,6 +131,9 @@ def study_settings(problem, *, catalog=None, cycles=None, objective=None, dt=Non
         ckw["candidates"] = node.str("codesign_candidates", choices=("mass-known", "all"))
     if node.has("codesign_refine"):
         ckw["refine"] = node.int("codesign_refine", ge=0, le=20)
+    from ..selection_loop import loop_settings     # its keys checked here too, with the others
+    loop_settings(problem)
+    node.ignore("closed_loop_candidates", "closed_loop_objective", "weights")
     node.finish(SELECTION_KEYS)
     if objective is not None:
         kw["objective"] = objective

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..config import safe_stem
 from ..motors.checks import CHECKS, FAIL, FEASIBLE, STATUS_NAMES, UNVERIFIED, VERDICTS, candidate_losses, operating_points
+from ..motors.decision import rating_ratio
 from ..motors.pareto import CodesignResult
 from ..motors.selection import SelectionResult
 from ..motors.thermal import thermal_transient
@@ -39,22 +40,23 @@ def candidates_csv(result: SelectionResult) -> str:
     cs = result.candidates
     buf = io.StringIO()
     wr = csv.writer(buf)
-    head = ["joint", "rank", "motor", "gearhead", "ratio", "mass_kg", "cost", "verdict", "min_margin",
+    # margins as rating / need (>= 1 passes), one definition with the decision's
+    head = ["joint", "rank", "motor", "gearhead", "ratio", "mass_kg", "cost", "verdict", "min_rating_need",
             "binding_check", "winding_max_C", "rating_temperature_C"]
     for chk in CHECKS:
-        head += [f"{chk}_value", f"{chk}_limit", f"{chk}_margin", f"{chk}_status"]
+        head += [f"{chk}_value", f"{chk}_limit", f"{chk}_rating_need", f"{chk}_status"]
     head += ["reason"]
     wr.writerow(head)
     for j, r in enumerate(result.rankings):
         for rank, c in enumerate(r.order, start=1):
             row = [j + 1, rank, cs.motor_ids[c], cs.gear_ids[c], f"{cs.ratio[c]:g}", _csvnum(cs.mass[c]),
-                   _csvnum(cs.cost[c]), VERDICTS[int(r.verdict[c])], _csvnum(r.min_margin[c]),
+                   _csvnum(cs.cost[c]), VERDICTS[int(r.verdict[c])], _csvnum(rating_ratio(r.min_margin[c])),
                    result.binding_check(c, j), _csvnum(result.checks["winding_max_C"][c, j]),
                    _csvnum(result.checks["rating_temperature_C"][c, j])]
             for chk in CHECKS:
                 st = int(result.checks[f"{chk}.status"][c, j])
                 row += [_csvnum(result.checks[f"{chk}.value"][c, j]), _csvnum(result.checks[f"{chk}.limit"][c, j]),
-                        _csvnum(result.checks[f"{chk}.margin"][c, j]), STATUS_NAMES[st]]
+                        _csvnum(rating_ratio(result.checks[f"{chk}.margin"][c, j])), STATUS_NAMES[st]]
             row.append(result.reason(c, j))
             wr.writerow(row)
     return buf.getvalue()
@@ -270,6 +272,9 @@ def write_selection(result: SelectionResult, out_dir: str | Path) -> list[Path]:
     files.append(render_figure(draw_thermal, thermal_data(result) if on else None, out / "thermal.png"))
     files.append(render_figure(draw_operating_points, operating_points_data(result) if on else None,
                                out / "operating_points.png"))
+    if result.closed_loop is not None:
+        from .closed_loop import closed_loop_csv
+        files.append(write_text(out / "closed_loop.csv", closed_loop_csv(result.closed_loop)))
     if result.codesign is not None:
         files.append(write_text(out / "codesign.csv", codesign_csv(result.codesign)))
         files.append(render_figure(draw_pareto, pareto_data(result.codesign) if on else None, out / "pareto.png"))
@@ -310,7 +315,11 @@ def decision_markdown(result: SelectionResult) -> str:
 
 def selection_markdown(result: SelectionResult, top: int = 5, prefix: str = "") -> str:
     """The report section: the decision with its verdicts, per-joint tables, notes, links."""
-    lines = [result.message, "", decision_markdown(result), "",
+    loop = []
+    if result.closed_loop is not None:
+        from .closed_loop import closed_loop_markdown
+        loop = [closed_loop_markdown(result.closed_loop), "", f"Side by side: [closed_loop.csv]({prefix}closed_loop.csv).", ""]
+    lines = [result.message, "", decision_markdown(result), "", *loop,
              f"{len(result.candidates)} candidates ({len(result.catalog.motors)} motors x "
              f"({len(result.catalog.gearheads)} gearheads{' + direct drive' if result.options.direct_drive else ''})) "
              f"from `{result.catalog.path}`, cycles: "
@@ -341,6 +350,8 @@ def selection_report(result: SelectionResult, out_dir: str | Path) -> StageRepor
     """The main job's select-motors section: files into ``out_dir/motors``, the page, the summary."""
     files = write_selection(result, Path(out_dir) / "motors")
     verdicts = tuple(v for vs in result.verdicts for v in vs)      # per joint, the rule names the joint
+    if result.closed_loop is not None:
+        verdicts += (result.closed_loop.verdict(),)
     return StageReport(STAGE_NAME, STAGE_TITLE, result.summary(), selection_markdown(result, prefix="motors/"),
                        bool(result.success), tuple(files), verdicts=verdicts)
 
