@@ -595,6 +595,28 @@ def test_lqr_prediction_with_matrix_gains_equals_diagonal(paper, paper_tuning):
     assert np.array_equal(a["e"], b["e"])
 
 
+def test_an_unstable_loop_prediction_stops_as_diverged_without_numeric_warnings(paper, paper_tuning):
+    """A negated damping gain makes the sampled loop unstable: the prediction stops at DIVERGED, says from which
+    tick, gives an infinite error (never settles, no bandwidth) and no overflow warning; the stable
+    gains' prediction of the same case is finite and not diverged."""
+    import warnings
+    r = paper_tuning
+    # exact state: the rates are not bounded by the encoder's wrapped differences (pi per tick)
+    loop = T.LoopSettings(r.target.rate_hz, r.target.delay_ticks, True, (0.0, 0.0, 0.0), None, 0.0)
+    ref = T.HoldReference((0.0, 0.0, 0.0), 2.0)
+    off = np.array([0.01, -0.005, 0.004])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        bad = T.predict_response(paper.model, paper.model, ref, r.kp, -r.kd, loop, 2.0, off)
+        good = T.predict_response(paper.model, paper.model, ref, r.kp, r.kd, loop, 2.0, off)
+        k = bad["diverged_at"]
+        assert k is not None and 0 < k < len(bad["t"])
+        assert np.isfinite(bad["e"][:k]).all() and np.isinf(bad["e"][k:]).all()
+        assert np.abs(bad["e"][k - 1]).max() > 1e3 * np.abs(off).max()     # it grew before it stopped
+        assert np.isnan(T.bandwidth_from_step(bad["t"], 1 - bad["e"][:, 0] / bad["e"][0, 0]))
+        assert T.step_metrics(bad["t"], bad["e"][:, 0], bad["e"][0, 0])["settling_time"] == np.inf
+        assert good["diverged_at"] is None and np.isfinite(good["e"]).all()
+
 def test_cli_tune_lqr(tmp_path):
     from typer.testing import CliRunner
     from shoulder_ctrl.cli import app

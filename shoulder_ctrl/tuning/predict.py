@@ -127,6 +127,11 @@ def _quantise(theta, res):
     return _quantiser(res)(theta)
 
 
+#: state magnitude (rad, rad/s) at which a predicted response counts as diverged (an unstable loop):
+#: the prediction stops there, its error is inf from that tick on and ``diverged_at`` names the tick
+DIVERGED = 1e9
+
+
 def predict_response(plant_model, controller_model, reference, kp, kd, loop: LoopSettings, duration: float,
                      initial_offset=(0.0, 0.0, 0.0), max_torque=None) -> dict:
     """The PD + feedforward loop predicted by the linearised, sampled error dynamics.
@@ -146,7 +151,9 @@ def predict_response(plant_model, controller_model, reference, kp, kd, loop: Loo
     -------
     dict
         ``t`` (n,), ``e`` (n, 3) joint error theta - theta_ref (rad), ``tau`` (n, 3) commanded
-        torque, ``saturated`` (n, 3) bool, ``psi`` (n, 3) predicted platform posture.
+        torque, ``saturated`` (n, 3) bool, ``psi`` (n, 3) predicted platform posture, ``diverged_at``
+        the tick from which the response had diverged (|state| >= :data:`DIVERGED`; ``e`` inf and
+        ``tau``, ``psi`` NaN from there) or None.
     """
     from ..simulation import sample_reference
     ts = 1.0 / loop.rate_hz
@@ -208,7 +215,12 @@ def predict_response(plant_model, controller_model, reference, kp, kd, loop: Loo
     neg_tmax = -tmax
     tanh_ref = np.tanh(dtheta_r[:-1] / s_fric) if coulomb else None
     exact = loop.exact
+    diverged = None
     for k in range(n):
+        if k % 32 == 0 and not np.abs(x).max() < DIVERGED:    # an unstable loop: stop before it overflows
+            diverged = k
+            e_out[k:], tau_out[k:], sat[k:] = np.inf, np.nan, True
+            break
         e, de = x[0:3], x[3:6]
         th_r, dth_r = theta_r[k], dtheta_r[k]
         if exact:
@@ -232,9 +244,10 @@ def predict_response(plant_model, controller_model, reference, kp, kd, loop: Loo
         if lag > 0:
             x = x + Bw[k] @ w[k]
     K = pm.np.velocity_map(psi_r[:-1])
-    dpsi_err = np.linalg.solve(K, e_out[..., None])[..., 0]
+    with np.errstate(invalid="ignore"):       # the ticks after a divergence: inf error, NaN posture
+        dpsi_err = np.linalg.solve(K, e_out[..., None])[..., 0]
     return {"t": t[:-1], "e": e_out, "tau": tau_out, "saturated": sat, "psi": psi_r[:-1] + dpsi_err,
-            "psi_ref": psi_r[:-1]}
+            "psi_ref": psi_r[:-1], "diverged_at": diverged}
 
 
 def bandwidth_from_step(t, y) -> float:
@@ -245,6 +258,8 @@ def bandwidth_from_step(t, y) -> float:
     """
     from scipy.optimize import brentq
     y = np.asarray(y, float)
+    if not np.isfinite(y).all():      # a diverged (unstable) response has no bandwidth
+        return float("nan")
     ts = float(t[1] - t[0])
     dy = np.diff(np.concatenate([[0.0], y]))
     k = np.arange(len(y))
