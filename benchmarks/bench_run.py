@@ -60,7 +60,18 @@ def run_once(tree: Path, figures: bool, cache: Path | None, out: Path) -> dict:
         raise RuntimeError(f"run failed in {tree} (exit {proc.returncode}): {proc.stderr[-2000:]}")
     stages = {m.group(2): float(m.group(3)) for m in map(STAGE_LINE.match, proc.stderr.splitlines()) if m}
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return {"wall": wall, "cpu": cpu, "stages": stages}
+    return {"wall": wall, "cpu": cpu, "stages": stages, "loop": closed_loop_seconds(out)}
+
+
+def closed_loop_seconds(out: Path) -> float:
+    """The selection's closed loop (issue 20 item 4) as the run measured it (summary.json's
+    select-motors.closed_loop.elapsed_s), NaN when it did not run (an older tree, or switched off)."""
+    import json
+    try:
+        loop = json.loads((out / "summary.json").read_text()).get("select-motors", {}).get("closed_loop")
+    except (OSError, ValueError):
+        return float("nan")
+    return float(loop["elapsed_s"]) if loop else float("nan")
 
 
 def median_of(runs: list[dict]) -> dict:
@@ -68,12 +79,12 @@ def median_of(runs: list[dict]) -> dict:
     names = list(runs[0]["stages"])
     return {"wall": statistics.median(r["wall"] for r in runs), "cpu": statistics.median(r["cpu"] for r in runs),
             "stages": {n: statistics.median(r["stages"].get(n, float("nan")) for r in runs) for n in names},
-            "n": len(runs)}
+            "loop": statistics.median(r.get("loop", float("nan")) for r in runs), "n": len(runs)}
 
 
 def fmt(m: dict) -> str:
     stages = "  ".join(f"{n} {v:.1f}" for n, v in m["stages"].items())
-    return f"{m['wall']:6.1f} s wall, {m['cpu']:6.1f} s CPU (n={m['n']})  [{stages}]"
+    return f"{m['wall']:6.1f} s wall, {m['cpu']:6.1f} s CPU (n={m['n']})  [{stages}]  closed loop {m['loop']:.1f} s"
 
 
 def main():

@@ -97,8 +97,13 @@ def _tune(problem: Problem, out_dir: Path, context: dict) -> StageReport:
     sensing = problem.sensing            # the gains are designed for the loop the problem's drive runs
     target = DesignTarget(delay_ticks=sensing.delay_ticks, velocity_filter_hz=sensing.velocity_cutoff)
     drawn: list = []                     # the design's figures go to the figure worker before the verification
-    result = tune_and_verify(problem, target, trajectory=context.get("trajectory"),
-                             on_designed=lambda designed: drawn.extend(figures(designed, out_dir)))
+    done = context.get("selected_artifacts") or {}     # the closed loop's own tuning of that drive
+    if done.get("problem") is problem and done.get("tuning") is not None and done.get("timing") is context.get("timing"):
+        result = done["tuning"]
+        drawn.extend(figures(result, out_dir))
+    else:
+        result = tune_and_verify(problem, target, trajectory=context.get("trajectory"),
+                                 on_designed=lambda designed: drawn.extend(figures(designed, out_dir)))
     context["gains"] = result.gains()
     context["tuning"] = result
     return tuning_report(result, out_dir, design_figures=drawn)

@@ -354,7 +354,7 @@ def evaluate_configuration(problem, drives, *, rank: int = 0, candidates=(), lab
         return _finish(out, verdicts, t0, artifacts)
     sensing = q.sensing
     target = DesignTarget(delay_ticks=sensing.delay_ticks, velocity_filter_hz=sensing.velocity_cutoff)
-    tuning = tune_and_verify(q, target, trajectory=trajectory, simulate=False)
+    tuning = tune_and_verify(q, target, trajectory=trajectory)     # verified too: its criteria are the tune stage's
     verdicts.extend(v for v in tuning.verdicts if v.status in ("fail", "warn"))
     gains = tuning.gains()
     runs = simulate_controllers(q, trajectory, gains, sensors=realistic_sensors(tuning, sensing),

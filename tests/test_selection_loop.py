@@ -195,3 +195,22 @@ def test_no_passing_configuration_fails_naming_why(small_study):
         assert entry["motor_id"] is None and entry["status"] == "fail"
     assert all(v.status == "fail" and "closed loop" in v.detail for vs in out.verdicts for v in vs)
     assert isinstance(loop.verdict(), Verdict)
+
+
+def test_plan_stage_plans_the_selected_drive(paper_problem, tmp_path):
+    """The main job's plan stage times the path with context["selected_problem"]: its joint limit and inertia."""
+    from shoulder_ctrl.pipeline import STAGES
+    from shoulder_ctrl.report.figures import figures_enabled
+    d = drive_from_catalog(load_catalog(), MOTOR, GEAR)
+    q = problem_with_drives(paper_problem, (d,) * 3)
+    context = {"selected_problem": q}
+    with figures_enabled(False):
+        rep = dict(STAGES)["plan"](paper_problem, tmp_path, context)
+    timing = context["timing"]
+    assert rep.status != "fail" and timing.success
+    headroom = paper_problem.raw["timing"]["torque_headroom"]
+    assert np.allclose(timing.limits.max_torque, headroom * d.joint_peak_torque, rtol=1e-12)
+    smp = timing.trajectory.evaluate(q.model, rate=1000.0)
+    link = paper_problem.model.np.inverse_dynamics(smp.psi, smp.dpsi, smp.ddpsi)
+    assert np.abs(smp.tau_ff).max() <= headroom * d.joint_peak_torque * (1 + 1e-3)
+    assert np.abs(smp.tau_ff - link).max() > 0.5 * np.abs(link).max()    # the reflected inertia is in it

@@ -46,7 +46,7 @@ def closed_loop_markdown(loop) -> str:
              "gains designed for it, PD + feedforward simulated with its efficiency, backlash and encoder; "
              "margins rating / need (>= 1 passes) of the sizing checks on its own cycle; gear deflection: the "
              "largest |theta_m - theta| across the gear (what a motor-side encoder does not see); mass and "
-             "cost summed over the three joints.", "", markdown_table(HEADER, [r[:-1] for r in rows(loop)])]
+             "cost summed over the three joints.", "", markdown_table(HEADER[:-1], [r[:-1] for r in rows(loop)])]
     fails = [(c, r) for c, r in zip(loop.candidates, rows(loop)) if r[-1]]
     if fails:
         lines += [""] + [f"- rank {c.rank + 1}: {r[-1]}" for c, r in fails]
