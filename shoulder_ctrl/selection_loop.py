@@ -354,14 +354,11 @@ def evaluate_configuration(problem, drives, *, rank: int = 0, candidates=(), lab
         return _finish(out, verdicts, t0, artifacts)
     sensing = q.sensing
     target = DesignTarget(delay_ticks=sensing.delay_ticks, velocity_filter_hz=sensing.velocity_cutoff)
-    tuning = tune_and_verify(q, target, trajectory=trajectory)     # verified too: its criteria are the tune stage's
-    verdicts.extend(v for v in tuning.verdicts if v.status in ("fail", "warn"))
+    tuning = tune_and_verify(q, target, trajectory=trajectory, simulate=False)     # the design
     gains = tuning.gains()
     runs = simulate_controllers(q, trajectory, gains, sensors=realistic_sensors(tuning, sensing),
                                 kinds=("pd_feedforward",))
     verdicts.extend(tracking_verdicts(q, runs))
-    if artifacts is not None:
-        artifacts.update(tuning=tuning, simulation=runs)
     if not runs.skipped:
         r = runs.results[0]
         s = r.summary()
@@ -378,7 +375,29 @@ def evaluate_configuration(problem, drives, *, rank: int = 0, candidates=(), lab
         margins, vs = own_cycle_margins(problem, reference, catalog, cand, candidates, sizing, dt=dt, dwell=dwell)
         out["margins"] = margins
         verdicts.extend(vs)
+    # the gains verified in simulation as the tune stage verifies them (its criteria judged here too); a
+    # configuration that fails already is not verified (the most expensive step: it cannot pass anyway)
+    if any(v.status == "fail" for v in verdicts) or any(v.status == "fail" for v in tuning.verdicts):
+        verdicts.extend(v for v in tuning.verdicts if v.status in ("fail", "warn"))
+        verdicts.append(Verdict("tune_verification", "skipped", math.nan, math.nan, "the gains verified in "
+                                "simulation", "not run: the configuration fails already"))
+    else:
+        tuning = _verified(tuning, q, trajectory)
+        verdicts.extend(v for v in tuning.verdicts if v.status in ("fail", "warn"))
+    if artifacts is not None:
+        artifacts.update(tuning=tuning if tuning.verification else None, simulation=runs)
     return _finish(out, verdicts, t0, artifacts)
+
+
+def _verified(tuning, problem, trajectory):
+    """``tuning`` verified in simulation exactly as :func:`~shoulder_ctrl.tuning.tune_and_verify` does."""
+    from dataclasses import replace
+
+    from .tuning import judged, verify
+    try:
+        return verify(tuning, problem, cycle=trajectory)
+    except (ImportError, RuntimeError, ValueError) as exc:
+        return judged(replace(tuning, verification={"rows": [], "note": f"verification in simulation failed: {exc}"}))
 
 
 def _nan(x) -> float:
