@@ -223,3 +223,25 @@ def test_bundle_files_and_units(bundle):
     jt = json.loads((folder / "trajectory_joint_trajectory.json").read_text())
     assert len(jt["points"]) == len(t)
     assert "deploy/c_pd_feedforward/" in report.markdown and "match" in report.markdown
+
+
+def test_an_interrupt_stops_the_check_build(bundle, tmp_path):
+    """Ctrl-C while ``make check`` compiles: the build goes through interrupts.run, so the compiler's
+    process group is killed and the caller gets Interrupted (the check program is never linked)."""
+    import sys
+    from conftest import HANG_S
+    problem, traj, runs, result, report = bundle
+    folder = tmp_path / "c"
+    shutil.copytree(result.folder / result.checks[0].folder, folder)
+    for built in [*folder.glob("*.o"), folder / "shc_check"]:
+        built.unlink()
+    code = ("import sys; from pathlib import Path; from shoulder_ctrl import interrupts; "
+            "from shoulder_ctrl.export.deploy import _run_check; interrupts.install(); "
+            "\ntry:\n    _run_check(Path(sys.argv[1]), 'cc')\nexcept interrupts.Interrupted:\n"
+            "    print('interrupted'); sys.exit(130)\nprint('finished')")
+    env = dict(__import__("os").environ, SHOULDER_CTRL_TEST_SIGNAL_AT="compile")
+    res = subprocess.run([sys.executable, "-c", code, str(folder)], capture_output=True, text=True, env=env,
+                         timeout=HANG_S, cwd=ROOT)
+    assert res.returncode == 130 and "interrupted" in res.stdout, (res.stdout, res.stderr[-1500:])
+    assert "test: SIGINT at compile" in res.stderr
+    assert not (folder / "shc_check").exists()

@@ -222,3 +222,11 @@ def test_run_on_every_shipped_problem(problem, tmp_path, schema):
         assert "MEANT TO FAIL" in first
     else:
         assert res.returncode == 0 and summary["status"] in ("pass", "warn"), (failing, res.stdout[-1500:])
+    # the deploy bundle: the closed loop in C gives the report's figures to 1e-6 deg (or says why it was not built)
+    deploy = summary.get("deploy", {})
+    if deploy.get("status") not in (None, "skipped"):
+        assert deploy["checks"], deploy
+        for c in deploy["checks"]:
+            assert c["status"] in ("match", "not built"), c
+            if c["status"] == "match":
+                assert max(c["abs_difference"].values()) <= 1e-6, c
