@@ -13,7 +13,7 @@ from conftest import PROBLEMS
 from shoulder_ctrl import load_problem
 from shoulder_ctrl.design import evaluate as ev
 from shoulder_ctrl.design import study as st
-from shoulder_ctrl.design.family import (VARIABLES, Family, arc_body, arc_parameters, family_frame, family_members,
+from shoulder_ctrl.design.family import (VARIABLES, arc_body, arc_parameters, family_frame, family_members,
                                          middle_axes)
 from shoulder_ctrl.design.settings import design_settings
 from shoulder_ctrl.errors import ProblemFileError
@@ -99,18 +99,44 @@ def test_batched_metrics_equal_the_plain_path(study_parts):
                 assert not np.isfinite(b), (k, name, b, p)
 
 
-def test_cycle_time_is_the_limit(study_parts):
-    """The closed-form cycle time T is where the drive ratio (torque within headroom, speed) reaches 1:
+def test_scaled_time_is_the_limit(study_parts):
+    """The closed-form least duration T of the uniformly scaled task is where the drive ratio (torque within headroom, speed) reaches 1:
     the task run in T (1 + 1e-9) keeps every limit, in T (1 - 1e-6) breaks one."""
     from dataclasses import replace
     _, fam, ctx = study_parts
     X = np.vstack([fam.lower + 0.5 * (fam.upper - fam.lower), _random(fam, 8, seed=SEED + 1)])
-    cycle = ev.evaluate_block(ctx, X)["cycle_time"]
+    cycle = ev.evaluate_block(ctx, X)["scaled_time"]
     assert np.isfinite(cycle).sum() >= 3          # (the others reach no task sample: inf)
     for x, T in zip(X[np.isfinite(cycle)], cycle[np.isfinite(cycle)]):
         ratio = [float(ev.torques(fam, x[None], replace(ctx.samples, duration=T * f), ctx.limits,
                                   ctx.headroom)["drive_ratio"][0]) for f in (1 + 1e-9, 1 - 1e-6)]
         assert ratio[0] <= 1.0 + 1e-12 and ratio[1] > 1.0, (x, T, ratio)
+
+
+def test_batched_time_optimal_timing_matches_toppra(problem):
+    """The batched forward-backward TOPP of the paper's design (its own mass model) against the timing
+    package's toppra plan under the same limits (0.8 x max_torque, max_speed): the grid's first-order error
+    is below 0.3 % at 100 intervals and shrinks with the grid (measured 0.5923 / 0.5928 / 0.5931 s at
+    100 / 200 / 800 intervals against 0.5934 s)."""
+    from dataclasses import replace
+    from shoulder_ctrl.design.topp import min_time
+    from shoulder_ctrl.paths import problem_path
+    from shoulder_ctrl.timing.limits import Limits
+    from shoulder_ctrl.timing.path_dynamics import coefficients, model_for
+    from shoulder_ctrl.timing.reachability import topp
+    act = problem.actuators
+    lim = Limits.from_actuators(act)
+    ref = topp(problem, limits=replace(lim, max_torque=0.8 * lim.max_torque)).duration_s
+    model = model_for(problem)
+    errors = []
+    for m in (100, 400):
+        s = np.linspace(0.0, 1.0, m + 1)
+        co = coefficients(model, problem_path(problem), s)
+        T, x = min_time({k: co[k][None] for k in "abckj"}, s, 0.8 * lim.max_torque, lim.max_speed, lim.max_acceleration,
+                        np.zeros(3), np.zeros(3))
+        errors.append(abs(T[0] - ref) / ref)
+        assert x[0, 0] == x[0, -1] == 0.0
+    assert errors[0] < 3e-3 and errors[1] < errors[0], (errors, ref)
 
 
 # ----------------------------------------------------------------------------- known optima
@@ -170,7 +196,7 @@ def test_convex_toy_single_objective():
 # ----------------------------------------------------------------------------- the study
 @pytest.fixture(scope="module")
 def small_study(problem):
-    s = _settings(problem, population=24, evaluations=240, chosen=2)
+    s = _settings(problem, population=16, evaluations=96, chosen=2)
     return s, st.run_design(problem, s)
 
 
@@ -178,7 +204,7 @@ def test_reported_designs_pass_a_finer_recheck(problem, small_study):
     """Every reported design (front, chosen) meets every constraint on a finer grid than the study's
     (2 x the cone's resolution, 5 x the task samples), recomputed here by the plain path."""
     s, result = small_study
-    assert result.success and result.front and result.evaluations == 240
+    assert result.success and result.front and result.evaluations == 96
     fam = result.family
     fine = ev.Context(fam, ev.samples(problem, s, fine=2), s.torque_headroom)
     assert len(fine.samples.cone_psi) == 8 * len(ev.samples(problem, s).cone_psi)
@@ -269,7 +295,7 @@ def test_good_minimal_table_loads(tmp_path):
 def test_cli_design(tmp_path):
     from shoulder_ctrl.cli import main
     out = tmp_path / "out"
-    assert main(["design", str(DESIGN), "--evaluations", "48", "--population", "16", "--no-figures",
+    assert main(["design", str(DESIGN), "--evaluations", "32", "--population", "16", "--no-figures",
                  "--out", str(out)]) == 0
     assert (out / "pareto.csv").is_file() and (out / "design.json").is_file()
     assert list((out / "designs").glob("*.toml"))

@@ -17,9 +17,12 @@ of :func:`~shoulder_ctrl.workspace.geometry.cone_grid` and the home posture) and
   (b, c, k of the parametric ``path_coefficients`` at (psi, dpsi/dsigma, d2psi/dsigma2), the friction
   of the actuators). Peak and RMS torque at T = duration; the drive ratio
   max(|tau| / (headroom max_torque), |dtheta| / max_speed, |ddtheta| / max_acceleration) at T =
-  duration; the **cycle time** min T, the largest u = 1/T for which every slower scaling keeps
-  |b u^2 + f_v k u + c| <= headroom max_torque - |f_c| (the Coulomb term bounded by its
-  magnitude), |k| u <= max_speed and |j| u^2 <= max_acceleration: closed-form roots per sample.
+  duration; ``scaled_time``, the least T of this uniform scaling: the largest u = 1/T for which every
+  slower scaling keeps |b u^2 + f_v k u + c| <= headroom max_torque - |f_c| (the Coulomb term bounded by
+  its magnitude), |k| u <= max_speed and |j| u^2 <= max_acceleration (closed-form roots per sample);
+* **cycle time**: the time-optimal timing of the task's geometric path (the [path], or the motion's
+  psi(t / duration)) from rest to rest under the same limits, by :func:`~.topp.min_time` on a grid of
+  ``grid_points`` intervals, batched over the designs.
 """
 
 from __future__ import annotations
@@ -34,7 +37,8 @@ from ..workspace.geometry import (arc_distance, chart, cone_grid, cone_margin, e
 from .family import Family, middle_axes
 
 #: per-design metrics of :func:`evaluate_block`, with their units
-METRICS = {"moving_mass": "kg", "cycle_time": "s", "peak_torque": "N*m", "rms_torque": "N*m", "min_dexterity": "1",
+METRICS = {"moving_mass": "kg", "cycle_time": "s", "scaled_time": "s", "peak_torque": "N*m", "rms_torque": "N*m",
+           "min_dexterity": "1",
            "gci": "1", "home_dexterity": "1", "min_reach_margin": "rad", "min_singularity": "1",
            "min_link_angle": "rad", "drive_ratio": "1"}
 #: a process's evaluations one at a time (the numpy adapters' buffers are shared)
@@ -69,6 +73,12 @@ class Samples:
     task_d1: np.ndarray
     task_d2: np.ndarray
     duration: float
+    #: the time-optimal timing's grid: s (Mg,) uniform on [0, 1], the task's geometric path psi(s) and its
+    #: first and second derivatives in s (Mg, 3)
+    grid_s: np.ndarray = None
+    grid_psi: np.ndarray = None
+    grid_d1: np.ndarray = None
+    grid_d2: np.ndarray = None
 
     @property
     def psi(self) -> np.ndarray:
@@ -76,9 +86,14 @@ class Samples:
         return np.vstack([np.zeros((1, 3)), self.cone_psi, self.task_psi])
 
 
-def task_samples(problem, task: str, duration: float, n: int):
-    """(sigma, psi, dpsi/dsigma, d2psi/dsigma2) of the problem's path or motion at n samples."""
+def task_samples(problem, task: str, duration: float, n: int, *, geometric: bool = False):
+    """(sigma, psi, dpsi/dsigma, d2psi/dsigma2) of the problem's path or motion at n samples (``geometric``:
+    the path without the quintic time scaling, sigma = s)."""
     sigma = np.linspace(0.0, 1.0, n)
+    if task == "path" and geometric:
+        from ..paths import problem_path
+        psi, p1, p2 = (np.asarray(a, float) for a in problem_path(problem).evaluate(sigma))
+        return sigma, psi, p1, p2
     if task == "path":
         from ..paths import problem_path
         s, s1, s2 = smoothstep(sigma)
@@ -97,7 +112,9 @@ def samples(problem, settings, *, fine: int = 1) -> Samples:
     R = tilt_torsion_rotation(T.ravel(), D.ravel(), S.ravel(), settings.torsion_axis)
     n = settings.task_samples if fine == 1 else (settings.task_samples - 1) * (4 * fine - 3) + 1
     sigma, psi, d1, d2 = task_samples(problem, settings.task, settings.duration, n)
-    return Samples(zyx_angles(R), grid.weights.ravel(), sigma, psi, d1, d2, settings.duration)
+    gs, gpsi, g1, g2 = task_samples(problem, settings.task, settings.duration, settings.grid_points * fine + 1,
+                                    geometric=True)
+    return Samples(zyx_angles(R), grid.weights.ravel(), sigma, psi, d1, d2, settings.duration, gs, gpsi, g1, g2)
 
 
 @dataclass(frozen=True)
@@ -183,24 +200,43 @@ def kinematics(family: Family, X, psi, pm=None, *, links: bool = True) -> dict:
 
 def torques(family: Family, X, smp: Samples, limits, headroom: float, pm=None) -> dict:
     """Batched task dynamics of designs X (N, n_free) (module docstring): peak and RMS torque (N*m), drive
-    ratio and cycle time (s), each (N,); tau (N, Mt, 3) at the duration."""
+    ratio, the uniformly scaled quintic's least duration ``scaled_time`` and the time-optimal
+    ``cycle_time`` (s, :func:`~.topp.min_time` on the grid), each (N,); tau (N, Mt, 3) at the duration."""
+    from .topp import min_time
     pm = pm or _parametric()
     X = np.atleast_2d(np.asarray(X, float))
     N, M = len(X), len(smp.task_psi)
+    G = 0 if smp.grid_psi is None else len(smp.grid_psi)
     P = family.parameters(X)
-    out = np.asarray(pm.np.call("path_coefficients", np.tile(smp.task_psi, (N, 1)), np.tile(smp.task_d1, (N, 1)),
-                                np.tile(smp.task_d2, (N, 1)), np.repeat(P, M, axis=0))).reshape(N, M, 15)
-    b, c, k, jj = out[..., 3:6], out[..., 6:9], out[..., 9:12], out[..., 12:15]
+    rows = [np.vstack([a, b]) if G else a for a, b in ((smp.task_psi, smp.grid_psi), (smp.task_d1, smp.grid_d1),
+                                                        (smp.task_d2, smp.grid_d2))]
+    out = np.asarray(pm.np.call("path_coefficients", *(np.tile(r, (N, 1)) for r in rows),
+                                np.repeat(P, M + G, axis=0))).reshape(N, M + G, 15)
     act = family.template.actuators
-    fv, fc, eps = np.asarray(act.viscous_friction, float), np.asarray(act.coulomb_friction, float), act.coulomb_smoothing
+    fv, fc = np.asarray(act.viscous_friction, float), np.asarray(act.coulomb_friction, float)
     tmax, vmax, amax = limits
-    u = 1.0 / smp.duration
+    res = scaled_task(out[:, :M], smp.duration, (tmax, vmax, amax), headroom, fv, fc, act.coulomb_smoothing)
+    if G:
+        co = {k: out[:, M:, 3 * i:3 * i + 3] for i, k in enumerate("abckj")}
+        T, _ = min_time(co, smp.grid_s, headroom * tmax, vmax, amax, fv, fc)
+        res["cycle_time"] = T
+    else:
+        res["cycle_time"] = np.full(N, np.nan)
+    return res
+
+
+def scaled_task(abckj, duration, limits, headroom, fv, fc, eps) -> dict:
+    """tau, peak and RMS torque, drive ratio at ``duration`` and ``scaled_time`` (the least duration of the
+    uniform scaling) from the task's coefficients ``abckj`` (N, Mt, 15) (module docstring)."""
+    b, c, k, jj = abckj[..., 3:6], abckj[..., 6:9], abckj[..., 9:12], abckj[..., 12:15]
+    tmax, vmax, amax = limits
+    u = 1.0 / duration
     tau = b * u * u + c + fv * k * u + fc * np.tanh(k * u / eps)
     L = headroom * tmax
     ratio = np.maximum.reduce([np.abs(tau) / L, np.abs(k) * u / vmax, np.abs(jj) * u * u / amax])
     peak = np.abs(tau).max(axis=(1, 2))
     rms = np.sqrt(np.mean(tau * tau, axis=1)).max(axis=1)
-    # cycle time: the largest u with |b u^2 + f_v k u + c| <= L - |f_c| on [0, u], speed and acceleration
+    # the largest u with |b u^2 + f_v k u + c| <= L - |f_c| on [0, u], speed and acceleration
     Le = L - np.abs(fc)
     beta = fv * k
     umax = np.where(np.abs(c) < Le, np.inf, 0.0)
@@ -211,12 +247,12 @@ def torques(family: Family, X, smp: Samples, limits, headroom: float, pm=None) -
         umax = np.minimum(umax, np.sqrt(amax / np.abs(jj)))
     umax = np.where(np.isnan(umax), 0.0, umax)
     with np.errstate(divide="ignore"):
-        cycle = 1.0 / umax.min(axis=(1, 2))
+        scaled = 1.0 / umax.min(axis=(1, 2))
     bad = ~np.isfinite(tau).all(axis=(1, 2))
-    for arr in (peak, rms, cycle):
+    for arr in (peak, rms, scaled):
         arr[bad] = np.inf
-    return {"tau": tau, "peak_torque": peak, "rms_torque": rms, "drive_ratio": np.where(bad, np.inf, ratio.max(axis=(1, 2))),
-            "cycle_time": cycle}
+    return {"tau": tau, "peak_torque": peak, "rms_torque": rms,
+            "drive_ratio": np.where(bad, np.inf, ratio.max(axis=(1, 2))), "scaled_time": scaled}
 
 
 def _first_root(a, b, r) -> np.ndarray:
@@ -255,13 +291,14 @@ def evaluate_block(ctx: Context, X) -> dict:
     nan_min = lambda a: np.where(np.isfinite(a).any(axis=1), np.nanmin(np.where(np.isfinite(a), a, np.inf), axis=1), np.nan)   # noqa: E731
     sing = np.minimum(kin["serial"].min(axis=2), kin["parallel"])
     return {"moving_mass": ctx.family.link_mass(X) + ctx.family.fixed_mass(), "cycle_time": dyn["cycle_time"],
+            "scaled_time": dyn["scaled_time"],
             "peak_torque": dyn["peak_torque"], "rms_torque": dyn["rms_torque"], "min_dexterity": nan_min(dex),
             "gci": gci, "home_dexterity": dex[:, 0], "min_reach_margin": kin["reach"].min(axis=1),
             "min_singularity": nan_min(sing), "min_link_angle": nan_min(kin["link"]), "drive_ratio": dyn["drive_ratio"]}
 
 
 # ----------------------------------------------------------------------------- the plain path
-def plain_metrics(ctx: Context, x, *, bisection: int = 60) -> dict:
+def plain_metrics(ctx: Context, x, *, bisection: int = 44) -> dict:
     """The metrics of one design x (n_free,) the plain way: its :class:`Mechanism` (arc bodies), its
     own bound model, :func:`~shoulder_ctrl.workspace.evaluate_orientations` for the kinematics, the
     model's ``inverse_dynamics`` along the task, and the cycle time by bisection of that torque's check
@@ -269,7 +306,7 @@ def plain_metrics(ctx: Context, x, *, bisection: int = 60) -> dict:
     return plain_metrics_of(ctx, ctx.family.mechanism(x), bisection=bisection)
 
 
-def plain_metrics_of(ctx: Context, mech, *, bisection: int = 60) -> dict:
+def plain_metrics_of(ctx: Context, mech, *, bisection: int = 44) -> dict:
     """:func:`plain_metrics` of any :class:`Mechanism` (e.g. the problem's own design) on ``ctx``'s samples
     and limits; its moving mass is its links' and the family's platform and payload."""
     from ..parametric import bind, parameter_vector
@@ -283,23 +320,35 @@ def plain_metrics_of(ctx: Context, mech, *, bisection: int = 60) -> dict:
         D = smp.duration
         tmax, vmax, amax = ctx.limits
 
-        def task(T):
-            dpsi, ddpsi = smp.task_d1 / T, smp.task_d2 / T ** 2
-            tau = np.asarray(model.np.inverse_dynamics(smp.task_psi, dpsi, ddpsi))
-            dth = np.asarray(model.np.joint_rates(smp.task_psi, dpsi))
-            ddth = np.asarray(model.np.joint_accelerations(smp.task_psi, dpsi, ddpsi))
-            return tau, dth, ddth
+        # the task at T: the model's inverse dynamics at dpsi = d1 / T, ddpsi = d2 / T^2; the joint rates and
+        # accelerations scale exactly as 1 / T and 1 / T^2 (kinematics), evaluated once
+        dth1 = np.asarray(model.np.joint_rates(smp.task_psi, smp.task_d1))
+        ddth1 = np.asarray(model.np.joint_accelerations(smp.task_psi, smp.task_d1, smp.task_d2))
 
-        tau, dth, ddth = task(D)
-        fc = np.abs(np.asarray(mech.actuators.coulomb_friction, float))
+        def torque(T):
+            return np.asarray(model.np.inverse_dynamics(smp.task_psi, smp.task_d1 / T, smp.task_d2 / T ** 2))
+
+        tau, dth, ddth = torque(D), dth1 / D, ddth1 / D ** 2
+        # the time-optimal timing from the coefficients the model's inverse dynamics gives (not path_coefficients)
+        gp, g1, g2 = smp.grid_psi, smp.grid_d1, smp.grid_d2
+        z = np.zeros_like(gp)
+        c0 = np.asarray(model.np.inverse_dynamics(gp, z, z))
+        kk = np.asarray(model.np.joint_rates(gp, g1))
         act = mech.actuators
+        fric = act.viscous_friction * kk + act.coulomb_friction * np.tanh(kk / act.coulomb_smoothing)
+        co = {"a": np.asarray(model.np.inverse_dynamics(gp, z, g1)) - c0,
+              "b": np.asarray(model.np.inverse_dynamics(gp, g1, g2)) - c0 - fric, "c": c0, "k": kk,
+              "j": np.asarray(model.np.joint_accelerations(gp, g1, g2))}
+        from .topp import min_time
+        topp_T, _ = min_time({k: v[None] for k, v in co.items()}, smp.grid_s, ctx.headroom * tmax, vmax, amax,
+                             np.asarray(act.viscous_friction, float), np.asarray(act.coulomb_friction, float))
+        fc = np.abs(np.asarray(act.coulomb_friction, float))
 
         def ok(T):
-            t, w, a = task(T)
-            fr = act.coulomb_friction * np.tanh(w / act.coulomb_smoothing)
-            return bool(np.all(np.abs(t - fr) <= ctx.headroom * tmax - fc) and np.all(np.abs(w) <= vmax)
-                        and np.all(np.abs(a) <= amax))
-        lo, hi = 1e-6, 1e6                                      # infeasible, feasible (if at all)
+            fr = act.coulomb_friction * np.tanh(dth1 / T / act.coulomb_smoothing)
+            return bool(np.all(np.abs(torque(T) - fr) <= ctx.headroom * tmax - fc) and np.all(np.abs(dth1) / T <= vmax)
+                        and np.all(np.abs(ddth1) / T ** 2 <= amax))
+        lo, hi = 1e-3, 1e3                                      # infeasible, feasible (if at all)
         cycle = np.inf
         if np.isfinite(tau).all() and ok(hi):
             for _ in range(bisection):
@@ -313,7 +362,8 @@ def plain_metrics_of(ctx: Context, mech, *, bisection: int = 60) -> dict:
     okc = np.isfinite(dex[1:1 + mc])
     w = smp.cone_weights[okc]
     mass = sum(b.mass for b in mech.frame_links + mech.connecting_links) + fam.fixed_mass()
-    return {"moving_mass": mass, "cycle_time": cycle, "peak_torque": float(np.max(np.abs(tau))),
+    return {"moving_mass": mass, "cycle_time": float(topp_T[0]), "scaled_time": cycle,
+            "peak_torque": float(np.max(np.abs(tau))),
             "rms_torque": float(np.sqrt(np.mean(tau * tau, axis=0)).max()), "min_dexterity": float(np.nanmin(dex)),
             "gci": float(np.sum(dex[1:1 + mc][okc] * w) / w.sum()) if w.size else np.nan,
             "home_dexterity": float(dex[0]), "min_reach_margin": float(m.reach_margin.min()),

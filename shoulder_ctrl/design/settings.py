@@ -5,13 +5,14 @@ line's budget options.
 The table (every angle in rad, lengths in m)::
 
     [design]
-    objectives = ["cycle_time", "moving_mass", "min_dexterity"]   # from OBJECTIVES
+    objectives = ["cycle_time", "moving_mass", "min_dexterity"]   # from OBJECTIVES (cycle_time: time-optimal)
     task = "path"                # "path" (the [path] at the quintic time scaling) or "motion"
     duration = 2.0               # s: the task's time scaling for the torques and drive feasibility
     max_tilt = 0.4               # the required orientation workspace: tilt cone ...
     torsion = [-0.4, 0.4]        # ... and torsion range (default: the problem's [workspace])
     resolution = 4               # tilt cells of the study's cone grid (the re-check doubles it)
-    task_samples = 61            # samples along the task (the re-check takes 4 x as many)
+    task_samples = 61            # samples along the task (the re-check takes 5 x as many)
+    grid_points = 100            # intervals of the time-optimal timing (the re-check doubles them)
     working_mode = [1, 1, 1]     # default: the problem's
     population = 40
     evaluations = 1200           # budget: designs evaluated (and/or max_seconds)
@@ -43,11 +44,12 @@ from ..errors import InputError
 from .family import UNITS, VARIABLES
 
 #: [design] keys (their one definition: the unknown-key messages list them)
-DESIGN_KEYS = ("objectives", "task", "duration", "max_tilt", "torsion", "resolution", "task_samples", "working_mode",
+DESIGN_KEYS = ("objectives", "task", "duration", "max_tilt", "torsion", "resolution", "task_samples", "grid_points",
+               "working_mode",
                "population", "evaluations", "max_seconds", "seed", "chosen", "refine", "variables", "constraints")
 CONSTRAINT_KEYS = ("min_reach_margin", "min_singularity", "min_dexterity", "min_link_angle", "torque_headroom")
 #: objective -> (unit, sense): +1 minimised, -1 maximised
-OBJECTIVES = {"cycle_time": ("s", 1), "moving_mass": ("kg", 1), "peak_torque": ("N*m", 1), "rms_torque": ("N*m", 1),
+OBJECTIVES = {"cycle_time": ("s", 1), "scaled_time": ("s", 1), "moving_mass": ("kg", 1), "peak_torque": ("N*m", 1), "rms_torque": ("N*m", 1),
               "min_dexterity": ("1", -1), "gci": ("1", -1), "home_dexterity": ("1", -1)}
 TASKS = ("path", "motion")
 #: defaults of the arcs' mass model when the table gives none: radii (m) and linear density (kg/m)
@@ -56,8 +58,8 @@ DEFAULT_ARCS = {"frame_radius": 0.10, "connecting_radius": 0.09, "linear_density
 VARIABLE_BOUNDS = {"alpha1": (0.05, math.pi - 0.05), "alpha2": (0.05, math.pi - 0.05), "base_cone": (0.0, math.pi),
                    "platform_cone": (0.0, math.pi), "twist": (-2 * math.pi, 2 * math.pi),
                    "frame_radius": (1e-3, 10.0), "connecting_radius": (1e-3, 10.0), "linear_density": (1e-4, 1e3)}
-DEFAULTS = {"resolution": 4, "task_samples": 61, "population": 40, "evaluations": 1200, "max_seconds": None,
-            "seed": 1, "chosen": 3, "refine": False, "min_reach_margin": 0.02, "min_singularity": 0.1,
+DEFAULTS = {"resolution": 4, "task_samples": 61, "grid_points": 100, "population": 40, "evaluations": 1200,
+            "max_seconds": None, "seed": 1, "chosen": 3, "refine": False, "min_reach_margin": 0.02, "min_singularity": 0.1,
             "min_dexterity": 0.1, "min_link_angle": 0.0}
 MAX_POPULATION, MAX_EVALUATIONS, MAX_SAMPLES = 2000, 1_000_000, 2001
 
@@ -80,8 +82,8 @@ class DesignSettings:
         rad; torsion range.
     torsion_axis : ndarray (3,)
         The cone's torsion axis (the problem's ``[workspace]`` or its default).
-    resolution, task_samples : int
-        Study grid: tilt cells of the cone, samples along the task.
+    resolution, task_samples, grid_points : int
+        Study grid: tilt cells of the cone, samples along the task, intervals of the time-optimal timing.
     working_mode : ndarray (3,)
     variables : dict
         name -> float (fixed) or (lower, upper) (free), every one of ``family.VARIABLES``.
@@ -100,6 +102,7 @@ class DesignSettings:
     torsion_axis: np.ndarray
     resolution: int
     task_samples: int
+    grid_points: int
     working_mode: np.ndarray
     variables: dict
     min_reach_margin: float
@@ -124,7 +127,8 @@ class DesignSettings:
         return {"objectives": list(self.objectives), "task": self.task, "duration_s": self.duration,
                 "max_tilt_rad": self.max_tilt, "torsion_rad": list(self.torsion),
                 "torsion_axis": [float(v) for v in self.torsion_axis], "resolution": self.resolution,
-                "task_samples": self.task_samples, "working_mode": [int(m) for m in self.working_mode],
+                "task_samples": self.task_samples, "grid_points": self.grid_points,
+                "working_mode": [int(m) for m in self.working_mode],
                 "variables": {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.variables.items()},
                 "units": dict(UNITS),
                 "constraints": {k: getattr(self, k) for k in CONSTRAINT_KEYS},
@@ -257,7 +261,7 @@ def design_settings(problem, **overrides) -> DesignSettings:
             except _Bad as exc:
                 raise node.error(key, node.data[key], exc.rule) from None
             node.ignore(key)
-    for key, lo, hi in (("task_samples", 3, MAX_SAMPLES), ("population", 4, MAX_POPULATION),
+    for key, lo, hi in (("task_samples", 3, MAX_SAMPLES), ("grid_points", 10, 1000), ("population", 4, MAX_POPULATION),
                         ("evaluations", 1, MAX_EVALUATIONS), ("seed", 0, 2 ** 32 - 1), ("chosen", 1, 20)):
         if node.has(key):
             values[key] = _number(node, key, lo=lo, hi=hi, integer=True)
@@ -291,6 +295,7 @@ def design_settings(problem, **overrides) -> DesignSettings:
         values.get("objectives", ("cycle_time", "moving_mass", "min_dexterity")), task, duration,
         values.get("max_tilt", ws.max_tilt), tuple(values.get("torsion", ws.torsion)), ws.torsion_axis,
         values.get("resolution", d["resolution"]), values.get("task_samples", d["task_samples"]),
+        values.get("grid_points", d["grid_points"]),
         np.asarray(mode, float), variables, constraints["min_reach_margin"], constraints["min_singularity"],
         constraints["min_dexterity"], constraints["min_link_angle"], constraints["torque_headroom"],
         values.get("population", d["population"]), values.get("evaluations", d["evaluations"]),

@@ -308,6 +308,8 @@ def run_design(problem, settings: DesignSettings | None = None, *, scheduler=Non
         from .refine import refine
         refined = tuple(_point(family, x, plain_metrics(fine, x), settings)
                         for x in refine(ctx, settings, [_free(family, front[i]) for i in chosen]))
+        # a refined design the finer grid refuses is not reported: its front design stands
+        refined = tuple(r if r.feasible else front[i] for r, i in zip(refined, chosen))
     baseline = None
     try:
         base = _baseline(problem, fine)

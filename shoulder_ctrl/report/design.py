@@ -89,15 +89,17 @@ def _body_table(body) -> dict:
 
 
 def design_problem(result: DesignStudyResult, problem, k: int, rank: int) -> dict:
-    """The problem file (as a dict) of front design ``k``: the problem's tables with this design's
-    ``[mechanism]`` and a rigid ``[mass_model]`` (the arcs; the platform kept), without ``[design]``."""
+    """The problem file (as a dict) of front design ``k`` (its refined version when the study refined the
+    chosen designs): the problem's tables with this design's ``[mechanism]`` and a rigid ``[mass_model]``
+    (the arcs; the platform kept), without ``[design]``."""
     fam = result.family
-    pt = result.front[k]
+    pt = result.refined[rank - 1] if result.refined else result.front[k]
     x = np.array([pt.variables[v] for v in fam.free])
     mech = fam.mechanism(x)
     raw = {key: value for key, value in problem.raw.items() if key != "design"}
     raw["name"] = f"{problem.name}_design{rank}"
-    raw["description"] = (f"Design {rank} of the study of {problem.name} (front row {k + 1}): "
+    raw["description"] = (f"Design {rank} of the study of {problem.name} (front row {k + 1}"
+                          + (", refined" if result.refined else "") + "): "
                           + ", ".join(f"{v} = {pt.variables[v]:.6g}" for v in fam.free))
     raw["mechanism"] = {"base_axes": [[float(x) for x in r] for r in mech.base_axes],
                         "platform_axes": [[float(x) for x in r] for r in mech.platform_axes],
