@@ -234,7 +234,7 @@ def test_an_interrupt_stops_the_check_build(bundle, tmp_path):
     folder = tmp_path / "c"
     shutil.copytree(result.folder / result.checks[0].folder, folder)
     for built in [*folder.glob("*.o"), folder / "shc_check"]:
-        built.unlink()
+        built.unlink(missing_ok=True)
     code = ("import sys; from pathlib import Path; from shoulder_ctrl import interrupts; "
             "from shoulder_ctrl.export.deploy import _run_check; interrupts.install(); "
             "\ntry:\n    _run_check(Path(sys.argv[1]), 'cc')\nexcept interrupts.Interrupted:\n"

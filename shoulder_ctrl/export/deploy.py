@@ -177,13 +177,15 @@ def file_reproduces(problem) -> str:
 
 
 def _run_check(folder: Path, cc: str | None) -> tuple[dict | None, str, int]:
-    """``make -s check`` in ``folder`` (through :func:`interrupts.run`): (figures or None, output, exit code)."""
+    """``make -s check`` then ``make -s clean`` in ``folder`` (through :func:`interrupts.run`): (figures or
+    None, output, exit code of the check)."""
     from .check_loop import parse_check_line
     env = dict(os.environ)
     if cc:
         env["CC"] = cc
     try:
         proc = interrupts.run(["make", "-s", "check"], cwd=folder, text=True, env=env)
+        interrupts.run(["make", "-s", "clean"], cwd=folder, text=True, env=env)   # the bundle keeps sources only
     except OSError as exc:
         return None, f"cannot run make: {exc.strerror or exc}", -1
     out = (proc.stdout + proc.stderr).strip()
