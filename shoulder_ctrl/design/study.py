@@ -13,7 +13,7 @@ with a non-finite objective (a task sample out of reach) gets :data:`PENALTY`.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -98,6 +98,9 @@ class DesignStudyResult:
     success: bool = True
     message: str = ""
     samples_study: dict = field(default_factory=dict)
+    #: the problem's own geometry (when it is a member of the family) with the family's arcs: separates
+    #: what the geometry buys from what the lighter mass model does
+    reference: DesignPoint | None = None
 
     def summary(self) -> dict:
         """JSON-able summary (SI units; see docs)."""
@@ -107,6 +110,7 @@ class DesignStudyResult:
                 "wall_s": self.wall_s, "designs_per_s": self.rate, "samples": self.samples_study,
                 "front": [p.summary() for p in self.front], "rejected_on_recheck": [p.summary() for p in self.rejected],
                 "chosen": list(self.chosen), "baseline": None if self.baseline is None else self.baseline.summary(),
+                "reference_with_arcs": None if self.reference is None else self.reference.summary(),
                 "refined": [p.summary() for p in self.refined],
                 "history": [list(h) for h in self.history], "units": dict(METRICS)}
 
@@ -316,6 +320,13 @@ def run_design(problem, settings: DesignSettings | None = None, *, scheduler=Non
         baseline = DesignPoint({}, base, not violations(settings, base), violations(settings, base))
     except Exception as exc:          # noqa: BLE001  (a problem whose own design cannot be evaluated: said so)
         baseline = DesignPoint({}, {}, False, (f"not evaluated: {type(exc).__name__}: {str(exc)[:120]}",))
+    reference = None
+    from .family import family_members
+    members = family_members(problem.mechanism, family.axis, family.reference)
+    if members is not None:
+        ref_family = replace(family, values=dict(family.values) | members)
+        x_ref = np.array([ref_family.values[v] for v in family.free])
+        reference = _point(ref_family, x_ref, plain_metrics(replace(fine, family=ref_family), x_ref), settings)
     ok = bool(front)
     msg = (f"{problem.name}: {len(front)} Pareto designs pass the re-check on the finer grid "
            f"({len(rejected)} refused), {done} designs evaluated ({where}) in {wall:.1f} s, "
@@ -323,7 +334,7 @@ def run_design(problem, settings: DesignSettings | None = None, *, scheduler=Non
            f"{problem.name}: no feasible design found in {done} evaluations ({len(rejected)} refused on re-check)")
     return DesignStudyResult(problem.name, settings, family, tuple(front), tuple(rejected), chosen, baseline, done, gens,
                              where, wall, done / wall if wall > 0 else float("nan"), tuple(history), refined, ok, msg,
-                             {"study": len(smp.psi), "recheck": len(fine.samples.psi)})
+                             {"study": len(smp.psi), "recheck": len(fine.samples.psi)}, reference)
 
 
 def _free(family: Family, pt: DesignPoint) -> np.ndarray:

@@ -124,7 +124,11 @@ def front_data(result: DesignStudyResult) -> dict:
     base = None
     if result.baseline is not None and result.baseline.metrics:
         base = [result.baseline.metrics.get(o, np.nan) for o in objs]
+    ref = None
+    if result.reference is not None:
+        ref = [result.reference.metrics.get(o, np.nan) for o in objs]
     return {"objectives": objs, "units": [OBJECTIVES[o][0] for o in objs], "F": F, "chosen": list(result.chosen),
+            "reference": ref,
             "baseline": base, "baseline_name": result.problem, "baseline_feasible": bool(result.baseline and
                                                                                      result.baseline.feasible)}
 
@@ -145,6 +149,9 @@ def draw_front(d: dict):
         if d["baseline"] is not None and i is not None:
             a.plot(d["baseline"][i], d["baseline"][j], "*", ms=12, color="black",
                    label=f"{d['baseline_name']} (own design)" + ("" if d["baseline_feasible"] else ", infeasible"))
+        if d.get("reference") is not None and i is not None:
+            a.plot(d["reference"][i], d["reference"][j], "D", ms=7, mfc="none", mec="black",
+                   label="its geometry, arc links")
         a.set_xlabel("design" if i is None else f"{objs[i]} ({d['units'][i]})")
         a.set_ylabel(f"{objs[j]} ({d['units'][j]})")
         a.grid(alpha=0.3)
