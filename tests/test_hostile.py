@@ -298,7 +298,9 @@ def _cli_sample() -> list[hc.Case]:
 
 @pytest.mark.parametrize("count", [6, pytest.param(30, marks=pytest.mark.slow)])
 def test_cli_refuses_hostile_files_in_one_line(tmp_path, count):
-    """``analyze FILE --out D``: exit 2, one stderr line, no traceback, nothing written outside D."""
+    """``analyze FILE --out D``: exit 2, one stderr line, no traceback, nothing written outside D. The 6
+    run as real processes, the 30 through the CLI's entry point in this process (see
+    :func:`run_cli_in_process`; RuntimeWarnings as errors either way)."""
     env = dict(os.environ, PYTHONWARNINGS="error::RuntimeWarning")
     cases = _cli_sample()[::30 // count][:count]
     assert len(cases) == count
@@ -309,8 +311,12 @@ def test_cli_refuses_hostile_files_in_one_line(tmp_path, count):
         entry = case.write(folder)
         before = {p for p in folder.rglob("*")}
         out = folder / "out"
-        res = subprocess.run([sys.executable, "-m", "shoulder_ctrl.cli", "analyze", str(entry), "--out", str(out)],
-                             capture_output=True, text=True, timeout=300, cwd=folder, env=env)
+        args = ["analyze", str(entry), "--out", str(out)]
+        if count <= 6:
+            res = subprocess.run([sys.executable, "-m", "shoulder_ctrl.cli", *args],
+                                 capture_output=True, text=True, timeout=300, cwd=folder, env=env)
+        else:
+            res = run_cli_in_process(args, folder, warnings_as_errors=(RuntimeWarning,))
         lines = res.stderr.strip().splitlines()
         new = {p for p in folder.rglob("*")} - before
         stray = [p for p in new if p != out and out not in p.parents]
@@ -379,19 +385,59 @@ def _shipped_files() -> set:
     return {(p, p.stat().st_mtime_ns) for d in ("problems", "sims") for p in (ROOT / d).rglob("*")}
 
 
-def check_cli_case(case: hc.CliCase, tmp: Path) -> str:
-    """Run one hostile command line; return '' or what went wrong."""
+class _Ran:
+    """What a command line gave: exit code, stdout, stderr."""
+
+    def __init__(self, returncode: int, stdout: str, stderr: str):
+        self.returncode, self.stdout, self.stderr = returncode, stdout, stderr
+
+
+def run_cli_in_process(args, cwd: Path, *, warnings_as_errors=()) -> _Ran:
+    """``shoulder-ctrl ARGS`` through :func:`shoulder_ctrl.cli.main` in this process, from ``cwd``: the
+    same entry point as the installed script, without a Python start and the package's imports per case
+    (a subprocess per case cost 1-3 s, most of the hostile corpus's 12 min on a loaded machine). An
+    exception escaping ``main`` is a traceback the user would see: it is returned as one, on stderr."""
+    import contextlib
+    import io
+    import traceback
+    from shoulder_ctrl import cli, interrupts
+    out, err = io.StringIO(), io.StringIO()
+    here = os.getcwd()
+    try:
+        os.chdir(cwd)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), warnings.catch_warnings():
+            for category in warnings_as_errors:
+                warnings.simplefilter("error", category)
+            try:
+                code = cli.main(list(args))
+            except SystemExit as exc:                 # what the script would exit with
+                code = exc.code if isinstance(exc.code, int) else 1
+            except BaseException:                     # noqa: BLE001 - shown as the traceback it would be
+                traceback.print_exc()
+                code = 1
+    finally:
+        os.chdir(here)
+        interrupts.reset()
+    return _Ran(code, out.getvalue(), err.getvalue())
+
+
+def check_cli_case(case: hc.CliCase, tmp: Path, *, subprocess_run: bool = False) -> str:
+    """Run one hostile command line (in this process, or as a real ``python -m shoulder_ctrl.cli``
+    process with ``subprocess_run``); return '' or what went wrong."""
     (tmp / "f").write_text("a file, not a folder\n")
     ro = _read_only_folder(tmp)
     before = set(tmp.rglob("*"))
     out = tmp / "out"
     shipped = _shipped_files()
     t0 = time.monotonic()
-    try:
-        res = subprocess.run([sys.executable, "-m", "shoulder_ctrl.cli", *case.args(tmp, ro)], capture_output=True,
-                             text=True, timeout=CLI_TIMEOUT_S, cwd=tmp)
-    except subprocess.TimeoutExpired:
-        return f"{case.label}: still running after {CLI_TIMEOUT_S} s"
+    if subprocess_run:
+        try:
+            res = subprocess.run([sys.executable, "-m", "shoulder_ctrl.cli", *case.args(tmp, ro)], capture_output=True,
+                                 text=True, timeout=CLI_TIMEOUT_S, cwd=tmp)
+        except subprocess.TimeoutExpired:
+            return f"{case.label}: still running after {CLI_TIMEOUT_S} s"
+    else:
+        res = run_cli_in_process(case.args(tmp, ro), tmp)
     lines = res.stderr.strip().splitlines()
     stray = [p for p in set(tmp.rglob("*")) - before if p != out and out not in p.parents]
     problems = []
@@ -414,12 +460,12 @@ def check_cli_case(case: hc.CliCase, tmp: Path) -> str:
 CLI_TIMEOUT_S = 120
 
 
-def _run_cli(cases, tmp_path):
+def _run_cli(cases, tmp_path, *, subprocess_run: bool = False):
     failures = []
     for i, case in enumerate(cases):
         tmp = tmp_path / str(i)
         tmp.mkdir()
-        failures.append(check_cli_case(case, tmp))
+        failures.append(check_cli_case(case, tmp, subprocess_run=subprocess_run))
     failures = [f for f in failures if f]
     print(f"hostile command lines: {len(cases)} cases, {len(cases) - len(failures)} clean refusals, "
           f"{len(failures)} failures")
@@ -438,13 +484,15 @@ def test_cli_corpus_covers_every_command_and_option():
 
 
 def test_cli_option_sample(tmp_path):
-    """Two hostile command lines per command (about 1 min): exit 2, one line naming the option."""
-    _run_cli(_cli_option_sample(), tmp_path)
+    """Two hostile command lines per command as real processes (``python -m shoulder_ctrl.cli``, as the
+    installed script runs): exit 2, one line naming the option, nothing from a child process."""
+    _run_cli(_cli_option_sample(), tmp_path, subprocess_run=True)
 
 
 @pytest.mark.slow
 def test_cli_option_corpus(tmp_path):
-    """Every hostile command line of :func:`hostile_corpus.cli_cases` (~160, several minutes)."""
+    """Every hostile command line of :func:`hostile_corpus.cli_cases` (~160), through the CLI's entry
+    point in this process (the sample above runs the same checks as processes)."""
     _run_cli(CLI_CASES, tmp_path)
 
 
