@@ -139,6 +139,29 @@ def test_batched_time_optimal_timing_matches_toppra(problem):
     assert errors[0] < 3e-3 and errors[1] < errors[0], (errors, ref)
 
 
+def test_closed_form_velocity_curve_equals_bisection(study_parts):
+    """The maximum velocity curve in closed form (torque limits alone) and by bisection give the same
+    time-optimal durations (a population of random designs: 1e-12 relative; the same ones untimable)."""
+    from shoulder_ctrl.design.topp import min_time
+    _, fam, ctx = study_parts
+    smp = ctx.samples
+    X = _random(fam, 30, seed=SEED + 2)
+    pm = ev._parametric()
+    G = len(smp.grid_psi)
+    out = np.asarray(pm.np.call("path_coefficients", *(np.tile(a, (30, 1)) for a in (smp.grid_psi, smp.grid_d1, smp.grid_d2)),
+                                np.repeat(fam.parameters(X), G, axis=0))).reshape(30, G, 15)
+    co = {k: out[..., 3 * i:3 * i + 3] for i, k in enumerate("abckj")}
+    tmax, vmax, amax = ctx.limits
+    args = (smp.grid_s, 0.8 * tmax, vmax, amax, np.zeros(3), np.zeros(3))
+    T1, x1 = min_time(co, *args, closed_form=True)
+    T2, x2 = min_time(co, *args, closed_form=False)
+    fin = np.isfinite(T1)
+    assert fin.sum() >= 10 and np.array_equal(fin, np.isfinite(T2))
+    np.testing.assert_allclose(T1[fin], T2[fin], rtol=1e-12)
+    with pytest.raises(ValueError, match="closed-form"):
+        min_time(co, smp.grid_s, 0.8 * tmax, vmax, amax, np.full(3, 0.01), np.zeros(3), closed_form=True)
+
+
 # ----------------------------------------------------------------------------- known optima
 def _settings(problem, **changes):
     from dataclasses import replace

@@ -21,6 +21,8 @@ import numpy as np
 BISECTION = 50
 #: |a| below which u does not enter a joint's torque (the constraint then bounds x alone)
 A_TINY = 1e-14
+#: largest sdot^2 considered, 1/s^2 (where no limit binds)
+X_CAP = 1e12
 
 
 def _u_range(a, r, L):
@@ -47,8 +49,54 @@ def _interval(co, x, lim):
     return lo, hi
 
 
+def _mvc_bisection(co, lim, xs):
+    """The maximum velocity curve (N, M + 1) by bisection on [0, top] (top: the speed bound, else doubled
+    until infeasible)."""
+    top = np.where(np.isfinite(xs), xs, 1.0)
+    for _ in range(60):
+        lo, hi = _interval(co, top, lim)
+        grow = (lo <= hi) & ~np.isfinite(xs) & (top < X_CAP)
+        if not grow.any():
+            break
+        top = np.where(grow, 2 * top, top)
+    lo, hi = _interval(co, top, lim)
+    ok_top = lo <= hi
+    a_, b_ = np.zeros_like(top), top.copy()
+    for _ in range(BISECTION):
+        mid = 0.5 * (a_ + b_)
+        lo, hi = _interval(co, mid, lim)
+        f = lo <= hi
+        a_, b_ = np.where(f, mid, a_), np.where(f, b_, mid)
+    return np.where(ok_top, top, a_)
+
+
+def _mvc_closed(co, L, xs):
+    """The maximum velocity curve (N, M + 1) in closed form for torque limits alone (no viscous friction,
+    no acceleration limit): each joint's u-interval has ends linear in x with the common slope -b/a, so
+    it meets another joint's where a pair of lines cross; with x = 0 admissible the bound is the least
+    crossing to the right; a joint with a = 0 bounds x by |b x + c| <= L."""
+    a, b, c = co["a"], co["b"], co["c"]
+    big = np.abs(a) > A_TINY
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sa = np.where(big, a, 1.0)
+        e1, e2 = (-L - c) / sa, (L - c) / sa
+        lo0 = np.where(big, np.minimum(e1, e2), 0.0)
+        hi0 = np.where(big, np.maximum(e1, e2), 0.0)
+        slope = np.where(big, -b / sa, 0.0)
+        # lo_j(x) <= hi_k(x): (lo0_j - hi0_k) + (slope_j - slope_k) x <= 0, for joints j != k (both with a != 0)
+        d = slope[..., :, None] - slope[..., None, :]
+        gap = hi0[..., None, :] - lo0[..., :, None]
+        pair = big[..., :, None] & big[..., None, :] & (d > 0)
+        xb = np.where(pair, gap / np.where(pair, d, 1.0), np.inf).min(axis=(-1, -2))
+        # joints with a = 0: |b x + c| <= L
+        bz = np.where(big, np.inf, np.where(b > 0, (L - c) / np.where(b != 0, b, 1.0),
+                                            np.where(b < 0, (-L - c) / np.where(b != 0, b, 1.0), np.inf)))
+    return np.minimum(np.minimum(xb, bz.min(axis=-1)), xs)
+
+
 def min_time(co: dict, s: np.ndarray, torque: np.ndarray, speed: np.ndarray, acceleration: np.ndarray,
-             viscous: np.ndarray, coulomb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+             viscous: np.ndarray, coulomb: np.ndarray, *, closed_form: bool | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
     """Time-optimal durations of N designs' paths from rest to rest (module docstring).
 
     Parameters
@@ -61,6 +109,9 @@ def min_time(co: dict, s: np.ndarray, torque: np.ndarray, speed: np.ndarray, acc
         The limits (torque already times the headroom; np.inf where none).
     viscous, coulomb : ndarray (3,)
         Friction coefficients.
+    closed_form : bool, optional
+        The maximum velocity curve in closed form (default when there is no viscous friction and no
+        acceleration limit) or by bisection (always possible; the tests check that they agree).
 
     Returns
     -------
@@ -78,36 +129,45 @@ def min_time(co: dict, s: np.ndarray, torque: np.ndarray, speed: np.ndarray, acc
         xs = np.min((np.asarray(speed, float) / np.abs(co["k"])) ** 2, axis=-1)      # (N, M+1), inf if k = 0
     lo0, hi0 = _interval(co, np.zeros(kmax.shape), lim)
     static_ok = lo0 <= hi0
-    # maximum velocity curve by bisection on [0, top]; top doubles until infeasible or the speed bound
-    top = np.where(np.isfinite(xs), xs, 1.0)
-    for _ in range(60):
-        lo, hi = _interval(co, top, lim)
-        grow = (lo <= hi) & ~np.isfinite(xs) & (top < 1e12)
-        if not grow.any():
-            break
-        top = np.where(grow, 2 * top, top)
-    lo, hi = _interval(co, top, lim)
-    ok_top = lo <= hi
-    a_, b_ = np.zeros_like(top), top.copy()
-    for _ in range(BISECTION):
-        mid = 0.5 * (a_ + b_)
-        lo, hi = _interval(co, mid, lim)
-        f = lo <= hi
-        a_, b_ = np.where(f, mid, a_), np.where(f, b_, mid)
-    xmax = np.where(ok_top, top, a_)
+    linear = not np.any(lim[1]) and not np.isfinite(lim[2]).any()
+    if closed_form is None:
+        closed_form = linear
+    if closed_form and not linear:
+        raise ValueError("min_time: the closed-form velocity bound needs no viscous friction and no acceleration limit")
+    xmax = _mvc_closed(co, L, xs) if closed_form else _mvc_bisection(co, lim, xs)
     xmax = np.where(static_ok, xmax, 0.0)
+    xmax = np.minimum(xmax, X_CAP)
     N, n = xmax.shape
+    if closed_form:                   # the u-interval's ends as lines in x, per point: min / max of 3 lines
+        a = co["a"]
+        big = np.abs(a) > A_TINY
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sa = np.where(big, a, 1.0)
+            e1, e2 = (-L - co["c"]) / sa, (L - co["c"]) / sa
+            lo0 = np.where(big, np.minimum(e1, e2), -np.inf)
+            hi0 = np.where(big, np.maximum(e1, e2), np.inf)
+            slope = np.where(big, -co["b"] / sa, 0.0)
+
+        def u_hi(i, xi):
+            return np.min(hi0[:, i] + slope[:, i] * xi[:, None], axis=-1)
+
+        def u_lo(i, xi):
+            return np.max(lo0[:, i] + slope[:, i] * xi[:, None], axis=-1)
+    else:
+        def u_hi(i, xi):
+            return _interval({k: v[:, i] for k, v in co.items()}, xi, lim)[1]
+
+        def u_lo(i, xi):
+            return _interval({k: v[:, i] for k, v in co.items()}, xi, lim)[0]
     x = np.empty((N, n))
     x[:, 0] = 0.0
     for i in range(n - 1):
-        sub = {k: v[:, i] for k, v in co.items()}
-        _, hi = _interval(sub, x[:, i], lim)
-        x[:, i + 1] = np.minimum(xmax[:, i + 1], np.maximum(x[:, i] + 2 * ds * np.where(np.isfinite(hi), hi, 1e300), 0.0))
+        hi = u_hi(i, x[:, i])
+        x[:, i + 1] = np.minimum(xmax[:, i + 1], np.maximum(x[:, i] + 2 * ds * np.where(np.isfinite(hi), hi, X_CAP), 0.0))
     x[:, -1] = 0.0
     for i in range(n - 2, -1, -1):
-        sub = {k: v[:, i + 1] for k, v in co.items()}
-        lo, _ = _interval(sub, x[:, i + 1], lim)
-        x[:, i] = np.minimum(x[:, i], np.maximum(x[:, i + 1] - 2 * ds * np.where(np.isfinite(lo), lo, -1e300), 0.0))
+        lo = u_lo(i + 1, x[:, i + 1])
+        x[:, i] = np.minimum(x[:, i], np.maximum(x[:, i + 1] - 2 * ds * np.where(np.isfinite(lo), lo, -X_CAP), 0.0))
     r = np.sqrt(x)
     with np.errstate(divide="ignore"):
         T = np.sum(2 * ds / (r[:, 1:] + r[:, :-1]), axis=1)
