@@ -171,12 +171,12 @@ class ClosedLoopSelection:
         return None if self.selected is None else self.candidates[self.selected]
 
     def verdict(self) -> Verdict:
-        """``closed_loop_selection``: pass when a configuration passes in closed loop, else fail naming why."""
-        if self.success:
-            return Verdict("closed_loop_selection", "pass", 1.0, 1.0, "a configuration passes in closed loop",
-                           self.message, "select-motors")
-        return Verdict("closed_loop_selection", "fail", 0.0, 1.0, "a configuration passes in closed loop",
-                       self.message, "select-motors")
+        """``closed_loop_selection``: the number of configurations that pass in closed loop, >= 1 passes
+        (the detail names the pick, or why none passes)."""
+        n = sum(c.passes for c in self.candidates)
+        return Verdict("closed_loop_selection", "pass" if self.success else "fail", float(n), 1.0,
+                       f">= 1 of the top {len(self.candidates)} configurations passes in closed loop", self.message,
+                       "select-motors")
 
     def summary(self) -> dict:
         return {"success": self.success, "message": self.message, "objective": self.objective,
@@ -460,7 +460,7 @@ def own_cycle_margins(problem, reference, catalog, cand, indices, sizing, *, dt:
         fails = [chk for chk in CHECKS if int(res.checks[f"{chk}.status"][k, j]) == FAIL]
         if fails:
             verdicts.append(Verdict("own_cycle_checks", "fail", float(len(fails)), 0.0,
-                                    f"every sizing check passes on the configuration's own cycle (joint {j + 1})",
+                                    f"<= 0 failing sizing checks on the configuration's own cycle (joint {j + 1})",
                                     res.reason(k, j)))
     return tuple(margins), verdicts
 

@@ -190,7 +190,9 @@ def test_no_passing_configuration_fails_naming_why(small_study):
     loop = ClosedLoopSelection(False, "no configuration of the top 1 passes in closed loop: drive0: "
                                + bad.reason, (bad,), None, "mass")
     out = with_closed_loop(res, loop)
-    assert not out.success and loop.verdict().status == "fail" and "drive0" in loop.verdict().detail
+    v = loop.verdict()
+    assert not out.success and v.status == "fail" and "drive0" in v.detail
+    assert (v.value, v.threshold) == (0.0, 1.0) and v.rule.startswith(">= 1 of the top 1")   # value, rule agree
     for entry in out.decision():
         assert entry["motor_id"] is None and entry["status"] == "fail"
     assert all(v.status == "fail" and "closed loop" in v.detail for vs in out.verdicts for v in vs)
