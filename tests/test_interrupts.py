@@ -105,6 +105,7 @@ def _interrupted(args, cwd: Path, at: str, sig: str = "INT", env: dict | None = 
     ("stage:select-motors", "INT", 2),
     ("stage:tune", "TERM", 3),
     ("stage:simulate", "INT", 4),
+    ("stage:deploy", "INT", 5),              # the C build of deploy/ (interrupts.run) follows
 ], ids=lambda v: str(v))
 def test_run_stops_in_every_stage_and_keeps_the_earlier_report(tmp_path, at, sig, done):
     out = tmp_path / "report"
