@@ -454,11 +454,13 @@ def export(scenario: Path = typer.Argument(..., help="scenario file (TOML), e.g.
            out: Path = typer.Option(Path("out/export"), help="folder for the C library's sources"),
            prefix: str = typer.Option("shc", help="prefix of every C symbol"),
            fault: str = typer.Option("zero", help="torque on a fault: zero | hold"),
-           with_plant: bool = typer.Option(False, "--with-plant", help="also export the plant's tick (HIL tests)")):
+           with_plant: bool = typer.Option(False, "--with-plant", help="also export the plant's tick (HIL tests)"),
+           check: bool = typer.Option(False, "--check", help="also the closed loop in C against the plant: make check "
+                                                            "(implies --with-plant)")):
     """Write the scenario's controller as a dependency-free C99 library (see docs/export.md)."""
     from .export import export_controller
     with _options_named({"prefix": "--prefix", "fault": "--fault"}):
-        result = export_controller(scenario, out, prefix=prefix, fault=fault, with_plant=with_plant)
+        result = export_controller(scenario, out, prefix=prefix, fault=fault, with_plant=with_plant, check=check)
     typer.echo(result.message)
 
 

@@ -245,3 +245,11 @@ def test_an_interrupt_stops_the_check_build(bundle, tmp_path):
     assert res.returncode == 130 and "interrupted" in res.stdout, (res.stdout, res.stderr[-1500:])
     assert "test: SIGINT at compile" in res.stderr
     assert not (folder / "shc_check").exists()
+
+
+def test_cli_export_check_writes_the_check_program(tmp_path):
+    assert main(["export", str(ROOT / "sims" / "paper_encoders_4096.toml"), "--out", str(tmp_path), "--check"]) == 0
+    assert (tmp_path / "shc_check.c").is_file() and (tmp_path / "shc_check_data.h").is_file()
+    assert "\ncheck:\n" in (tmp_path / "Makefile").read_text()
+    assert "int shc_encoder_reading(" in (tmp_path / "shc.h").read_text()     # implies --with-plant
+    assert "CHECK_HAS_EXPECTED 0" in (tmp_path / "shc_check_data.h").read_text()
