@@ -224,13 +224,14 @@ def small_study(problem):
 
 
 def test_reported_designs_pass_a_finer_recheck(problem, small_study):
-    """Every reported design (front, chosen) meets every constraint on a finer grid than the study's
-    (2 x the cone's resolution, 5 x the task samples), recomputed here by the plain path."""
+    """Every reported design (front, chosen) meets every constraint on a grid finer than the study's and
+    than its own re-check (3 x the cone's resolution: 27 x its cells, 9 x the task samples, 3 x the timing
+    grid), recomputed here by the plain path."""
     s, result = small_study
     assert result.success and result.front and result.evaluations == 96
     fam = result.family
-    fine = ev.Context(fam, ev.samples(problem, s, fine=2), s.torque_headroom)
-    assert len(fine.samples.cone_psi) == 8 * len(ev.samples(problem, s).cone_psi)
+    fine = ev.Context(fam, ev.samples(problem, s, fine=3), s.torque_headroom)
+    assert len(fine.samples.cone_psi) == 27 * len(ev.samples(problem, s).cone_psi)
     for pt in result.front:
         x = np.array([pt.variables[v] for v in fam.free])
         m = ev.plain_metrics(fine, x)
