@@ -210,8 +210,7 @@ def run(problem: Path = typer.Argument(..., help="problem file (TOML)"),
                                          help="simulate with exact state instead of encoders, delay and "
                                               "differenced velocity"),
         figures: bool = typer.Option(True, "--figures/--no-figures", help="draw the PNG figures (off for studies)"),
-        deploy_build: bool = typer.Option(True, "--deploy-build/--no-deploy-build",
-                                          help="build deploy/'s C folders and run their closed-loop check"),
+        deploy_build: bool = typer.Option(True, "--deploy-build/--no-deploy-build", help="build and check deploy/'s C"),
         scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address for the selection's closed "
                                                 "loop (default: this process)")):
     """The main job: every stage on one problem; writes index.md (decision first) and summary.json.
@@ -455,8 +454,7 @@ def export(scenario: Path = typer.Argument(..., help="scenario file (TOML), e.g.
            prefix: str = typer.Option("shc", help="prefix of every C symbol"),
            fault: str = typer.Option("zero", help="torque on a fault: zero | hold"),
            with_plant: bool = typer.Option(False, "--with-plant", help="also export the plant's tick (HIL tests)"),
-           check: bool = typer.Option(False, "--check", help="also the closed loop in C against the plant: make check "
-                                                            "(implies --with-plant)")):
+           check: bool = typer.Option(False, "--check", help="also make check: the closed loop in C (implies --with-plant)")):
     """Write the scenario's controller as a dependency-free C99 library (see docs/export.md)."""
     from .export import export_controller
     with _options_named({"prefix": "--prefix", "fault": "--fault"}):
