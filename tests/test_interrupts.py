@@ -99,10 +99,13 @@ def _interrupted(args, cwd: Path, at: str, sig: str = "INT", env: dict | None = 
 # ------------------------------------------------------------------------------ run, every stage
 @pytest.mark.parametrize("at, sig, done", [
     ("stage:analysis", "INT", 0),
-    ("toppra", "TERM", 1),                  # plan stage: the torque-only warm start of the smooth plan
-    ("ipopt:smooth_topp*", "INT", 1),       # plan stage, inside an IPOPT iteration (issue 19's report)
+    # select-motors runs second (issue 20: the drive first) and plans the reference cycle itself: the first
+    # toppra and IPOPT work of the run is its own
+    ("toppra", "TERM", 1),                  # the torque-only warm start of the smooth plan
+    ("ipopt:smooth_topp*", "INT", 1),       # inside an IPOPT iteration (issue 19's report)
     ("ipopt:smooth_topp*", "TERM", 1),
-    ("stage:select-motors", "INT", 2),
+    ("stage:select-motors", "INT", 1),
+    ("stage:plan", "TERM", 2),
     ("stage:tune", "TERM", 3),
     ("stage:simulate", "INT", 4),
     ("stage:deploy", "INT", 5),              # the C build of deploy/ (interrupts.run) follows
