@@ -475,28 +475,28 @@ def design(problem: Path = typer.Argument(..., help="problem file (TOML) with a 
            scheduler: Optional[str] = typer.Option(None, help="Dask scheduler address (default: this process)"),
            out: Path = typer.Option(Path("out/design"), help="folder for pareto.csv, design.json, problem files, figures"),
            json_path: Optional[Path] = typer.Option(None, "--json", help="also write the summary JSON here"),
-           figures: bool = typer.Option(True, "--figures/--no-figures", help="draw the PNG figures")):
-    """Optimise the shoulder's geometry and mass model for the [design] task; the Pareto front and problem files."""
+           figures: bool = typer.Option(True, "--figures/--no-figures", help="draw the PNG figures"),
+           main_job: bool = typer.Option(True, "--main-job/--no-main-job", help="main job on design 1 into OUT/recommended")):
+    """Optimise the shoulder's geometry and mass model for the [design] task; the Pareto front, problem files, main job."""
     from .design import design_settings, run_design
     from .problem import load_problem
-    from .report.design import write_design
-    from .report.figures import figures_enabled
+    from .report.design import check_main_job_folder as check_folder, write_study
     with _options_named({"evaluations": "--evaluations", "max_seconds": "--max-seconds",
                          "population": "--population", "seed": "--seed"}):
         prob = load_problem(problem)
         settings = design_settings(prob, evaluations=evaluations, max_seconds=max_seconds, population=population,
                                    seed=seed, refine=refine)
-    result = run_design(prob, settings, scheduler=scheduler, progress=True)
-    with figures_enabled(figures):
-        write_design(result, prob, out, json_path=json_path)
-    s = result.summary()
-    objs = list(settings.objectives)
+    result = check_folder(out, main_job) or run_design(prob, settings, scheduler=scheduler, progress=True)
+    s, objs = result.summary(), list(settings.objectives)
     rows = [[f"design {r + 1}"] + [result.front[k].metrics[o] for o in objs] for r, k in enumerate(result.chosen)]
     if result.baseline is not None and result.baseline.metrics:
         rows.append([f"{prob.name} (own)"] + [result.baseline.metrics.get(o) for o in objs])
     _echo_table(f"design of {prob.name}: {len(result.front)} Pareto designs, {s['evaluations']} evaluated "
                 f"({s['where']})", ["design"] + objs, rows)
     typer.echo(f"evaluation: {s['designs_per_s']:.0f} designs/s; optimiser wall time {s['wall_s']:.2f} s")
+    job = write_study(result, prob, out, json_path=json_path, figures=figures, main_job=main_job,
+                      progress=_stage_progress(), scheduler=scheduler)
+    typer.echo(job.line() if job is not None else "main job: skipped (--no-main-job)")
     _conclude(result, out)
 
 

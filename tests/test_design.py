@@ -3,6 +3,7 @@ per-design path, known optima, the re-check of reported designs, Dask = local, t
 
 from __future__ import annotations
 
+import json
 import re
 from types import SimpleNamespace
 
@@ -264,8 +265,14 @@ def test_outputs_and_problem_files(problem, small_study, tmp_path):
         assert col in header
     files = sorted((tmp_path / "designs").glob("*.toml"))
     assert len(files) == len(result.chosen)
+    from shoulder_ctrl.tuning.survey import survey_region
     for r, (f, k) in enumerate(zip(sorted(files), result.chosen)):
-        mech = load_problem(f).mechanism
+        written = load_problem(f)
+        mech = written.mechanism
+        # the tuning surveys its gains over the study's required workspace, about the study's torsion axis
+        region = survey_region(written)
+        assert region is not None and region.max_tilt == s.max_tilt and region.torsion == tuple(s.torsion)
+        np.testing.assert_allclose(region.torsion_axis, s.torsion_axis, rtol=0, atol=1e-15)
         pt = result.front[k]
         np.testing.assert_allclose(mech.link_angle_pairs[0], [pt.variables["alpha1"], pt.variables["alpha2"]], rtol=1e-15)
         fam = result.family
@@ -320,9 +327,39 @@ def test_cli_design(tmp_path):
     from shoulder_ctrl.cli import main
     out = tmp_path / "out"
     assert main(["design", str(DESIGN), "--evaluations", "32", "--population", "16", "--no-figures",
-                 "--out", str(out)]) == 0
+                 "--no-main-job", "--out", str(out)]) == 0
     assert (out / "pareto.csv").is_file() and (out / "design.json").is_file()
-    assert list((out / "designs").glob("*.toml"))
+    assert list((out / "designs").glob("*.toml")) and not (out / "recommended").exists()
+    summary = json.loads((out / "design.json").read_text())
+    assert summary["main_job"] == {"status": "skipped", "reason": "--no-main-job"}
+    assert "skipped (--no-main-job)" in (out / "design.md").read_text()
+
+
+def test_main_job_runs_on_the_recommended_design(problem, small_study, tmp_path, monkeypatch):
+    """The study's files, then the main job on design 1's problem file as it was written, into
+    recommended/, its verdict in design.json and design.md. The main job is cut to its analysis stage
+    here (the whole job takes minutes; the stages are the pipeline's own, tested in test_main_job), and
+    each chosen design's workspace maps are drawn over the required workspace."""
+    from shoulder_ctrl import pipeline
+    from shoulder_ctrl.report.design import write_study
+    s, result = small_study
+    monkeypatch.setattr(pipeline, "STAGES", pipeline.STAGES[:1])
+    seen = []
+    job = write_study(result, problem, tmp_path, figures=True, progress=lambda *a: seen.append(a[2:]),
+                      deploy_build=False)
+    assert job.problem_file == str(tmp_path / "designs" / "design_shoulder_design1.toml")
+    assert [n for n, _, _ in job.stages] == ["analysis"] and seen[0] == ("analysis", None, None)
+    report = json.loads((tmp_path / "recommended" / "summary.json").read_text())
+    assert report["problem"]["path"] == job.problem_file and report["problem"]["name"] == "design_shoulder_design1"
+    summary = json.loads((tmp_path / "design.json").read_text())
+    assert summary["main_job"]["status"] == job.status == report["decision"]["status"]
+    assert summary["main_job"]["stages"][0]["status"] == report["analysis"]["status"]
+    page = (tmp_path / "design.md").read_text()
+    assert f"**{job.status}**" in page and "recommended/index.md" in page
+    maps = summary["workspace_maps"]
+    assert [m["design"] for m in maps] == [1, 2] and all((tmp_path / m["figure"]).is_file() for m in maps)
+    # every chosen design reaches its whole required workspace (the study's constraint, here on the map's grid)
+    assert all(m["reachable_fraction"] == 1.0 for m in maps), maps
 
 
 def test_cli_design_bad_option(tmp_path, capsys):

@@ -2,7 +2,9 @@
 the column names), ``design.json`` (the summary), one problem file per chosen design under
 ``designs/`` (``shoulder-ctrl run`` takes each as it is), and figures: the front (objective pairs,
 the chosen designs and the problem's own design on the same axes), the chosen designs drawn on the
-sphere with their limbs at home, and the optimiser's history."""
+sphere with their limbs at home, the optimiser's history and each chosen design's workspace maps over the
+required workspace; ``design.md`` (the page); then the main job on the recommended design into
+``recommended/`` (:func:`write_study`)."""
 
 from __future__ import annotations
 
@@ -14,12 +16,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .figures import figures_on, legend_outside, new_figure, render_figure, wait_figures
-from .writers import write_csv, write_json, write_text
+from .writers import check_output_folder, write_csv, write_json, write_text
 
 if TYPE_CHECKING:
     from ..design import DesignStudyResult
 
-FIGURES = ("design_front.png", "design_geometry.png", "design_history.png")
+FIGURES = ("design_front.png", "design_geometry.png", "design_history.png")   # and design<k>_workspace_maps.png
 _SUFFIX = {"rad": "rad", "m": "m", "kg/m": "kg_per_m", "s": "s", "kg": "kg", "N*m": "Nm", "1": "1"}
 
 
@@ -88,10 +90,25 @@ def _body_table(body) -> dict:
             "inertia": [[float(x) for x in row] for row in body.inertia]}
 
 
+def workspace_table(settings, own=None) -> dict:
+    """The ``[workspace]`` table of a written design: the study's required workspace (tilt cone, torsion
+    range, torsion axis; the link-clearance bound when the study had one), over the problem's own table's
+    other keys (its ``torsions`` dropped: they belong to its range). The tuning then checks its gains over
+    the orientations the design was made for (:func:`shoulder_ctrl.tuning.survey.survey_region`) and
+    ``shoulder-ctrl workspace`` maps that cone."""
+    table = {k: v for k, v in (own or {}).items() if k != "torsions"}
+    table.update({"max_tilt": float(settings.max_tilt), "torsion": [float(t) for t in settings.torsion],
+                  "torsion_axis": [float(v) for v in settings.torsion_axis]})
+    if settings.min_link_angle > 0:
+        table["min_link_angle"] = float(settings.min_link_angle)
+    return table
+
+
 def design_problem(result: DesignStudyResult, problem, k: int, rank: int) -> dict:
     """The problem file (as a dict) of front design ``k`` (its refined version when the study refined the
     chosen designs): the problem's tables with this design's ``[mechanism]`` and a rigid ``[mass_model]``
-    (the arcs; the platform kept), without ``[design]``."""
+    (the arcs; the platform kept), a ``[workspace]`` table equal to the study's required workspace
+    (:func:`workspace_table`), without ``[design]``."""
     fam = result.family
     pt = result.refined[rank - 1] if result.refined else result.front[k]
     x = np.array([pt.variables[v] for v in fam.free])
@@ -108,6 +125,7 @@ def design_problem(result: DesignStudyResult, problem, k: int, rank: int) -> dic
     raw["mass_model"] = {"kind": "rigid", "frame_link": _body_table(mech.frame_links[0]),
                          "connecting_link": _body_table(mech.connecting_links[0]),
                          "platform": _body_table(mech.platform)}
+    raw["workspace"] = workspace_table(result.settings, problem.raw.get("workspace"))
     motion = raw.get("motion")
     if isinstance(motion, dict) and isinstance(motion.get("csv"), str):     # a table motion: its CSV from here
         csv = Path(motion["csv"])
@@ -232,11 +250,96 @@ def draw_history(d: dict):
     return fig
 
 
-def write_design(result: DesignStudyResult, problem, out_dir, *, json_path=None) -> list[Path]:
-    """Write ``pareto.csv``, ``design.json``, ``designs/<name>_design<k>.toml`` for the chosen designs and the
-    figures into ``out_dir`` (the summary to ``json_path`` too); returns the files."""
+#: tilt cells of the chosen designs' workspace maps (2x as many directions and as many torsions; the
+#: workspace command's default is 24: 12 keeps the maps under a few seconds per design)
+MAP_RESOLUTION = 12
+
+
+def design_workspace(result: DesignStudyResult, problem, k: int, rank: int):
+    """The workspace analysis (:func:`shoulder_ctrl.workspace.workspace`) of front design ``k`` over the
+    study's required workspace (its problem file's ``[workspace]``), at :data:`MAP_RESOLUTION`."""
+    from dataclasses import replace
+    from ..workspace import workspace, workspace_settings
+    data = design_problem(result, problem, k, rank)
+    fam = result.family
+    pt = result.refined[rank - 1] if result.refined else result.front[k]
+    own = replace(problem, name=data["name"], mechanism=fam.mechanism(np.array([pt.variables[v] for v in fam.free])),
+                  raw=data)
+    return workspace(own, workspace_settings(own, resolution=MAP_RESOLUTION))
+
+
+def workspace_figure(rank: int) -> str:
+    """File name of chosen design ``rank``'s workspace maps."""
+    return f"design{rank}_workspace_maps.png"
+
+
+def _fmt(v, digits=4) -> str:
+    return "n/a" if v is None or not math.isfinite(float(v)) else f"{float(v):.{digits}g}"
+
+
+def design_page(summary: dict) -> str:
+    """``design.md``: the study's message, the chosen designs and the problem's own design per objective
+    and main metric, the front's extremes, the main job's verdict on the recommended design, the figures."""
+    from ..design.evaluate import METRICS
+    objs = summary["settings"]["objectives"]
+    shown = list(dict.fromkeys(objs + ["cycle_time", "moving_mass", "min_dexterity", "peak_torque"]))
+    head = "| design | " + " | ".join(f"{m} ({METRICS[m]})" for m in shown) + " |"
+    rows = [head, "|" + "---|" * (len(shown) + 1)]
+    front = summary["front"]
+    for r, k in enumerate(summary["chosen"]):
+        rows.append(f"| design {r + 1}{' (recommended)' if r == 0 else ''} | "
+                    + " | ".join(_fmt(front[k]["metrics"].get(m)) for m in shown) + " |")
+    for label, key in (("own design", "baseline"), ("its geometry, arc links", "reference_with_arcs")):
+        pt = summary.get(key)
+        if pt and pt.get("metrics"):
+            rows.append(f"| {summary['problem']} ({label}) | "
+                        + " | ".join(_fmt(pt["metrics"].get(m)) for m in shown) + " |")
+    if front:
+        vals = {m: [p["metrics"].get(m) for p in front if p["metrics"].get(m) is not None] for m in shown}
+        rows.append("| front range | " + " | ".join(f"{_fmt(min(v))} - {_fmt(max(v))}" if v else "n/a"
+                                                     for v in vals.values()) + " |")
+    job = summary.get("main_job") or {}
+    if job.get("status") in ("pass", "warn", "fail"):
+        lines = [f"Main job on the recommended design ([{job['problem_file']}]({job['problem_file']})): "
+                 f"**{job['status']}** in {job['wall_s']:.0f} s, report [recommended/index.md](recommended/index.md)."]
+        lines += [f"* {st['name']}: {st['status']}" + (f" ({st['deciding']})" if st["deciding"] else "")
+                  for st in job["stages"]]
+        lines += [f"* decision: `{f}`" for f in job["failing"]]
+    else:
+        lines = [f"Main job on the recommended design: {job.get('status', 'not run')}"
+                 + (f" ({job['reason']})" if job.get("reason") else "") + "."]
+    figs = [f for f in FIGURES[:2]] + [workspace_figure(r + 1) for r in range(len(summary["chosen"]))]
+    return "\n".join([f"# Design study: {summary['problem']}", "", summary["message"], "",
+                      f"{summary['evaluations']} designs evaluated ({summary['where']}), "
+                      f"{summary['designs_per_s']:.0f} designs/s; objectives {', '.join(objs)}. "
+                      "Metrics from the re-check grid; all units SI. Files: [pareto.csv](pareto.csv), "
+                      "[design.json](design.json), " + ", ".join(f"[{f}]({f})" for f in summary["problem_files"]) + ".",
+                      "", *rows, "", *lines, "",
+                      *[f"![{f}]({f})" for f in figs if summary.get("figures")], ""])
+
+
+def write_summary(out_dir, summary: dict, *, json_path=None) -> list[Path]:
+    """Write ``design.json`` and ``design.md`` (:func:`design_page`) of ``summary`` (and the JSON to
+    ``json_path``); called again once the main job on the recommended design has its verdict."""
+    out_dir = Path(out_dir)
+    files = [write_json(out_dir / "design.json", summary), write_text(out_dir / "design.md", design_page(summary))]
+    if json_path is not None:
+        files.append(write_json(Path(json_path), summary))
+    return files
+
+
+def write_design(result: DesignStudyResult, problem, out_dir, *, json_path=None, main_job: dict | None = None,
+                 maps: bool = True) -> tuple[list[Path], dict]:
+    """Write ``pareto.csv``, ``designs/<name>_design<k>.toml`` for the chosen designs, the figures (the
+    front, the geometry, the history, each chosen design's workspace maps over the required workspace
+    when ``maps``), ``design.json`` and ``design.md`` into ``out_dir`` (the summary to ``json_path`` too).
+
+    ``main_job`` is what ``design.json`` says of the main job on the recommended design until it has
+    run (default: not run). Returns the files and the summary (:func:`write_summary` rewrites it).
+    """
     out_dir = Path(out_dir)
     summary = result.summary()
+    summary["main_job"] = main_job or {"status": "not run"}
     files = [write_csv(out_dir / "pareto.csv", pareto_columns(result), fmt="%.17g")]
     written = []
     for r, k in enumerate(result.chosen):
@@ -247,13 +350,72 @@ def write_design(result: DesignStudyResult, problem, out_dir, *, json_path=None)
         files.append(write_text(path, header + toml_text(data)))
         written.append(str(path.relative_to(out_dir)))
     summary["problem_files"] = written
-    files.append(write_json(out_dir / "design.json", summary))
-    if json_path is not None:
-        files.append(write_json(Path(json_path), summary))
+    summary["figures"] = figures_on()
+    summary["workspace_maps"] = []
     if figures_on():
         if result.front:
             files.append(render_figure(draw_front, front_data(result), out_dir / FIGURES[0]))
             files.append(render_figure(draw_geometry, geometry_data(result, problem), out_dir / FIGURES[1]))
         files.append(render_figure(draw_history, history_data(result), out_dir / FIGURES[2]))
+        if maps:
+            from .workspace import draw_maps, map_data
+            for r, k in enumerate(result.chosen):
+                ws = design_workspace(result, problem, k, r + 1)
+                files.append(render_figure(draw_maps, map_data(ws), out_dir / workspace_figure(r + 1)))
+                cone = ws.summary()["cone"]
+                summary["workspace_maps"].append({"design": r + 1, "figure": workspace_figure(r + 1),
+                                                  "resolution": MAP_RESOLUTION,
+                                                  "reachable_fraction": cone["reachable_fraction"],
+                                                  "min_dexterity": cone.get("min_dexterity"),
+                                                  "min_nearest_singularity": cone.get("min_nearest_singularity")})
         wait_figures()
-    return files
+    files += write_summary(out_dir, summary, json_path=json_path)
+    return files, summary
+
+
+#: the main job's report folder inside the study's --out
+MAIN_JOB_FOLDER = "recommended"
+
+
+def check_main_job_folder(out_dir, main_job: bool = True) -> None:
+    """Refuse, before the study, a ``--out`` whose ``recommended/`` the main job could not replace
+    (:func:`shoulder_ctrl.report.writers.check_output_folder`); nothing when the main job is off."""
+    if main_job:
+        check_output_folder(Path(out_dir) / MAIN_JOB_FOLDER, "--out", must_be_report=True)
+
+
+def write_study(result, problem, out_dir, *, json_path=None, figures: bool = True, main_job: bool = True,
+                progress=None, scheduler=None, deploy_build: bool = True):
+    """Write the study's files (:func:`shoulder_ctrl.report.design.write_design`), then run the main job on
+    the recommended design (design 1) into ``out_dir/recommended``
+    (:func:`shoulder_ctrl.design.recommended.run_main_job`) and rewrite ``design.json`` and
+    ``design.md`` with its verdict.
+
+    The study's files go into place together before the main job starts (it reads design 1's problem
+    file): an interrupt during the main job keeps them, with ``design.json`` saying the main job did not
+    finish, and leaves ``recommended/`` as it was.
+
+    Returns
+    -------
+    MainJobSummary or None
+        None when ``main_job`` is False or the front is empty.
+    """
+    from ..design.recommended import run_main_job
+    from .figures import figures_enabled
+    from .writers import all_or_nothing
+    if not main_job:
+        note = {"status": "skipped", "reason": "--no-main-job"}
+    elif not result.chosen:
+        note = {"status": "not run", "reason": "no design passed the re-check"}
+    else:
+        note = {"status": "not run", "reason": "interrupted before its end"}
+    out_dir = Path(out_dir)
+    with figures_enabled(figures), all_or_nothing():
+        _, summary = write_design(result, problem, out_dir, json_path=json_path, main_job=note)
+    if not main_job or not result.chosen:
+        return None
+    job = run_main_job(out_dir / summary["problem_files"][0], out_dir / MAIN_JOB_FOLDER, progress=progress,
+                       figures=figures, deploy_build=deploy_build, scheduler=scheduler)
+    summary["main_job"] = job.summary()
+    write_summary(out_dir, summary, json_path=json_path)
+    return job
