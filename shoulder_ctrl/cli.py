@@ -572,7 +572,7 @@ def excite(problem: Path = typer.Argument(..., help="problem file (TOML)"),
     from .report.identification import write_excitation
     names = {f"excitation.{k}": f"--{k.replace('_', '-')}" for k in
              ("period", "harmonics", "periods", "amplitude", "joint_range", "speed_fraction", "torque_fraction",
-              "singularity_margin", "criterion", "starts", "check_rate", "coordinates")}
+              "singularity_margin", "criterion", "starts", "seed", "check_rate", "coordinates")}
     names["excitation.check_rate"] = "--rate"
     with _options_named(names):
         settings = ExcitationSettings(period=period, harmonics=harmonics, periods=periods, amplitude=amplitude,
@@ -617,14 +617,14 @@ def identify(problem: Path = typer.Argument(..., help="problem file (TOML): the 
     from .report.identification import write_identification
     names = {n: f"--{n.replace('_', '-')}" for n in ("cutoff", "min_speed", "singularity_margin", "max_condition",
                                                       "max_torque_uncertainty")}
-    with _options_named(names):
+    with _options_named(names):      # also the data-dependent rules (cutoff below Nyquist, equations kept)
         settings = IdentifySettings(cutoff=cutoff, min_speed=min_speed, singularity_margin=singularity_margin,
                                     max_condition=max_condition, max_torque_uncertainty=max_torque_uncertainty)
-    prob = load_problem(problem)
-    measured = [read_measurements(p) for p in data]
-    checked = read_measurements(validate) if validate is not None else None
-    prob.model.compile()
-    result = run_identify(prob.model, measured, settings)
+        prob = load_problem(problem)
+        measured = [read_measurements(p) for p in data]
+        checked = read_measurements(validate, where=f"--validate {validate}") if validate is not None else None
+        prob.model.compile()
+        result = run_identify(prob.model, measured, settings)
     text, identified, validation = None, None, None
     if result.pi_consistent is not None:
         from .parametric import INERTIAL

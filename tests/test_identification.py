@@ -170,7 +170,7 @@ def _rows(n=100):
 @pytest.mark.parametrize("case, pattern", [
     ("nonmonotonic", r"bad\.csv: row 12, column 't': .* strictly increasing"),
     ("nan", r"bad\.csv: row 7, column 'tau2': nan is not a finite number"),
-    ("text", r"bad\.csv: row 5, column 'theta3': 'x' is not a number"),
+    ("text", r"bad\.csv: row 5, column 'theta3': not a number$"),
     ("missing", r"bad\.csv: row 1 \(header\): column 'tau3' is missing"),
     ("short", r"bad\.csv: 20 data rows: too short, at least 50"),
     ("rate", r"bad\.csv: row 31, column 't': step .* constant rate"),

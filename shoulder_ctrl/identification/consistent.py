@@ -150,6 +150,10 @@ def consistent_parameters(model, bp, Yw, yw, *, margin: float = MARGIN, prior: f
         problem.solve(solver=cp.CLARABEL)
     except cp.SolverError as exc:
         raise SolverError(f"the physically consistent projection (Clarabel): {str(exc)[:200]}") from None
+    except BaseException as exc:        # Clarabel's Rust panic (pyo3's PanicException) is no Exception
+        if type(exc).__name__ != "PanicException":
+            raise
+        raise SolverError(f"the physically consistent projection (Clarabel) failed: {str(exc)[:120]}") from None
     status = str(problem.status)
     if pi.value is None:
         return ConsistentSet(pi0, status, False, np.full(N_BODIES, np.nan), np.nan)

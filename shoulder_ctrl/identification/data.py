@@ -75,8 +75,11 @@ def _name(header: str) -> str:
     return header.split("(")[0].strip()
 
 
-def read_measurements(path, *, min_rows: int = MIN_ROWS) -> Measurements:
+def read_measurements(path, *, min_rows: int = MIN_ROWS, where: str | None = None) -> Measurements:
     """Read one data file (see the module docstring).
+
+    ``where`` starts every message (default: the path; e.g. ``--validate PATH`` for an option's file).
+    Messages never quote the file's text (header or cells); a non-finite number is named (nan, inf).
 
     Raises
     ------
@@ -84,7 +87,7 @@ def read_measurements(path, *, min_rows: int = MIN_ROWS) -> Measurements:
         Unreadable or not UTF-8; a missing column; a value that is not a finite number (row and column);
         too few rows; time not strictly increasing (row) or not at a constant rate (row).
     """
-    where = str(path)
+    where = where or str(path)
     try:
         size = Path(path).stat().st_size
         if size > MAX_BYTES:
@@ -103,7 +106,7 @@ def read_measurements(path, *, min_rows: int = MIN_ROWS) -> Measurements:
         missing = [c for c in REQUIRED if c not in header]
         if missing:
             raise DataFileError(f"{where}: row 1 (header): column {missing[0]!r} is missing "
-                                f"(needed: {', '.join(REQUIRED)}; found: {', '.join(header) or 'nothing'})")
+                                f"(needed: {', '.join(REQUIRED)}; the header has {len(header)} columns)")
         optional = [c for c in OPTIONAL if c in header]
         if optional and len(optional) != len(OPTIONAL):
             absent = next(c for c in OPTIONAL if c not in header)
@@ -121,8 +124,8 @@ def read_measurements(path, *, min_rows: int = MIN_ROWS) -> Measurements:
                 try:
                     v = float(cell)
                 except ValueError:
-                    shown = repr(cell[:20]) if cell else "empty"
-                    raise DataFileError(f"{where}: row {line}, column {c!r}: {shown} is not a number") from None
+                    shown = "not a number" if cell else "empty: must be a number"     # the cell is not echoed
+                    raise DataFileError(f"{where}: row {line}, column {c!r}: {shown}") from None
                 if not math.isfinite(v):
                     raise DataFileError(f"{where}: row {line}, column {c!r}: {cell[:20]} is not a finite number")
                 values.append(v)
@@ -148,4 +151,4 @@ def read_measurements(path, *, min_rows: int = MIN_ROWS) -> Measurements:
                             f"{step:.6g} s: samples must come at a constant rate (within {RATE_TOL:.0%})")
     theta, tau = data[:, 1:4], data[:, 4:7]
     dtheta = data[:, 7:10] if optional else None
-    return Measurements(where, t, theta, tau, dtheta)
+    return Measurements(str(path), t, theta, tau, dtheta)

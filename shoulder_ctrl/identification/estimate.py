@@ -166,6 +166,10 @@ def choose_cutoff(theta: np.ndarray, rate: float) -> float:
     return float(np.clip(2 * f_sig, 0.2, 0.4 * rate / 2))
 
 
+#: a measured torque beyond this many times the problem's largest max_torque is refused (a corrupt sample)
+MAX_TORQUE_FACTOR = 10.0
+
+
 def prepare(model, meas: Measurements, settings: IdentifySettings) -> Prepared:
     """Filter, differentiate and select one file's samples (module docstring, steps 1-4)."""
     from scipy.signal import butter, filtfilt
@@ -174,6 +178,16 @@ def prepare(model, meas: Measurements, settings: IdentifySettings) -> Prepared:
     if not cutoff < rate / 2:
         raise InputError(f"{meas.path}: cutoff = {cutoff:g} Hz: must be below the Nyquist frequency "
                          f"{rate / 2:g} Hz of the file's {rate:g} Hz")
+    limit = MAX_TORQUE_FACTOR * float(np.max(model.mechanism.actuators.max_torque))
+    big = np.argwhere(~(np.abs(meas.tau) <= limit))
+    if big.size:         # (a 1e300 spike overflowed the SDP into a native solver's panic)
+        k, j = (int(v) for v in big[0])
+        raise InputError(f"{meas.path}: data row {k + 1}, column 'tau{j + 1}': {meas.tau[k, j]:.6g} N*m is beyond "
+                         f"{MAX_TORQUE_FACTOR:g} x max_torque = {limit:g} N*m: not a torque these drives make")
+    if not 2 * settings.edge * rate / cutoff < len(meas.t):     # before the filter: a tiny cut-off breaks it
+        named = f"cutoff = {cutoff:g} Hz" if settings.cutoff is not None else f"cut-off {cutoff:g} Hz (from the data)"
+        raise InputError(f"{meas.path}: {named}: dropping {settings.edge:g} cut-off periods at each end "
+                         f"leaves none of the {len(meas.t)} rows at {rate:g} Hz (raise the cut-off or record longer)")
     b, a = butter(settings.order, cutoff / (rate / 2))
     pad = 3 * max(len(a), len(b))
     if len(meas.t) <= pad:
@@ -353,7 +367,7 @@ def identify(model, measurements: list, settings: IdentifySettings | None = None
     r = bp.rank
     if len(tau) < 2 * r:
         raise InputError(f"{len(tau)} equations kept for {r} base parameters: too few (record longer, or lower "
-                         "singularity_margin / min_speed)")
+                         f"singularity_margin = {settings.singularity_margin:g} / min_speed = {settings.min_speed:g})")
     # OLS, each joint's residual spread, then WLS
     norms = np.linalg.norm(Y, axis=0)
     scale = np.where(norms > 0, norms, 1.0)

@@ -103,7 +103,9 @@ class ExcitationSettings:
     def __post_init__(self):
         def rule(name, ok, text):
             if not ok:
-                raise InputError(f"excitation.{name} = {getattr(self, name)!r}: {text}")
+                from ..config import _fmt
+                v = getattr(self, name)          # a number as given; a text or list cut (a 1 MB --criterion)
+                raise InputError(f"excitation.{name} = {repr(v) if isinstance(v, (int, float)) else _fmt(v)}: {text}")
         rule("period", _finite(self.period) and 0.05 <= self.period <= 3600, "must be in [0.05, 3600] s")
         rule("harmonics", _int(self.harmonics) and 2 <= self.harmonics <= 30, "must be an integer in [2, 30]")
         rule("periods", _int(self.periods) and 1 <= self.periods <= 1000, "must be an integer in [1, 1000]")
@@ -117,6 +119,7 @@ class ExcitationSettings:
         rule("criterion", self.criterion in CRITERIA, f"must be one of {', '.join(CRITERIA)}")
         rule("coordinates", self.coordinates in COORDINATES, f"must be one of {', '.join(COORDINATES)}")
         rule("starts", _int(self.starts) and 1 <= self.starts <= 100, "must be an integer in [1, 100]")
+        rule("seed", _int(self.seed) and 0 <= self.seed <= 2 ** 32 - 1, "must be an integer in [0, 2**32 - 1]")
         rule("design_samples", _int(self.design_samples) and 4 * self.harmonics <= self.design_samples <= 5000,
              f"must be an integer in [4 harmonics = {4 * self.harmonics}, 5000]")
         rule("check_rate", _finite(self.check_rate) and 1 <= self.check_rate <= 1e5, "must be in [1, 1e5] Hz")
