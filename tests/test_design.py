@@ -241,6 +241,18 @@ def test_reported_designs_pass_a_finer_recheck(problem, small_study):
     assert len(result.chosen) == 2 and result.baseline is not None and result.baseline.metrics
 
 
+def test_drive_sizing_of_the_front(small_study):
+    """The motor selection sizes each front design's drives on the task: its own inverse dynamics (the
+    motors' joint_loads) gives the design's peak torque of the plain path on the same samples, and the
+    lightest feasible drives weigh what their catalogue rows say."""
+    s, result = small_study
+    for pt in list(result.front) + [result.baseline]:
+        d = pt.drives
+        assert d["load_peak_torque_Nm"] == pytest.approx(pt.metrics["peak_torque"], rel=1e-9), d
+        assert d["drive_mass_kg"] == pytest.approx(sum(j["mass_kg"] for j in d["drives"]), rel=1e-12)
+        assert d["drive_mass_kg"] > 0 and len(d["drives"]) == 3
+
+
 def test_local_cluster_equals_local(problem, small_study):
     distributed = pytest.importorskip("distributed")
     s, local = small_study
@@ -261,7 +273,7 @@ def test_outputs_and_problem_files(problem, small_study, tmp_path):
         write_design(result, problem, tmp_path)
     header = (tmp_path / "pareto.csv").read_text().splitlines()[0].split(",")
     for col in ("alpha1_rad", "frame_radius_m", "linear_density_kg_per_m", "cycle_time_s", "moving_mass_kg",
-                "peak_torque_Nm", "min_dexterity_1"):
+                "peak_torque_Nm", "min_dexterity_1", "drive_mass_kg", "drive_cost"):
         assert col in header
     files = sorted((tmp_path / "designs").glob("*.toml"))
     assert len(files) == len(result.chosen)

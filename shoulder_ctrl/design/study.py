@@ -38,11 +38,13 @@ class DesignPoint:
     metrics: dict
     feasible: bool
     violations: tuple = ()
+    #: the motor selection's sizing on the task (:func:`~.drives.drive_sizing`; empty when not sized)
+    drives: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
         """Plain JSON values (SI)."""
         return {"variables": dict(self.variables), "metrics": {k: _num(v) for k, v in self.metrics.items()},
-                "feasible": self.feasible, "violations": list(self.violations)}
+                "feasible": self.feasible, "violations": list(self.violations), "drives": dict(self.drives)}
 
 
 def _num(v):
@@ -327,6 +329,7 @@ def run_design(problem, settings: DesignSettings | None = None, *, scheduler=Non
         ref_family = replace(family, values=dict(family.values) | members)
         x_ref = np.array([ref_family.values[v] for v in family.free])
         reference = _point(ref_family, x_ref, plain_metrics(replace(fine, family=ref_family), x_ref), settings)
+    front, baseline, reference = _sized(problem, fine, front, baseline, reference)
     ok = bool(front)
     msg = (f"{problem.name}: {len(front)} Pareto designs pass the re-check on the finer grid "
            f"({len(rejected)} refused), {done} designs evaluated ({where}) in {wall:.1f} s, "
@@ -346,3 +349,34 @@ def _baseline(problem, fine: Context) -> dict:
     plain path with its own parameters (mass moving: its links, platform and payload)."""
     from .evaluate import plain_metrics_of
     return plain_metrics_of(fine, problem.mechanism)
+
+
+def _sized(problem, fine: Context, front: list, baseline, reference):
+    """The front's designs, the problem's own design and its geometry with arcs with their drives sized
+    (:mod:`.drives`, on the re-check's task samples); a sizing that cannot run says why in ``drives``."""
+    from .drives import drive_sizing, task_cycle
+    try:
+        from ..motors.catalog import candidates, load_catalog
+        catalog = load_catalog()
+        cand = candidates(catalog)
+        cycle = task_cycle(fine.samples)
+    except Exception as exc:          # noqa: BLE001  (no catalogue: the study stands without drives)
+        why = {"error": f"{type(exc).__name__}: {str(exc)[:160]}"}
+        mark = lambda pt: pt if pt is None else replace(pt, drives=why)     # noqa: E731
+        return [mark(p) for p in front], mark(baseline), mark(reference)
+    fam = fine.family
+
+    def size(pt, mech):
+        interrupts.check()
+        try:
+            return replace(pt, drives=drive_sizing(problem, mech, cycle, catalog, cand))
+        except Exception as exc:      # noqa: BLE001  (one design's sizing failing is said in its row)
+            return replace(pt, drives={"error": f"{type(exc).__name__}: {str(exc)[:160]}"})
+
+    front = [size(p, fam.mechanism(_free(fam, p))) for p in front]
+    if baseline is not None and baseline.metrics:
+        baseline = size(baseline, problem.mechanism)
+    if reference is not None:
+        ref_family = replace(fam, values=dict(fam.values) | {v: reference.variables[v] for v in fam.values})
+        reference = size(reference, ref_family.mechanism(_free(ref_family, reference)))
+    return front, baseline, reference

@@ -43,7 +43,14 @@ def pareto_columns(result: DesignStudyResult) -> dict:
         cols[column(v, UNITS[v])] = np.array([p.variables[v] for p in front], float)
     for m, unit in METRICS.items():
         cols[column(m, unit)] = np.array([p.metrics[m] for p in front], float)
+    # the motor selection's lightest feasible drives on the task (NaN: not sized or no feasible drive)
+    cols["drive_mass_kg"] = np.array([_or_nan(p.drives.get("drive_mass_kg")) for p in front], float)
+    cols["drive_cost"] = np.array([_or_nan(p.drives.get("drive_cost")) for p in front], float)
     return cols
+
+
+def _or_nan(v) -> float:
+    return float("nan") if v is None else float(v)
 
 
 # ----------------------------------------------------------------------------- problem files
@@ -286,16 +293,20 @@ def design_page(summary: dict) -> str:
     head = "| design | " + " | ".join(f"{m} ({METRICS[m]})" for m in shown) + " |"
     rows = [head, "|" + "---|" * (len(shown) + 1)]
     front = summary["front"]
+    head = head[:-1] + "| drive mass (kg) |"
+    rows = [head, "|" + "---|" * (len(shown) + 2)]
+
+    def cells(pt):
+        return " | ".join(_fmt(pt["metrics"].get(m)) for m in shown) + f" | {_fmt(pt.get('drives', {}).get('drive_mass_kg'))} |"
     for r, k in enumerate(summary["chosen"]):
-        rows.append(f"| design {r + 1}{' (recommended)' if r == 0 else ''} | "
-                    + " | ".join(_fmt(front[k]["metrics"].get(m)) for m in shown) + " |")
+        rows.append(f"| design {r + 1}{' (recommended)' if r == 0 else ''} | " + cells(front[k]))
     for label, key in (("own design", "baseline"), ("its geometry, arc links", "reference_with_arcs")):
         pt = summary.get(key)
         if pt and pt.get("metrics"):
-            rows.append(f"| {summary['problem']} ({label}) | "
-                        + " | ".join(_fmt(pt["metrics"].get(m)) for m in shown) + " |")
+            rows.append(f"| {summary['problem']} ({label}) | " + cells(pt))
     if front:
         vals = {m: [p["metrics"].get(m) for p in front if p["metrics"].get(m) is not None] for m in shown}
+        vals["drive"] = [p["drives"]["drive_mass_kg"] for p in front if p.get("drives", {}).get("drive_mass_kg")]
         rows.append("| front range | " + " | ".join(f"{_fmt(min(v))} - {_fmt(max(v))}" if v else "n/a"
                                                      for v in vals.values()) + " |")
     job = summary.get("main_job") or {}
