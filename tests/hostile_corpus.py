@@ -407,38 +407,110 @@ class CliCase:
     label : str
         ``command option=value`` (for test ids and counts).
     argv : tuple of str
-        The arguments after ``shoulder-ctrl``; ``{out}`` and ``{tmp}`` stand for a fresh output
-        folder and the case's scratch folder, ``{ro}`` for a folder this user cannot write to.
+        The arguments after ``shoulder-ctrl`` (every positional argument, then the options); ``{out}``
+        and ``{tmp}`` stand for a fresh output folder and the case's scratch folder, ``{ro}`` for a
+        folder this user cannot write to.
     option : str
-        The option the one stderr line must name.
+        The option (or the file argument, placeholders allowed) the one stderr line must name.
+    files : dict
+        relative path -> text: files :meth:`write` puts in the scratch folder before the run (e.g. a
+        small valid data file for ``identify``; never committed output).
     """
 
     label: str
     argv: tuple
     option: str
+    files: dict = field(default_factory=dict)
 
     def args(self, tmp: Path, ro: Path) -> list[str]:
         """``argv`` with the placeholders filled in for the scratch folder ``tmp`` and read-only ``ro``."""
         return [a.replace("{out}", str(tmp / "out")).replace("{tmp}", str(tmp)).replace("{ro}", str(ro))
                 for a in self.argv]
 
+    def named(self, tmp: Path, ro: Path) -> str:
+        """:attr:`option` with the placeholders filled in (a file argument the message must name)."""
+        return self.option.replace("{tmp}", str(tmp)).replace("{ro}", str(ro))
+
+    def write(self, tmp: Path) -> None:
+        """Write :attr:`files` into ``tmp``."""
+        for rel, text in self.files.items():
+            (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+            (tmp / rel).write_text(text, encoding="utf-8")
+
 
 #: the values every numeric option is set to
 CLI_NUMBERS = ("nan", "inf", "-1", "0", "1e300", "1e-300", "", "x")
 
 _SCENARIO = ROOT / "sims" / "paper_pd_feedforward.toml"
+_DESIGN = ROOT / "problems" / "design_shoulder.toml"
 
-#: command -> (its file argument, {option: values that are valid and so not part of the corpus})
+
+def data_csv(rows: int = 60, rate: float = 100.0) -> str:
+    """A small data file of ``identify``'s columns (identification.data: t, theta1..3, tau1..3) at ``rate``
+    Hz: valid, so a refusal of a case is its option's (the motion is a slow sine; no physics needed)."""
+    lines = ["t,theta1,theta2,theta3,tau1,tau2,tau3"]
+    for k in range(rows):
+        t = k / rate
+        lines.append(f"{t:.6f},{0.1 * math.sin(t):.6f},{0.1 * math.cos(t):.6f},0,0.01,0.02,0.03")
+    return "\n".join(lines) + "\n"
+
+
+#: files every case of a command gets in its scratch folder
+CLI_FILES = {"identify": {"data.csv": data_csv()}}
+
+
+def data_variants() -> dict:
+    """label -> the text of a hostile ``identify`` data file (each refused by identification.data before any
+    numerics; the header or a cell holding SECRET must never be echoed)."""
+    good = data_csv()
+    head, *rows = good.splitlines()
+    return {
+        "empty": "", "header-only": head + "\n", "few-rows": "\n".join([head, *rows[:10]]) + "\n",
+        "secret-header": "TOP-SECRET-TOKEN,password=hunter2\n" + "\n".join(rows) + "\n",
+        "missing-column": "\n".join(ln.rsplit(",", 1)[0] for ln in good.splitlines()) + "\n",
+        "two-velocities": "\n".join([head + ",dtheta1,dtheta2", *(r + ",0,0" for r in rows)]) + "\n",
+        "text-cell": good.replace(",0.01,", ",SECRETSECRETSECRETSECRET" + "x" * 1000 + ",", 1),
+        "nan": good.replace(",0.01,", ",nan,", 1), "inf": good.replace(",0.02,", ",-inf,", 1),
+        "huge-field": good.replace(",0.01,", "," + "1" * 200_000 + ",", 1),
+        "short-row": "\n".join([head, *rows[:30], "0.3", *rows[31:]]) + "\n",
+        "decreasing": "\n".join([head, rows[1], rows[0], *rows[2:]]) + "\n",
+        "irregular": "\n".join([head, *rows[:20], *rows[21:]]) + "\n",
+        "control": good.replace(",0.01,", ",\x1b[2J\x00,", 1),
+        "huge-torque": good.replace(",0.02,", ",1e300,", 1),        # read, then refused before the numerics
+        "nul-header": "\x00" * 10 + "\n" + "\n".join(rows) + "\n",
+    }
+
+#: command -> (its positional arguments, {option: values that are valid and so not part of the corpus}).
+#: A valid value runs the command's whole job (an excitation optimisation, a design study: minutes), so
+#: each option's rule (shoulder_ctrl/cli.py's _number, the settings' own checks) decides what is listed.
 CLI_OPTIONS = {
-    "analyze": (_PROBLEM, {"--dt": (), "--duration": ()}),
-    "plan": (_PROBLEM, {"--rate": ()}),
-    "tune": (_PROBLEM, {"--bandwidth": (), "--settling": (), "--damping": (), "--phase-margin": (),
-                        "--rate": (), "--delay": ("0",), "--lag": ("0", "1e-300"), "--velocity-filter": ()}),
-    "select-motors": (_PROBLEM, {"--dt": (), "--dwell": ("0", "1e-300"), "--ambient": ("-1", "0", "1e-300"),
-                                 "--top": ("0",)}),
-    "simulate": (_SCENARIO, {}),
-    "run": (_PROBLEM, {}),
-    "export": (_SCENARIO, {}),
+    "analyze": ((_PROBLEM,), {"--dt": (), "--duration": ()}),
+    "plan": ((_PROBLEM,), {"--rate": ()}),
+    "tune": ((_PROBLEM,), {"--bandwidth": (), "--settling": (), "--damping": (), "--phase-margin": (),
+                           "--rate": (), "--delay": ("0",), "--lag": ("0", "1e-300"), "--velocity-filter": ()}),
+    "select-motors": ((_PROBLEM,), {"--dt": (), "--dwell": ("0", "1e-300"), "--ambient": ("-1", "0", "1e-300"),
+                                    "--top": ("0",)}),
+    "simulate": ((_SCENARIO,), {}),
+    "run": ((_PROBLEM,), {}),
+    "export": ((_SCENARIO,), {}),
+    # workspace_settings: max_tilt in (0, pi), resolution an integer in [2, 100], min_link_angle in [0, pi)
+    "workspace": ((_PROBLEM,), {"--max-tilt": ("1e-300",), "--resolution": (), "--min-link-angle": ("0", "1e-300")}),
+    # design_settings' overrides: evaluations [1, 1e6], max_seconds (0, 86400] s, population [4, 2000],
+    # seed [0, 2**32 - 1] (integers)
+    "design": ((_DESIGN,), {"--evaluations": (), "--max-seconds": ("1e-300",), "--population": (), "--seed": ("0",)}),
+    # ExcitationSettings: period [0.05, 3600] s, harmonics [2, 30], periods [1, 1000], amplitude (0, pi],
+    # joint_range > 0, fractions (0, 1], singularity_margin [0, 1), starts [1, 100], seed [0, 2**32 - 1],
+    # check_rate [1, 1e5] Hz
+    "excite": ((_PROBLEM,), {"--period": (), "--harmonics": (), "--periods": (), "--amplitude": ("1e-300",),
+                             "--joint-range": ("1e300", "1e-300"), "--speed-fraction": ("1e-300",),
+                             "--torque-fraction": ("1e-300",), "--singularity-margin": ("0", "1e-300"),
+                             "--starts": (), "--seed": ("0",), "--rate": ()}),
+    # IdentifySettings (checked before the data is read): cutoff > 0 Hz, min_speed >= 0, singularity_margin
+    # [0, 1), max_condition > 1, max_torque_uncertainty > 0
+    "identify": ((_PROBLEM, "{tmp}/data.csv"), {"--cutoff": (), "--min-speed": ("0", "1e-300"),
+                                                "--singularity-margin": ("0", "1e-300"),
+                                                "--max-condition": ("1e300",),
+                                                "--max-torque-uncertainty": ("1e300", "1e-300")}),
 }
 
 #: command -> text options and their bad values
@@ -449,33 +521,71 @@ CLI_TEXT = {
     "select-motors": {"--objective": ("", "x"), "--cycle": ("", "plan:", "plan:x", "x"),
                       "--catalog": ("", "/proc/self", "{tmp}")},
     "export": {"--prefix": ("", "1x", "a b", "x" * 300), "--fault": ("", "x")},
+    "workspace": {"--torsions": ("", "x", "nan", "1,,2", "4", "0,0,0,0,0,0,0", "1e300", ",".join(["0"] * 100_000),
+                                 "0," + "1" * 1_048_576)},
+    "excite": {"--criterion": ("", "x", "x" * 1_048_576), "--coordinates": ("", "x")},
+    "identify": {"--validate": ("", "x", "{tmp}", "/proc/self", "{tmp}/f")},
+}
+
+#: command -> options of several values and their bad values (each a tuple of the values)
+CLI_TUPLES = {
+    "workspace": {"--torsion": (("nan", "0"), ("0", "inf"), ("0.5", "-0.5"), ("-4", "0"), ("0", "1e300"), ("x", "0")),
+                  "--axis": (("0", "0", "0"), ("nan", "0", "1"), ("1e300", "0", "0"), ("x", "0", "1"),
+                             ("1e-300", "0", "0"))},
 }
 
 #: options whose message names the setting rather than the option (test_motors pins that text)
 CLI_NAMED_AS = {"--objective": "objective = "}
 
 #: commands with --json
-JSON_COMMANDS = ("analyze", "plan", "tune", "simulate", "select-motors")
+JSON_COMMANDS = ("analyze", "plan", "tune", "simulate", "select-motors", "workspace", "design", "excite", "identify")
+
+#: options without hostile values, and why (test_hostile checks every other option has cases)
+CLI_EXEMPT = {
+    "--help": "help", "--exact-state": "a flag", "--figures": "a flag", "--no-figures": "a flag",
+    "--deploy-build": "a flag", "--no-deploy-build": "a flag", "--verify": "a flag", "--no-verify": "a flag",
+    "--lqr": "a flag", "--no-lqr": "a flag", "--codesign": "a flag", "--no-codesign": "a flag",
+    "--show-rejected": "a flag", "--with-plant": "a flag", "--check": "a flag", "--refine": "a flag",
+    "--no-refine": "a flag", "--main-job": "a flag", "--no-main-job": "a flag",
+    "--scheduler": "a Dask address: connecting is the library's (distributed's) own refusal, tested with the "
+                   "selection loop and the design study",
+}
+
+
+def _case(cmd: str, label: str, options: tuple, option: str) -> CliCase:
+    entry = CLI_OPTIONS[cmd][0]
+    return CliCase(label, (cmd, *map(str, entry), *options), option, dict(CLI_FILES.get(cmd, {})))
 
 
 def cli_cases() -> list[CliCase]:
-    """Every hostile command line, in a fixed order: numbers, texts, then --out and --json."""
+    """Every hostile command line, in a fixed order: numbers, texts, tuples, then --out and --json."""
     cases = []
-    for cmd, (entry, options) in CLI_OPTIONS.items():
+    for cmd, (_, options) in CLI_OPTIONS.items():
         for opt, valid in options.items():
             for v in CLI_NUMBERS:
                 if v not in valid:
-                    cases.append(CliCase(f"{cmd} {opt}={v!r}", (cmd, str(entry), f"{opt}={v}", "--out", "{out}"), opt))
+                    cases.append(_case(cmd, f"{cmd} {opt}={v!r}", (f"{opt}={v}", "--out", "{out}"), opt))
     for cmd, options in CLI_TEXT.items():
-        entry = CLI_OPTIONS[cmd][0]
         for opt, values in options.items():
             for v in values:
-                cases.append(CliCase(f"{cmd} {opt}={v[:20]!r}", (cmd, str(entry), f"{opt}={v}", "--out", "{out}"),
-                                     CLI_NAMED_AS.get(opt, opt)))
-    for cmd, (entry, _) in CLI_OPTIONS.items():
+                cases.append(_case(cmd, f"{cmd} {opt}={v[:20]!r}", (f"{opt}={v}", "--out", "{out}"),
+                                   CLI_NAMED_AS.get(opt, opt)))
+    for cmd, options in CLI_TUPLES.items():
+        for opt, values in options.items():
+            for v in values:
+                cases.append(_case(cmd, f"{cmd} {opt} {' '.join(v)}", (opt, *v, "--out", "{out}"), opt))
+    for label, text in data_variants().items():          # identify's DATA: the message names the file
+        cases.append(CliCase(f"identify DATA=<{label}>", ("identify", str(_PROBLEM), "{tmp}/bad.csv", "--out", "{out}"),
+                             "bad.csv", {"bad.csv": text}))
+    for label, path in (("missing", "{tmp}/nope.csv"), ("a folder", "{tmp}"), ("/proc/self", "/proc/self")):
+        cases.append(CliCase(f"identify DATA=<{label}>", ("identify", str(_PROBLEM), path, "--out", "{out}"),
+                             path, {}))
+    cases.append(CliCase("identify DATA=<a good file and a bad one>",
+                         ("identify", str(_PROBLEM), "{tmp}/data.csv", "{tmp}/bad.csv", "--out", "{out}"), "bad.csv",
+                         {"data.csv": data_csv(), "bad.csv": data_variants()["nan"]}))
+    for cmd in CLI_OPTIONS:
         for what, out in (("a file", "{tmp}/f"), ("a read-only place", "{ro}/x"), ("/proc/x", "/proc/x")):
-            cases.append(CliCase(f"{cmd} --out=<{what}>", (cmd, str(entry), "--out", out), "--out"))
+            cases.append(_case(cmd, f"{cmd} --out=<{what}>", ("--out", out), "--out"))
         if cmd in JSON_COMMANDS:
-            cases.append(CliCase(f"{cmd} --json=<a folder>", (cmd, str(entry), "--out", "{out}", "--json", "{tmp}"),
-                                 "--json"))
+            cases.append(_case(cmd, f"{cmd} --json=<a folder>", ("--out", "{out}", "--json", "{tmp}"), "--json"))
     return cases

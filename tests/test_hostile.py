@@ -425,6 +425,7 @@ def check_cli_case(case: hc.CliCase, tmp: Path, *, subprocess_run: bool = False)
     """Run one hostile command line (in this process, or as a real ``python -m shoulder_ctrl.cli``
     process with ``subprocess_run``); return '' or what went wrong."""
     (tmp / "f").write_text("a file, not a folder\n")
+    case.write(tmp)
     ro = _read_only_folder(tmp)
     before = set(tmp.rglob("*"))
     out = tmp / "out"
@@ -443,8 +444,11 @@ def check_cli_case(case: hc.CliCase, tmp: Path, *, subprocess_run: bool = False)
     problems = []
     if res.returncode != 2:
         problems.append(f"exit {res.returncode}")
-    if len(lines) != 1 or not lines[0].startswith("error: ") or case.option not in lines[0]:
-        problems.append(f"stderr is not one line naming {case.option}")
+    named = case.named(tmp, ro)
+    if len(lines) != 1 or not lines[0].startswith("error: ") or named not in lines[0]:
+        problems.append(f"stderr is not one line naming {named}")
+    if "SECRET" in res.stderr + res.stdout:
+        problems.append("a file's content echoed")
     if len(res.stderr) > 400:
         problems.append(f"{len(res.stderr)} characters on stderr")
     if "Traceback" in res.stderr + res.stdout or "Warning" in res.stderr:
@@ -472,15 +476,36 @@ def _run_cli(cases, tmp_path, *, subprocess_run: bool = False):
     assert not failures, f"{len(failures)} of {len(cases)} command lines failed:\n" + "\n".join(failures[:30])
 
 
+def _registered() -> dict:
+    """command -> {option: takes a value} of the Typer app as the installed script builds it."""
+    import typer
+    from shoulder_ctrl.cli import app
+    group = typer.main.get_command(app)     # (typer may vendor its click: options told by their param_type_name)
+    return {name: {o: not p.is_flag for p in cmd.params if p.param_type_name == "option"
+                   for o in (*p.opts, *p.secondary_opts)} for name, cmd in group.commands.items()}
+
+
 def test_cli_corpus_covers_every_command_and_option():
+    """Every command the app registers has hostile cases for --out (and --json where it has one) and for
+    every option that takes a value; a new command or option without cases fails here."""
+    registered = _registered()
     commands = {c.argv[0] for c in CLI_CASES}
-    assert commands == {"analyze", "plan", "tune", "simulate", "select-motors", "run", "export"}
+    assert commands == set(registered) and set(hc.CLI_OPTIONS) == set(registered)
     for cmd in commands:
         labels = [c.label for c in CLI_CASES if c.argv[0] == cmd]
         assert any("--out=<a file>" in x for x in labels) and any("/proc/x" in x for x in labels)
         assert any("read-only" in x for x in labels)
+        covered = {c.option for c in CLI_CASES if c.argv[0] == cmd} | set(hc.CLI_NAMED_AS)
+        for option, takes_value in registered[cmd].items():
+            if option in hc.CLI_EXEMPT:
+                assert not takes_value or option == "--scheduler", f"{cmd} {option}: exempt but takes a value"
+                continue
+            assert takes_value, f"{cmd} {option}: a flag not in hostile_corpus.CLI_EXEMPT"
+            assert option in covered or hc.CLI_NAMED_AS.get(option, option) in covered, \
+                f"{cmd} {option} has no hostile case (hostile_corpus.CLI_OPTIONS / CLI_TEXT / CLI_TUPLES)"
     assert {c.argv[0] for c in CLI_CASES if c.option == "--json"} == set(hc.JSON_COMMANDS)
-    assert len(_cli_option_sample()) >= 12
+    assert set(hc.JSON_COMMANDS) == {cmd for cmd, opts in registered.items() if "--json" in opts}
+    assert {c.argv[0] for c in _cli_option_sample()} == set(registered)
 
 
 def test_cli_option_sample(tmp_path):
@@ -491,7 +516,7 @@ def test_cli_option_sample(tmp_path):
 
 @pytest.mark.slow
 def test_cli_option_corpus(tmp_path):
-    """Every hostile command line of :func:`hostile_corpus.cli_cases` (~160), through the CLI's entry
+    """Every hostile command line of :func:`hostile_corpus.cli_cases` (~390), through the CLI's entry
     point in this process (the sample above runs the same checks as processes)."""
     _run_cli(CLI_CASES, tmp_path)
 
