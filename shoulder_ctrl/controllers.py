@@ -192,8 +192,10 @@ class ZeroTorque(Controller):
 class PDFeedforward(Controller):
     """Joint-space PD plus inverse-dynamics feedforward along the reference.
 
-    tau = ID(psi_ref, dpsi_ref, ddpsi_ref) + kp * wrap(theta_ref - theta) + kd * (dtheta_ref - dtheta),
-    theta_ref = ik(psi_ref), dtheta_ref = K(psi_ref) dpsi_ref.
+    tau = C(ID(psi_ref, dpsi_ref, ddpsi_ref)) + kp * wrap(theta_ref - theta) + kd * (dtheta_ref - dtheta),
+    theta_ref = ik(psi_ref), dtheta_ref = K(psi_ref) dpsi_ref; C the command for a joint torque through the
+    model's drives (identity for lossless ones, the gear efficiency compensated otherwise:
+    :func:`shoulder_ctrl.drives.command_for` at dtheta_ref).
 
     Parameters
     ----------
@@ -218,7 +220,7 @@ class PDFeedforward(Controller):
         theta_ref = m.ik(psi_ref)
         dtheta_ref = m.joint_rates(psi_ref, dpsi_ref)
         tau_ff = m.inverse_dynamics(psi_ref, dpsi_ref, ddpsi_ref)
-        return tau_ff + kp_ * _wrap(theta_ref - theta) + kd_ * (dtheta_ref - dtheta)
+        return _through_drive(m, tau_ff + kp_ * _wrap(theta_ref - theta) + kd_ * (dtheta_ref - dtheta), dtheta)
 
     @property
     def params(self) -> np.ndarray:
@@ -227,6 +229,18 @@ class PDFeedforward(Controller):
 
     def describe(self) -> dict:
         return {"kind": self.name, "kp": self.kp.tolist(), "kd": self.kd.tolist()}
+
+
+def _through_drive(model, tau, dtheta):
+    """The command for the joint torque ``tau`` through the model's drives: ``tau`` itself for lossless
+    drives (the law's expression as it always was), else :func:`shoulder_ctrl.drives.command_for` at the
+    joint rate ``dtheta`` (the gear's efficiency compensated: eta^2 of the torque while the load
+    back-drives the gear, where the plant delivers command / eta^2)."""
+    act = model.mechanism.actuators if model.mechanism is not None else None
+    if act is None or not act.has_losses:
+        return tau
+    from .drives import command_for
+    return command_for(tau, dtheta, act.efficiency, act.coulomb_smoothing)
 
 
 def _ct_acceleration(kp, kd, psi, dpsi, psi_ref, dpsi_ref, ddpsi_ref):
@@ -238,9 +252,10 @@ class ComputedTorque(Controller):
     """Task-space computed torque on the estimated state.
 
     a = ddpsi_ref + kd (dpsi_ref - dpsi) + kp wrap(psi_ref - psi),
-    tau = K^-T [M a + c + g] + friction(dtheta) = inverse_dynamics(psi, dpsi, a)
+    tau = C(K^-T [M a + c + g] + friction(dtheta)) = C(inverse_dynamics(psi, dpsi, a))
 
-    (the model's friction, if any, is compensated too).
+    (the model's friction, if any, is compensated too; C as in :class:`PDFeedforward`, at the
+    estimated joint rate).
 
     Parameters
     ----------
@@ -261,7 +276,7 @@ class ComputedTorque(Controller):
 
     def _law(self, gains, psi, dpsi, theta, dtheta, psi_ref, dpsi_ref, ddpsi_ref):
         a = _ct_acceleration(*gains, psi, dpsi, psi_ref, dpsi_ref, ddpsi_ref)
-        return self.model.inverse_dynamics(psi, dpsi, a)
+        return _through_drive(self.model, self.model.inverse_dynamics(psi, dpsi, a), dtheta)
 
     @property
     def params(self) -> np.ndarray:

@@ -431,6 +431,25 @@ def delivered_torque(tau, dtheta, efficiency, smoothing: float):
     return tau * (1.0 + b * ca.DM(gain))
 
 
+
+def command_for(tau, dtheta, efficiency, smoothing: float):
+    """The command that makes a drive deliver the joint torque ``tau``: the inverse of
+    :func:`delivered_torque` at the rate ``dtheta`` (CasADi or numpy).
+
+    ``tau / (1 + b (1 / eta^2 - 1))`` with b = (1 - sign(tau) tanh(dtheta / smoothing)) / 2: the torque
+    itself while the motor drives the load, eta^2 of it while the load back-drives the gear (braking).
+    The factor is positive, so the command has the sign of ``tau`` and b is the same for both:
+    ``delivered_torque(command_for(tau, w), w) = tau`` to rounding. The feed-forward of a drive with
+    losses (the laws of :mod:`shoulder_ctrl.controllers`) passes through it.
+    """
+    gain = 1.0 / np.asarray(efficiency, float) ** 2 - 1.0
+    if isinstance(tau, np.ndarray) or np.isscalar(tau):
+        b = 0.5 * (1.0 - np.sign(tau) * np.tanh(np.asarray(dtheta) / smoothing))
+        return tau / (1.0 + b * gain)
+    import casadi as ca
+    b = 0.5 * (1.0 - ca.sign(tau) * ca.tanh(dtheta / smoothing))
+    return tau / (1.0 + b * ca.DM(gain))
+
 # ------------------------------------------------------------------------------------- [drives]
 #: keys a ``[drives]`` table gives by numbers, and the ones allowed with catalogue ids too
 NUMBER_KEYS = {"ratio": {"gt": 0, "le": 1e5}, "efficiency": {"gt": 0, "le": 1},

@@ -6,6 +6,8 @@ import math
 import re
 from pathlib import Path
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -326,23 +328,34 @@ def test_simulated_plant_delivers_the_drive_torque(geared):
 
 
 def test_holding_against_gravity_with_gear_losses(geared):
-    """At rest the smoothed map delivers (1 + (1/eta^2 - 1) / 2) x the command, so PD + feedforward settles
-    where that share of its command balances gravity (the lossless plant would hold the reference exactly)."""
+    """At rest the smoothed map delivers (1 + (1/eta^2 - 1) / 2) x the command. A PD + feedforward law
+    that ignores the losses (its model lossless) settles where that share of its command balances
+    gravity; the law on the drive's own model sends its command through drives.command_for (the
+    losses compensated) and holds the reference as the lossless plant would."""
     from shoulder_ctrl.controllers import PDFeedforward
+    from shoulder_ctrl.model import build_model
     from shoulder_ctrl.simulation import SimulationSettings, simulate
     m = geared.model
+    lossless = build_model(m.mechanism.with_actuators(replace(m.mechanism.actuators, efficiency=None)))
+    assert m.mechanism.actuators.has_losses and not lossless.mechanism.actuators.has_losses
     psi_r = np.array([0.3, 0.2, -0.25])
     kp, kd = np.full(3, 20.0), np.full(3, 1.0)
-    r = simulate(m, PDFeedforward(m, kp, kd), _Hold(psi_r, 4.0), SimulationSettings(duration=4.0))
-    assert r.success, r.message
-    psi = r.final_psi
-    assert np.abs(r.final_dpsi).max() < 1e-6
     share = 1 + (1 / 0.7**2 - 1) / 2
-    theta, theta_r = m.np.ik(psi), m.np.ik(psi_r)
-    command = m.np.inverse_dynamics(psi_r, np.zeros(3), np.zeros(3)) + kp * (theta_r - theta)
-    gravity = m.np.inverse_dynamics(psi, np.zeros(3), np.zeros(3))
-    assert np.abs(theta_r - theta).max() > 1e-3                       # the losses move the posture ...
-    np.testing.assert_allclose(share * command, gravity, rtol=0, atol=1e-6 * np.abs(gravity).max())   # ... as predicted
+    theta_r = m.np.ik(psi_r)
+    for law_model in (lossless, m):
+        r = simulate(law_model, PDFeedforward(law_model, kp, kd), _Hold(psi_r, 4.0), SimulationSettings(duration=4.0),
+                     plant_model=m)
+        assert r.success, r.message
+        psi = r.final_psi
+        assert np.abs(r.final_dpsi).max() < 1e-6
+        theta = m.np.ik(psi)
+        gravity = m.np.inverse_dynamics(psi, np.zeros(3), np.zeros(3))
+        if law_model is lossless:
+            command = m.np.inverse_dynamics(psi_r, np.zeros(3), np.zeros(3)) + kp * (theta_r - theta)
+            assert np.abs(theta_r - theta).max() > 1e-3                   # the losses move the posture ...
+            np.testing.assert_allclose(share * command, gravity, rtol=0, atol=1e-6 * np.abs(gravity).max())  # ... as predicted
+        else:                  # compensated: the equilibrium is the reference (to the settling left after 4 s)
+            assert np.abs(theta_r - theta).max() < 1e-8, theta_r - theta
 
 
 @pytest.mark.parametrize("side, per_joint", [("joint", 4096), ("motor", 4096 * 10)])
@@ -441,3 +454,23 @@ def test_voltage_envelope_needs_the_motor_constants(tmp_path):
     p = write(tmp_path, problem_text('[drives]\nmotor = "m1"\ncatalog = "cat.toml"\nvoltage_envelope = true'))
     with pytest.raises(ProblemFileError, match=r"drives\.voltage_envelope = True: .*needs torque_constant and resistance"):
         load_problem(p)
+
+
+def test_command_for_inverts_delivered_torque():
+    """drives.command_for is the inverse of the plant's delivered_torque at the same joint rate, in numpy and
+    in CasADi, in every quadrant (driving and back-driven) and at rest (b = 1/2); it keeps the sign."""
+    import casadi as ca
+    from shoulder_ctrl.drives import command_for, delivered_torque
+    rng = np.random.default_rng(7)
+    eta, eps = np.array([0.75, 0.9, 0.6]), 0.01
+    tau = rng.normal(size=(500, 3))
+    w = np.concatenate([rng.normal(scale=0.03, size=(250, 3)), np.zeros((250, 3))])
+    cmd = command_for(tau, w, eta, eps)
+    assert np.all(np.sign(cmd) == np.sign(tau))
+    np.testing.assert_allclose(delivered_torque(cmd, w, eta, eps), tau, rtol=1e-15, atol=0)
+    back = (tau * w < 0) & (np.abs(w) > 10 * eps)            # clearly back-driven: eta^2 of the torque
+    np.testing.assert_allclose(cmd[back], (tau * eta ** 2)[back], rtol=1e-8)
+    t, v = ca.SX.sym("t", 3), ca.SX.sym("v", 3)
+    f = ca.Function("f", [t, v], [delivered_torque(command_for(t, v, eta, eps), v, eta, eps)])
+    for k in range(0, 500, 50):
+        np.testing.assert_allclose(np.asarray(f(tau[k], w[k])).ravel(), tau[k], rtol=1e-15, atol=0)
