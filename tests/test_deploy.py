@@ -253,3 +253,145 @@ def test_cli_export_check_writes_the_check_program(tmp_path):
     assert "\ncheck:\n" in (tmp_path / "Makefile").read_text()
     assert "int shc_encoder_reading(" in (tmp_path / "shc.h").read_text()     # implies --with-plant
     assert "CHECK_HAS_EXPECTED 0" in (tmp_path / "shc_check_data.h").read_text()
+
+
+# ------------------------------------------------- friction, per-limb rigid bodies, a geared drive
+#: a short move (about 50 ms) of a shoulder whose limbs are three different rigid bodies each (as
+#: ``shoulder-ctrl identify`` writes them), with a payload; ``{drive}`` is its [actuators] / [drives]
+RIGID_PROBLEM = """name = "rigid_limbs_{tag}"
+gravity = [0.0, 0.0, -9.8]
+[mechanism]
+base_axes = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+platform_axes = [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+working_mode = [1, 1, 1]
+[mass_model]
+kind = "rigid"
+[[mass_model.frame_link]]
+mass = 0.16
+com = [0.09, 0.06, 0.0]
+inertia = [[8e-05, 9e-05, 0.0], [9e-05, 0.00037, 0.0], [0.0, 0.0, 0.00045]]
+[[mass_model.frame_link]]
+mass = 0.14
+com = [0.10, 0.07, 0.001]
+inertia = [[9e-05, 1e-04, 0.0], [1e-04, 0.00035, 0.0], [0.0, 0.0, 0.00044]]
+[[mass_model.frame_link]]
+mass = 0.15
+com = [0.11, 0.065, -0.001]
+inertia = [[7e-05, 9.5e-05, 0.0], [9.5e-05, 0.00036, 0.0], [0.0, 0.0, 0.00043]]
+[[mass_model.connecting_link]]
+mass = 0.08
+com = [0.055, 0.04, 0.0]
+inertia = [[1.9e-05, 1.9e-05, 0.0], [1.9e-05, 5.8e-05, 0.0], [0.0, 0.0, 7.7e-05]]
+[[mass_model.connecting_link]]
+mass = 0.09
+com = [0.05, 0.045, 0.0]
+inertia = [[2.0e-05, 1.9e-05, 0.0], [1.9e-05, 5.9e-05, 0.0], [0.0, 0.0, 7.8e-05]]
+[[mass_model.connecting_link]]
+mass = 0.085
+com = [0.058, 0.038, 0.0]
+inertia = [[1.9e-05, 1.8e-05, 0.0], [1.8e-05, 5.7e-05, 0.0], [0.0, 0.0, 7.6e-05]]
+[mass_model.platform]
+mass = 0.35
+com = [0.0, 0.0, 0.0]
+inertia = [[0.000146, 0.0, 0.0], [0.0, 0.000146, 0.0], [0.0, 0.0, 0.000146]]
+[payload]
+mass = 0.2
+com = [0.0, 0.0, -0.03]
+inertia = [[1e-4, 0.0, 0.0], [0.0, 1e-4, 0.0], [0.0, 0.0, 5e-5]]
+{drive}
+[path]
+kind = "point_to_point"
+start = [-0.1, 0.1, -0.05]
+goal = [0.1, -0.05, 0.1]
+[sensors]
+delay_ticks = 1
+"""
+#: a geared drive in the file: efficiency, rotor inertia, gear friction, encoder on the motor (rigid gear)
+FILE_DRIVE = """[drives]
+motor_peak_torque = 0.06
+motor_max_speed = 600.0
+ratio = 10.0
+efficiency = 0.85
+rotor_inertia = 2e-6
+viscous_friction = 2e-3
+coulomb_friction = 5e-3
+encoder = "motor"
+counts_per_rev = 4096
+[actuators]
+coulomb_smoothing = 0.02"""
+#: joint friction of the bare problem (the selected drive's gear friction adds to it)
+BARE_ACTUATORS = """[actuators]
+max_torque = 0.5
+max_speed = 60.0
+viscous_friction = [1e-3, 2e-3, 1.5e-3]
+coulomb_friction = [3e-3, 2e-3, 4e-3]
+coulomb_smoothing = 0.02"""
+
+
+def _drive_bundle(problem, out: Path):
+    from shoulder_ctrl.export.deploy import deploy_bundle
+    from shoulder_ctrl.simulation.stage import realistic_sensors, simulate_controllers
+    result = plan(problem, "topp")
+    assert result.success, result.message
+    runs = simulate_controllers(problem, result.trajectory, None, extra_time=0.1,
+                                sensors=realistic_sensors(None, problem.sensing), kinds=("pd_feedforward",))
+    assert runs.success
+    return runs, deploy_bundle(problem, {"trajectory": result.trajectory, "simulation": runs}, out / "deploy")
+
+
+def _assert_check_matches(bundle, runs, nx: int):
+    check, run = bundle.checks[0], runs.results[0]
+    assert bundle.success and check.status == "match", check.output
+    m = run.metrics()
+    # measured: 1e-14 deg without backlash; with the gap's stiff contact (12 RK4 substeps a tick) the
+    # C and the simulator's code round differently and the contact amplifies it: up to ~3e-9 deg
+    assert abs(check.measured["max_error_deg"] - m["max_error_deg"]) <= 1e-6
+    assert abs(check.measured["rms_error_deg"] - m["rms_error_deg"]) <= 1e-6
+    assert check.measured["saturated_fraction"] == max(m["saturated_fraction"])
+    data = (bundle.folder / check.folder / "shc_check_data.h").read_text()
+    assert f"#define CHECK_NX {nx} " in data
+
+
+@needs_cc
+def test_check_with_friction_rigid_limbs_payload_and_a_geared_drive(tmp_path):
+    """make check on a plant with every term the rigid drive has: per-limb rigid bodies, a payload, viscous
+    and smoothed Coulomb friction, reflected rotor inertia, gear efficiency, a motor-side encoder."""
+    path = tmp_path / "rigid_drive.toml"
+    path.write_text(RIGID_PROBLEM.format(tag="drive", drive=FILE_DRIVE))
+    problem = load_problem(path)
+    act = problem.mechanism.actuators
+    assert len({b.mass for b in problem.mechanism.frame_links}) == 3 and problem.mechanism.payload is not None
+    assert act.has_losses and np.all(act.coulomb_friction > 0) and np.all(act.reflected_inertia > 0)
+    runs, bundle = _drive_bundle(problem, tmp_path)
+    _assert_check_matches(bundle, runs, 9)
+    assert bundle.scenario_note == "" and not (bundle.folder / "problem_selected.toml").exists()
+
+
+@needs_cc
+def test_selected_drive_with_backlash_is_checked_and_its_problem_file_reproduces_the_loop(tmp_path):
+    """The drive a selection picks (problem_with_drives: backlash, efficiency, gear friction added to the
+    problem's) in the check (the 15-state plant in C) and in deploy/problem_selected.toml, which the
+    scenario names: ``shoulder-ctrl simulate`` of it gives the report's figures."""
+    from shoulder_ctrl.drives import Drive
+    from shoulder_ctrl.selection_loop import problem_with_drives
+    path = tmp_path / "bare.toml"
+    path.write_text(RIGID_PROBLEM.format(tag="bare", drive=BARE_ACTUATORS))
+    drive = Drive(motor_peak_torque=0.06, motor_max_speed=600.0, ratio=10.0, efficiency=0.85, rotor_inertia=2e-6,
+                  viscous_friction=1e-3, coulomb_friction=2e-3, backlash=1e-3, motor_id="test-motor",
+                  gearhead_id="test-gear")
+    problem = problem_with_drives(load_problem(path), (drive,) * 3)
+    runs, bundle = _drive_bundle(problem, tmp_path)
+    _assert_check_matches(bundle, runs, 15)
+    assert bundle.scenario_note == "", bundle.scenario_note
+    selected = load_problem(bundle.folder / "problem_selected.toml")
+    assert selected.mechanism.fingerprint() == problem.mechanism.fingerprint()
+    np.testing.assert_array_equal(selected.mechanism.actuators.viscous_friction, [2e-3, 3e-3, 2.5e-3])
+    scenario = bundle.folder / bundle.checks[0].scenario
+    assert 'problem = "problem_selected.toml"' in scenario.read_text()
+    summary = tmp_path / "sim.json"
+    assert main(["simulate", str(scenario), "--out", str(tmp_path / "sim"), "--json", str(summary)]) == 0
+    s, m = json.loads(summary.read_text()), runs.results[0].metrics()
+    # the same plant, reference, gains, sensing: the same run (measured: bit for bit)
+    assert abs(s["max_error_deg"] - m["max_error_deg"]) <= 1e-9
+    assert abs(s["rms_error_deg"] - m["rms_error_deg"]) <= 1e-9
+    assert s["saturated_fraction"] == m["saturated_fraction"]

@@ -144,9 +144,12 @@ ${plant_decl}
 ''')
 
 _PLANT_DECL = Template(r'''/* Hardware-in-the-loop plant (generated from the simulator's plant step): one tick of length
- * ${P_UP}_DT under the held command. x[9] = (psi rad, dpsi rad/s, delivered torque N*m),
- * u[6] = (tau_cmd N*m, external joint torque N*m); writes x_next[9] and tau_sat[3]. Returns 0. */
-int ${P}_plant_tick(${P}_ctx *ctx, const double x[9], const double u[6], double x_next[9], double tau_sat[3]);
+ * ${P_UP}_DT under the held command (${plant_substeps} RK4 substeps). x[${P_UP}_PLANT_NX] = (psi rad, dpsi rad/s,
+ * delivered torque N*m${plant_motor_text}), u[6] = (tau_cmd N*m, external joint torque N*m); writes
+ * x_next[${P_UP}_PLANT_NX] and tau_sat[3]. Returns 0. */
+#define ${P_UP}_PLANT_NX ${plant_nx}
+int ${P}_plant_tick(${P}_ctx *ctx, const double x[${P_UP}_PLANT_NX], const double u[6], double x_next[${P_UP}_PLANT_NX],
+                    double tau_sat[3]);
 
 ''')
 
@@ -473,7 +476,8 @@ static void ref_eval(${P}_ctx *c, double t, double r[9]) {
 ''')
 
 _PLANT_CODE = Template(r'''
-int ${P}_plant_tick(${P}_ctx *c, const double x[9], const double u[6], double x_next[9], double tau_sat[3]) {
+int ${P}_plant_tick(${P}_ctx *c, const double x[${P_UP}_PLANT_NX], const double u[6], double x_next[${P_UP}_PLANT_NX],
+                    double tau_sat[3]) {
     c->arg[0] = x; c->arg[1] = u;
     c->res[0] = x_next; c->res[1] = tau_sat;
     return CALL(${P}_cg_plant_step, c);
@@ -653,7 +657,10 @@ def render_sources(spec) -> dict[str, str]:
                   ref_text=comment_text(spec.ref_text), est_text=comment_text(spec.est_text),
                   dt=f"{float(spec.dt):g}", rate=f"{1.0 / float(spec.dt):g}",
                   tau_max=", ".join(f"{float(v):g}" for v in spec.tau_max),
-                  sat_text="saturated" if spec.saturate else "not saturated", fault_text=fault_text)
+                  sat_text="saturated" if spec.saturate else "not saturated", fault_text=fault_text,
+                  plant_nx=int(spec.plant_nx), plant_substeps=int(spec.plant_substeps),
+                  plant_motor_text=("; with backlash the motor side: theta_m rad, omega_m rad/s, referred to the joint"
+                                    if spec.plant_nx == 15 else ""))
     from .exporter import JUMP_COUNTS, SPEED_MARGIN
     common.update(fault_clear_ticks=int(spec.fault_clear_ticks),
                   jump_text=(f"{SPEED_MARGIN:g} x max_speed x the time since it + {JUMP_COUNTS:g} encoder counts"

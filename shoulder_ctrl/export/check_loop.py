@@ -10,7 +10,8 @@ reference, tick by tick as the simulator's compiled loop runs it (:mod:`shoulder
    kinematics plus the tick's noise, quantised, wrapped), through the encoder delay line; or the
    exact state;
 3. ``<prefix>_step`` (``<prefix>_step_state`` for exact state) gives the torque;
-4. ``<prefix>_plant_tick`` advances the plant one tick under it (forward dynamics, RK4 substeps).
+4. ``<prefix>_plant_tick`` advances the plant one tick under it (forward dynamics, RK4 substeps; with
+   backlash the simulator's 15-state two-inertia plant and its raised substeps, :mod:`shoulder_ctrl.simulation.backlash`).
 
 The numbers the simulator draws before the loop are tables in ``<prefix>_check_data.h``, computed by
 the simulator's own objects: the initial state, the estimator's state before t = 0 (the readings of the
@@ -36,14 +37,16 @@ from ..errors import InputError
 CHECK_TOL_DEG = 1e-6
 
 
-def check_functions(plant, prefix: str) -> list[ca.Function]:
+def check_functions(plant, prefix: str, nx: int = 9) -> list[ca.Function]:
     """``plant_ik(psi) -> theta``, ``encoder(x, w, res) -> theta_m`` and ``orientation_error(psi_a, psi_b)
-    -> angle`` (rad) of ``plant``, the simulator's expressions, named ``<prefix>...``."""
+    -> angle`` (rad) of ``plant``, the simulator's expressions, named ``<prefix>...``; x the plant's state
+    of ``nx`` (:func:`~shoulder_ctrl.simulation.plant.state_size`: 15 with backlash, whose motor side an
+    encoder on the motor reads)."""
     from ..kinematics import rotation_zyx
     from ..simulation.sensors import encoder_reading
     psi = ca.SX.sym("psi", 3)
     ik = ca.Function(f"{prefix}plant_ik", [psi], [plant.ik(psi)], ["psi"], ["theta"])
-    x, w, res = ca.MX.sym("x", 9), ca.MX.sym("w", 3), ca.MX.sym("res", 3)
+    x, w, res = ca.MX.sym("x", nx), ca.MX.sym("w", 3), ca.MX.sym("res", 3)
     enc = ca.Function(f"{prefix}encoder", [x, w, res], [encoder_reading(plant, x, w, res)], ["x", "w", "res"],
                       ["theta_m"])
     a, b = ca.SX.sym("psi_a", 3), ca.SX.sym("psi_b", 3)
@@ -55,7 +58,8 @@ def check_functions(plant, prefix: str) -> list[ca.Function]:
     return [ik, enc, err]
 
 
-def check_data(scenario, reference, model, plant, psi0, dpsi0, expected: dict | None = None) -> dict:
+def check_data(scenario, reference, model, plant, psi0, dpsi0, expected: dict | None = None, *,
+               controller=None) -> dict:
     """The tables of ``<prefix>_check_data.h``: what the simulator draws before its loop.
 
     Parameters
@@ -68,11 +72,14 @@ def check_data(scenario, reference, model, plant, psi0, dpsi0, expected: dict | 
         The initial state, rad, rad/s.
     expected : dict, optional
         ``max_error_deg``, ``rms_error_deg``, ``saturated_fraction`` (worst joint) the loop must give.
+    controller : Controller, optional
+        The exported law; needed for a plant with backlash, whose motor side starts in contact
+        transmitting the first command (as :func:`~shoulder_ctrl.simulation.loop.simulate` starts it).
 
     Returns
     -------
     dict
-        ``ticks``, ``x0`` (9,), ``encoders``, ``delay``, ``psi_est0``, ``theta_prev0``, ``dtheta0``,
+        ``ticks``, ``x0`` (9,) or with backlash (15,), ``encoders``, ``delay``, ``psi_est0``, ``theta_prev0``, ``dtheta0``,
         ``buffer0`` (delay, 3), ``resolution`` (3,), ``noise`` (ticks, 3) or None, ``disturbance``
         (ticks, 3) or None, ``tau_max`` (3,) of the plant, ``lag``, ``expected``.
 
@@ -89,7 +96,7 @@ def check_data(scenario, reference, model, plant, psi0, dpsi0, expected: dict | 
     dt = s.dt
     duration = float(s.duration if s.duration is not None else float(reference.duration) + scenario.extra_time)
     n = int(round(duration / dt))
-    x0 = np.concatenate([np.asarray(psi0, float), np.asarray(dpsi0, float), np.zeros(3)])
+    x0 = initial_state(scenario, reference, plant, controller, psi0, dpsi0)
     encoders = not s.sensors.is_exact
     out = {"ticks": n, "x0": x0, "encoders": encoders, "delay": 0, "psi_est0": x0[0:3], "theta_prev0": np.zeros(3),
            "dtheta0": np.zeros(3), "buffer0": np.zeros((0, 3)), "resolution": np.zeros(3), "noise": None,
@@ -114,15 +121,44 @@ def check_data(scenario, reference, model, plant, psi0, dpsi0, expected: dict | 
     return out
 
 
+def initial_state(scenario, reference, plant, controller, psi0, dpsi0) -> np.ndarray:
+    """The plant's state at t = 0 as :func:`~shoulder_ctrl.simulation.loop.simulate` sets it: (psi, dpsi,
+    delivered torque) (9,), the torque the first command where the drive has a lag, and with backlash
+    the motor side (theta_m, omega_m referred to the joint) in contact transmitting that command (15,)."""
+    from ..simulation.backlash import backlash_of, motor_start
+    from ..simulation.loop import _first_command, sample_reference
+    from ..simulation.sensors import _state_functions
+    from ..batch import FastCall
+    s = scenario.settings
+    psi0, dpsi0 = np.asarray(psi0, float), np.asarray(dpsi0, float)
+    x0 = np.concatenate([psi0, dpsi0, np.zeros(3)])
+    bl = backlash_of(plant)
+    if s.actuator_lag > 0 or bl is not None:
+        if controller is None:
+            raise InputError("check: the plant's first command (torque lag or backlash) needs the controller")
+        tau_max = np.asarray(plant.mechanism.actuators.max_torque, float) * np.ones(3)
+        pr, vr, ar = (a[0] for a in sample_reference(reference, np.array([0.0])))
+        controller.reset()
+        tau0 = _first_command(plant, controller, psi0, dpsi0, pr, vr, ar, tau_max, s.saturate)
+        controller.reset()
+        if s.actuator_lag > 0:
+            x0[6:9] = tau0
+        if bl is not None:
+            x0 = np.concatenate([x0, motor_start(bl, *FastCall(_state_functions(plant))(psi0, dpsi0), tau0)])
+    return x0
+
+
 #: the header's hardware-in-the-loop declarations beside ``<prefix>_plant_tick`` (with_plant)
 HIL_DECL = Template(r'''/* The plant's inverse kinematics: the actuated joint angles theta[3] (rad) of the posture psi[3] (rad),
  * the working mode the model uses (the simulator's ik). Returns 0. */
 int ${P}_plant_ik(${P}_ctx *ctx, const double psi[3], double theta[3]);
 
-/* The simulator's encoder model: the reading of the plant state x[9] with the angle noise w[3] (rad at
- * the joint): ik(psi) + w quantised to res[3] (rad at the joint: 2 pi / (counts per rev x revolutions of
- * the encoder per joint revolution); 0: not quantised), wrapped to (-pi, pi]. Returns 0. */
-int ${P}_encoder_reading(${P}_ctx *ctx, const double x[9], const double w[3], const double res[3], double theta[3]);
+/* The simulator's encoder model: the reading of the plant state x[${P_UP}_PLANT_NX] with the angle noise w[3]
+ * (rad at the joint): ik(psi) (with backlash, an encoder on the motor reads the motor side x[9..11]) + w
+ * quantised to res[3] (rad at the joint: 2 pi / (counts per rev x revolutions of the encoder per joint
+ * revolution); 0: not quantised), wrapped to (-pi, pi]. Returns 0. */
+int ${P}_encoder_reading(${P}_ctx *ctx, const double x[${P_UP}_PLANT_NX], const double w[3], const double res[3],
+                         double theta[3]);
 
 /* The orientation error: the angle of R(psi_a)^T R(psi_b), rad in [0, pi] (the report's tracking error). */
 double ${P}_orientation_error(${P}_ctx *ctx, const double psi_a[3], const double psi_b[3]);
@@ -136,7 +172,8 @@ int ${P}_plant_ik(${P}_ctx *c, const double psi[3], double theta[3]) {
     return CALL(${P}_cg_plant_ik, c);
 }
 
-int ${P}_encoder_reading(${P}_ctx *c, const double x[9], const double w[3], const double res[3], double theta[3]) {
+int ${P}_encoder_reading(${P}_ctx *c, const double x[${P_UP}_PLANT_NX], const double w[3], const double res[3],
+                         double theta[3]) {
     c->arg[0] = x; c->arg[1] = w; c->arg[2] = res;
     c->res[0] = theta;
     return CALL(${P}_cg_encoder, c);
@@ -163,7 +200,9 @@ _DATA = Template(r'''/* ${P}_check_data.h: what the simulator draws before its l
 #define CHECK_DIST_ROWS ${dist_rows}       /* rows of DIST (0: no disturbance) */
 #define CHECK_HAS_EXPECTED ${has_expected} /* 1: compare with the report's figures */
 #define CHECK_TOL_DEG ${tol}
-static const double X0[9] = {${x0}};      /* psi (rad), dpsi (rad/s), delivered torque (N*m) */
+#define CHECK_NX ${nx}                     /* the plant's state: 9, or 15 with backlash */
+static const double X0[CHECK_NX] = {${x0}};   /* psi (rad), dpsi (rad/s), delivered torque (N*m)[, motor side
+                                              * theta_m (rad), omega_m (rad/s) referred to the joint] */
 static const double PSI_EST0[3] = {${psi_est0}};   /* the estimator's posture before t = 0, rad */
 static const double THETA_PREV0[3] = {${theta_prev0}};   /* its previous reading, rad */
 static const double DTHETA0[3] = {${dtheta0}};     /* its filtered joint rates, rad/s */
@@ -188,12 +227,12 @@ _PROGRAM = Template(r'''/* ${P}_check.c: the exported controller against the exp
 static ${P}_ctx ctx;
 
 int main(void) {
-    double x[9], xn[9], u[6], tau[3], ts[3], ref[3], w[3], reading[3], line[CHECK_DELAY + 1][3];
+    double x[CHECK_NX], xn[CHECK_NX], u[6], tau[3], ts[3], ref[3], w[3], reading[3], line[CHECK_DELAY + 1][3];
     double err, max_deg = 0.0, sum2 = 0.0, rms_deg, sat_frac = 0.0;
     const double *theta_m;
     long k, sat[3] = {0, 0, 0};
     int i, j, st;
-    for (i = 0; i < 9; i++) x[i] = X0[i];
+    for (i = 0; i < CHECK_NX; i++) x[i] = X0[i];
     for (j = 0; j < CHECK_DELAY; j++)
         for (i = 0; i < 3; i++) line[j][i] = BUFFER0[j][i];
     ${P}_init(&ctx);
@@ -230,7 +269,7 @@ int main(void) {
             u[3 + i] = k < CHECK_DIST_ROWS ? DIST[k][i] : 0.0;
         }
         ${P}_plant_tick(&ctx, x, u, xn, ts);
-        for (i = 0; i < 9; i++) {
+        for (i = 0; i < CHECK_NX; i++) {
             if (!isfinite(xn[i])) {
                 printf("tick %ld (t = %.9g s): the plant's state became non-finite\n", k, t);
                 return 1;
@@ -270,7 +309,7 @@ def render_check(prefix: str, data: dict) -> dict[str, str]:
     text = _DATA.substitute(
         P=P, P_UP=up, ticks=int(data["ticks"]), encoders=int(data["encoders"]), delay=int(data["delay"]),
         lag=int(data["lag"]), noise_rows=0 if noise is None else len(noise), dist_rows=0 if dist is None else len(dist),
-        has_expected=int(exp is not None), tol=c_double(CHECK_TOL_DEG), x0=vec(data["x0"]),
+        has_expected=int(exp is not None), tol=c_double(CHECK_TOL_DEG), nx=len(data["x0"]), x0=vec(data["x0"]),
         psi_est0=vec(data["psi_est0"]), theta_prev0=vec(data["theta_prev0"]), dtheta0=vec(data["dtheta0"]),
         buffer_rows=max(1, len(buf)), buffer0=_rows(buf) if len(buf) else "{0.0, 0.0, 0.0}",
         resolution=vec(data["resolution"]), tau_max=vec(data["tau_max"]),

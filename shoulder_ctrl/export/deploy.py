@@ -10,7 +10,10 @@ context:
 * ``c_<kind>/``: the controller with its estimator as the C library (:func:`~.exporter.export_controller`
   of that scenario) with the plant model and the closed-loop check (``make check``,
   :mod:`.check_loop`), which it builds and runs unless told not to;
-* ``deploy.json``: the manifest (files, units, the report's figures and each check's line).
+* ``problem_selected.toml``: when the motor selection picked a drive, the problem with that drive as
+  ``[[drives]]`` tables (:mod:`.problem_file`); the scenarios name it when it loads back to the problem
+  the main job ran (else ``scenario_note`` says why not);
+* ``deploy.json``: the manifest (files, units, the report's figures, each check's status and output).
 
 The trajectory samples (``trajectory.csv``, ``trajectory_joint_trajectory.json``) are written beside
 them by the renderer (:mod:`shoulder_ctrl.report.deploy`). The layout is documented in
@@ -31,6 +34,8 @@ from ..errors import InputError
 
 #: the controllers the main job deploys: the law its decision judges (computed_torque may be asked for too)
 DEPLOY_KINDS = ("pd_feedforward",)
+#: the problem file of the drive the selection picked (when it picked one), the scenarios' problem
+SELECTED_PROBLEM = "problem_selected.toml"
 #: the trajectory sample files the renderer writes into the bundle
 SAMPLE_FILES = ("trajectory.csv", "trajectory_joint_trajectory.json")
 
@@ -71,7 +76,7 @@ class DeployCheck:
         if self.measured is not None:
             diff = {k: abs(self.measured[k] - self.expected[k]) for k in self.expected}
         return {"kind": self.kind, "folder": self.folder, "scenario": self.scenario, "expected": self.expected,
-                "measured": self.measured, "abs_difference": diff, "status": self.status}
+                "measured": self.measured, "abs_difference": diff, "status": self.status, "output": self.output}
 
 
 @dataclass(frozen=True)
@@ -124,9 +129,10 @@ def _toml_value(v) -> str:
     return "[" + ", ".join(_toml_value(x) for x in v) + "]"
 
 
-def scenario_text(problem, run, kind: str, extra_time: float, law_file: str) -> str:
+def scenario_text(problem, run, kind: str, extra_time: float, law_file: str, problem_file: str | None = None) -> str:
     """The scenario file (TOML) that reproduces ``run`` (a SimulationResult of the main job) with
-    ``shoulder-ctrl simulate``: every value the run used, floats exactly (repr)."""
+    ``shoulder-ctrl simulate``: every value the run used, floats exactly (repr). ``problem_file``: the
+    problem file it names (relative to the bundle), default the problem's own file (absolute)."""
     from .c_sources import comment_text
     st = run.settings
     sensors = st["sensors"]
@@ -134,7 +140,7 @@ def scenario_text(problem, run, kind: str, extra_time: float, law_file: str) -> 
              f"# shoulder-ctrl simulate {Path(law_file).with_name(f'scenario_{kind}.toml').name}",
              f"name = {_toml_value(f'deploy_{kind}')}",
              f"description = {_toml_value(comment_text(f'{problem.name}: {kind} on the planned trajectory'))}",
-             f"problem = {_toml_value(str(Path(problem.path).resolve()))}",
+             f"problem = {_toml_value(problem_file or str(Path(problem.path).resolve()))}",
              f"extra_time = {_toml_value(float(extra_time))}", "",
              "[reference]", 'kind = "trajectory"', f"file = {_toml_value(law_file)}", "",
              "[controller]", f"kind = {_toml_value(kind)}",
@@ -159,12 +165,13 @@ def _figures(run) -> dict:
             "saturated_fraction": float(max(m["saturated_fraction"]))}
 
 
-def file_reproduces(problem) -> str:
-    """"" when loading ``problem``'s file gives its mechanism, limits and sensing (a scenario naming the file
-    then simulates this problem), else why not (e.g. the problem carries a drive the selection recommends)."""
+def file_reproduces(problem, path=None) -> str:
+    """"" when loading ``problem``'s file (or ``path``) gives its mechanism, limits and sensing (a scenario
+    naming the file then simulates this problem), else why not (e.g. the problem carries a drive the
+    selection recommends)."""
     from ..problem import load_problem
     try:
-        own = load_problem(problem.path)
+        own = load_problem(problem.path if path is None else path)
     except Exception as exc:             # noqa: BLE001 - any reason the file does not give it back
         return f"the problem file does not load ({type(exc).__name__})"
     a, b = own.mechanism, problem.mechanism
@@ -224,13 +231,25 @@ def deploy_bundle(problem, context: dict, folder, *, build: bool = True, kinds=D
     law = timing_law(context["trajectory"])
     files = [write_json(folder / "timing_law.json", law)]
     scenario_note = file_reproduces(problem)
+    problem_file = None
+    if scenario_note and getattr(problem, "drives_given", False) and len(problem.drives) == 3:
+        # the drive the selection picked: a problem file of it, used when it loads back to the same problem
+        from .problem_file import selected_problem_text
+        written = write_text(folder / SELECTED_PROBLEM, selected_problem_text(problem))
+        files.append(written)
+        why = file_reproduces(problem, written)
+        if why:
+            scenario_note = (f"{SELECTED_PROBLEM} (the selected drive's problem file) does not reproduce the problem "
+                             f"({why}); the scenario simulates the problem's own file")
+        else:
+            problem_file, scenario_note = SELECTED_PROBLEM, ""
     todo = []
     for kind in kinds:
         if kind not in runs.kinds:
             continue
         run = runs.results[runs.kinds.index(kind)]
         sc_path = write_text(folder / f"scenario_{kind}.toml",
-                             scenario_text(problem, run, kind, runs.extra_time, "timing_law.json"))
+                             scenario_text(problem, run, kind, runs.extra_time, "timing_law.json", problem_file))
         files.append(sc_path)
         sc = replace(load_scenario(sc_path), problem=problem)     # the same file: the main job's model, built once
         reference = build_reference(sc)

@@ -83,6 +83,11 @@ class CSpec:
         The reference in exportable form (its tables; :mod:`.reference_c` renders them).
     check : bool
         The bundle has the closed-loop check program (``make check``, :mod:`.check_loop`).
+    plant_nx : int
+        Length of the exported plant's state x: 9 (psi, dpsi, delivered torque), 15 with backlash
+        (also the motor side's angle and rate referred to the joint).
+    plant_substeps : int
+        RK4 substeps of the exported plant tick (the simulator's, raised for a backlash contact).
     """
 
     prefix: str
@@ -117,6 +122,8 @@ class CSpec:
     fault_clear_ticks: int = 1
     reference: object = None
     check: bool = False
+    plant_nx: int = 9
+    plant_substeps: int = 1
 
 
 @dataclass(frozen=True)
@@ -301,17 +308,19 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
         functions.append(qp_pre)
     else:
         functions += law_functions(model, controller, cg)
+    plant_nx, plant_substeps = 9, int(settings.substeps)
     if with_plant:
         from ..simulation.plant import state_size
+        from ..simulation.tick import run_substeps
         plant = plant_model_for(sc, model)
-        if state_size(plant) != 9:
-            raise InputError("with_plant: the plant has backlash (actuators.backlash > 0): its 15-state tick is not "
-                             "exported (the C plant tick takes x[9]); export without the plant")
-        step = plant_step_function(plant, dt, settings.substeps, settings.actuator_lag,
+        plant_nx = state_size(plant)          # 15 with backlash: the motor side too (simulation.backlash)
+        # the substeps the simulator runs: the settings', raised to resolve a backlash contact
+        plant_substeps = run_substeps(plant, settings)
+        step = plant_step_function(plant, dt, plant_substeps, settings.actuator_lag,
                                    plant.mechanism.actuators.max_torque, settings.saturate)
-        x, u = ca.MX.sym("x", 9), ca.MX.sym("u", 6)
+        x, u = ca.MX.sym("x", plant_nx), ca.MX.sym("u", 6)
         functions.append(ca.Function(cg + "plant_step", [x, u], step(x, u), ["x", "u"], ["x_next", "tau_sat"]))
-        functions += check_functions(plant, cg)
+        functions += check_functions(plant, cg, plant_nx)
     sizes = work_sizes(functions)
     texts = _generate_casadi(functions, prefix)
 
@@ -349,15 +358,18 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
                  alpha=alpha, theta_range=THETA_RANGE, fault_clear_ticks=fault_clear_ticks(dt),
                  jump_speed=tuple(SPEED_MARGIN * np.asarray(model.mechanism.actuators.max_speed, float) * np.ones(3)),
                  jump_slack=tuple(JUMP_COUNTS * model.mechanism.actuators.encoder_resolution(sensors.counts_per_rev)
-                                  + JUMP_FLOOR_RAD), reference=ref, check=check)
+                                  + JUMP_FLOOR_RAD), reference=ref, check=check, plant_nx=plant_nx,
+                 plant_substeps=plant_substeps)
     texts.update(render_sources(spec))
     if check:
-        texts.update(render_check(prefix, check_data(sc, reference, model, plant, psi0, dpsi0, expected)))
+        texts.update(render_check(prefix, check_data(sc, reference, model, plant, psi0, dpsi0, expected,
+                                                     controller=controller)))
     files = [write_text(out_dir / name, text) for name, text in sorted(texts.items())]
     manifest = {"scenario": sc.name, "scenario_file": str(sc.path), "prefix": prefix, "controller": controller.describe(),
                 "reference": ref.kind, "duration_s": ref.duration, "dt_s": dt, "tau_max_Nm": tau_max,
                 "saturate": bool(settings.saturate), "encoders": encoders, "velocity_alpha": alpha,
-                "fault": fault, "with_plant": with_plant, "sources": sources, "include_dirs": include_dirs,
+                "fault": fault, "with_plant": with_plant,
+                "plant": {"states": plant_nx, "rk4_substeps": plant_substeps} if with_plant else None, "sources": sources, "include_dirs": include_dirs,
                 "work": {"arg": sizes.arg, "res": sizes.res, "iw": sizes.iw, "w": sizes.w},
                 "initial_state": {"psi": psi0, "dpsi": dpsi0},
                 "plausibility": {"theta_range_rad": list(spec.theta_range), "jump_speed_rad_s": list(spec.jump_speed),

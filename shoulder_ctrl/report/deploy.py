@@ -64,6 +64,10 @@ def deploy_report(result, model, out_dir) -> StageReport:
         "",
         result.message + ".",
     ]
+    why = [f"- {c.kind}: {c.output.splitlines()[-1] if c.output else c.status}" for c in result.checks
+           if c.status != "match"]
+    if why:                              # a check not built or failed says why, in the report itself
+        body += ["", "Checks that did not match, and why:", "", *why]
     if result.scenario_note:
         body += ["", f"Scenario files: {result.scenario_note}."]
     return StageReport("deploy", TITLE, result.summary(), "\n".join(body), result.success, tuple(files))
