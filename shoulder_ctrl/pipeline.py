@@ -223,6 +223,9 @@ def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[...
     from .report.writers import StagedFolder, check_output_folder
     problem = load_problem(problem_path)
     final = check_output_folder(Path(out_dir), "--out", must_be_report=True)
+    if isinstance(scheduler, str):      # a bad address refused before the stages' minutes (its handshake, one line)
+        from .motors.runner import _Runner
+        _Runner(scheduler).close()
     if compile:
         problem.model.compile()
     context: dict = {"scheduler": scheduler, "realistic_sensing": realistic_sensing, "deploy_build": deploy_build}

@@ -526,6 +526,8 @@ CLI_TEXT = {
     "excite": {"--criterion": ("", "x", "x" * 1_048_576), "--coordinates": ("", "x")},
     "identify": {"--validate": ("", "x", "{tmp}", "/proc/self", "{tmp}/f")},
 }
+for _cmd in ("select-motors", "design", "run"):      # a Dask address without a port: refused before any work
+    CLI_TEXT.setdefault(_cmd, {})["--scheduler"] = ("", "x", "a b:1:2")
 
 #: command -> options of several values and their bad values (each a tuple of the values)
 CLI_TUPLES = {
@@ -547,8 +549,6 @@ CLI_EXEMPT = {
     "--lqr": "a flag", "--no-lqr": "a flag", "--codesign": "a flag", "--no-codesign": "a flag",
     "--show-rejected": "a flag", "--with-plant": "a flag", "--check": "a flag", "--refine": "a flag",
     "--no-refine": "a flag", "--main-job": "a flag", "--no-main-job": "a flag",
-    "--scheduler": "a Dask address: connecting is the library's (distributed's) own refusal, tested with the "
-                   "selection loop and the design study",
 }
 
 

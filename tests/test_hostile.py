@@ -498,7 +498,7 @@ def test_cli_corpus_covers_every_command_and_option():
         covered = {c.option for c in CLI_CASES if c.argv[0] == cmd} | set(hc.CLI_NAMED_AS)
         for option, takes_value in registered[cmd].items():
             if option in hc.CLI_EXEMPT:
-                assert not takes_value or option == "--scheduler", f"{cmd} {option}: exempt but takes a value"
+                assert not takes_value, f"{cmd} {option}: exempt but takes a value"
                 continue
             assert takes_value, f"{cmd} {option}: a flag not in hostile_corpus.CLI_EXEMPT"
             assert option in covered or hc.CLI_NAMED_AS.get(option, option) in covered, \

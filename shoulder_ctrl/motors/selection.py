@@ -464,6 +464,7 @@ def select(problem, catalog: Catalog | None = None, cycles: Sequence = ("motion"
     if not len(cycles):
         raise InputError("cycles: at least one duty cycle is needed")
     model = load_model(problem)
+    runner = _Runner(scheduler, workers)        # first: a bad --scheduler is refused before the cycles' work
     loads = []
     names = ", ".join(spec.name if isinstance(spec, DutyCycle) else str(spec) for spec in cycles)
     step = _Progress(progress, len(cycles), f"duty cycles and joint loads ({names})")
@@ -472,9 +473,11 @@ def select(problem, catalog: Catalog | None = None, cycles: Sequence = ("motion"
             cyc = spec if isinstance(spec, DutyCycle) else duty_cycle(problem, spec, dt=dt, dwell=dwell)
             loads.append(joint_loads(problem, cyc, model))
             step(1)
+    except BaseException:
+        runner.close()
+        raise
     finally:
         step.close()
-    runner = _Runner(scheduler, workers)
     n_blocks = len(_chunks(len(cand), options.chunk_size)) * len(loads)
     bar = _Progress(progress, n_blocks, f"sizing {len(cand)} candidates x {len(loads)} cycle(s)")
     try:
