@@ -148,6 +148,30 @@ def initial_state(scenario, reference, plant, controller, psi0, dpsi0) -> np.nda
     return x0
 
 
+#: the header's plant tick (with_plant; ``${plant_motor_text}`` is MOTOR_SIDE_TEXT with backlash)
+PLANT_DECL = Template(r'''/* Hardware-in-the-loop plant (generated from the simulator's plant step): one tick of length
+ * ${P_UP}_DT under the held command (${plant_substeps} RK4 substeps). x[${P_UP}_PLANT_NX] = (psi rad, dpsi rad/s,
+ * delivered torque N*m${plant_motor_text}), u[6] = (tau_cmd N*m, external joint torque N*m); writes
+ * x_next[${P_UP}_PLANT_NX] and tau_sat[3]. Returns 0. */
+#define ${P_UP}_PLANT_NX ${plant_nx}
+int ${P}_plant_tick(${P}_ctx *ctx, const double x[${P_UP}_PLANT_NX], const double u[6], double x_next[${P_UP}_PLANT_NX],
+                    double tau_sat[3]);
+
+''')
+
+#: its definition
+PLANT_CODE = Template(r'''
+int ${P}_plant_tick(${P}_ctx *c, const double x[${P_UP}_PLANT_NX], const double u[6], double x_next[${P_UP}_PLANT_NX],
+                    double tau_sat[3]) {
+    c->arg[0] = x; c->arg[1] = u;
+    c->res[0] = x_next; c->res[1] = tau_sat;
+    return CALL(${P}_cg_plant_step, c);
+}
+
+''')
+
+MOTOR_SIDE_TEXT = "; with backlash the motor side: theta_m rad, omega_m rad/s, referred to the joint"
+
 #: the header's hardware-in-the-loop declarations beside ``<prefix>_plant_tick`` (with_plant)
 HIL_DECL = Template(r'''/* The plant's inverse kinematics: the actuated joint angles theta[3] (rad) of the posture psi[3] (rad),
  * the working mode the model uses (the simulator's ik). Returns 0. */
