@@ -374,6 +374,25 @@ def test_main_job_runs_on_the_recommended_design(problem, small_study, tmp_path,
     assert all(m["reachable_fraction"] == 1.0 for m in maps), maps
 
 
+def test_interrupted_main_job_keeps_the_study(problem, small_study, tmp_path, monkeypatch):
+    """An interrupt in the main job's stage propagates; the study's files are in place (design.json says
+    the main job did not finish) and recommended/ was not created (the pipeline's staged folder)."""
+    import signal
+    from shoulder_ctrl import interrupts, pipeline
+    from shoulder_ctrl.report.design import write_study
+    s, result = small_study
+
+    def stage(problem, out, context):
+        raise interrupts.Interrupted(signal.SIGINT)
+    monkeypatch.setattr(pipeline, "STAGES", [("analysis", stage)])
+    with pytest.raises(interrupts.Interrupted):
+        write_study(result, problem, tmp_path, figures=False, deploy_build=False)
+    summary = json.loads((tmp_path / "design.json").read_text())
+    assert summary["main_job"] == {"status": "not run", "reason": "interrupted before its end"}
+    assert (tmp_path / "pareto.csv").is_file() and (tmp_path / "designs" / "design_shoulder_design1.toml").is_file()
+    assert not (tmp_path / "recommended").exists()
+
+
 def test_cli_design_bad_option(tmp_path, capsys):
     from shoulder_ctrl.cli import main
     assert main(["design", str(DESIGN), "--evaluations", "0", "--out", str(tmp_path / "o")]) == 2

@@ -46,8 +46,13 @@ def drive_sizing(problem, mechanism, cycle, catalog=None, cand=None) -> dict:
         dynamics over the cycle: equals the design's ``peak_torque`` on the same samples), ``message``.
     """
     from ..motors.selection import select
+    from ..parametric import bind, parameter_vector
+    from .evaluate import _LOCK
     own = replace(problem, mechanism=mechanism)
-    res = select(own, catalog, cycles=[cycle], cand=cand, workers=1)
+    with _LOCK:
+        # its model bound from the parametric one (no CasADi graph built per design: that was 3/4 of the time)
+        own.__dict__["model"] = bind(parameter_vector(mechanism), mechanism)
+        res = select(own, catalog, cycles=[cycle], cand=cand, workers=1)
     dec = res.decision()
     masses = [d.get("mass_kg") for d in dec]
     costs = [d.get("cost") for d in dec]
