@@ -311,7 +311,8 @@ def design_page(summary: dict) -> str:
                                                      for v in vals.values()) + " |")
     job = summary.get("main_job") or {}
     if job.get("status") in ("pass", "warn", "fail"):
-        lines = [f"Main job on the recommended design ([{job['problem_file']}]({job['problem_file']})): "
+        rel = summary["problem_files"][0]           # the page's link relative to the page
+        lines = [f"Main job on the recommended design ([{rel}]({rel})): "
                  f"**{job['status']}** in {job['wall_s']:.0f} s, report [recommended/index.md](recommended/index.md)."]
         lines += [f"* {st['name']}: {st['status']}" + (f" ({st['deciding']})" if st["deciding"] else "")
                   for st in job["stages"]]
