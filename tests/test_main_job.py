@@ -128,8 +128,10 @@ def schema():
 
 #: the shipped problems meant to fail, with the criteria they fail on purpose (by stage); each says why in a
 #: comment at the top of its file and in its description (the report's first line)
-MEANT_TO_FAIL = {"zhang2015_with_arm": {("tune", "phase_margin_deg"), ("tune", "least_damping"),
-                                        ("tune", "max_pole_modulus")}}
+#: shipped problems declared to fail and the (stage, criterion) pairs they fail on; none since the selection
+#: closed the loop (zhang2015_with_arm, which failed the tune criteria with its own drives, passes with the
+#: drives the main job picks; its file says so)
+MEANT_TO_FAIL: dict = {}
 
 
 def _check_opening(page: str, verdicts: list) -> None:
