@@ -434,12 +434,12 @@ def test_error_figure_shows_the_tracking_criterion(main_job, kind):
 
 
 def test_plan_torque_figure_names_limit_and_budget(main_job):
-    """The smooth plan uses a budget (torque_headroom x the problem's max_torque): both lines, each named."""
+    """The smooth plan uses a budget (torque_headroom x the planned drive's max_torque): both lines, each named."""
     import matplotlib.pyplot as plt
-    problem = main_job["problem"]
-    limit = np.asarray(problem.mechanism.actuators.max_torque, float)
     plan = next(s for s in main_job["run"].stages if s.name == "plan")
     headroom = plan.summary["details"]["torque_headroom"]
+    # the plan's limits are its budget, headroom x the planned drive's max_torque (the pick's)
+    limit = np.asarray(plan.summary["limits"]["max_torque"], float) / headroom
     assert headroom < 1
     fig = _draw(main_job, "plan_torque.png")
     try:
@@ -492,13 +492,15 @@ def test_operating_points_notes_limits_off_scale(main_job):
 
 
 def test_encoder_chatter_note_is_the_measured_chatter(main_job):
-    """The simulation section states the PD torque step of one encoder count differenced at the control
-    rate times kd; the PD run's commanded torque at standstill jumps by that much (from its CSV)."""
+    """The simulation section states the PD torque's swing at standstill (measured) and the step of one
+    encoder count differenced at the control rate times kd: the stated swing is the one in the PD run's
+    CSV, and never more than one count's step (kp times a count, ~4 % of it, aside)."""
     sim = next(s for s in main_job["run"].stages if s.name == "simulate")
-    m = re.search(r"one encoder count at the joint .*? times kd = \S+ N\*m\*s/rad gives ([0-9.eE+/-]+) N\*m",
-                  sim.markdown)
+    m = re.search(r"torque swings by \+-([0-9.eE+/-]+) N\*m about its mean \(measured\): one encoder count at the "
+                  r"joint .*? times kd = \S+ N\*m\*s/rad gives ([0-9.eE+/-]+) N\*m", sim.markdown)
     assert m, sim.markdown[:3000]
-    step = max(float(x) for x in m.group(1).split("/"))
+    stated = max(float(x) for x in m.group(1).split("/"))
+    step = max(float(x) for x in m.group(2).split("/"))
     import csv
     with open(main_job["out"] / "sim_pd_feedforward.csv") as fh:
         rows = list(csv.DictReader(fh))
@@ -510,5 +512,5 @@ def test_encoder_chatter_note_is_the_measured_chatter(main_job):
     for k in cols:
         tau = np.array([float(r[k]) for r in rows])[rest]
         half_range.append((tau.max() - tau.min()) / 2)
-    # at standstill the command swings one count's rate step about its mean (kp * one count, 4 % of it, aside)
-    assert max(half_range) == pytest.approx(step, rel=0.1)
+    assert max(half_range) == pytest.approx(stated, rel=2e-3)        # the note's figure is the run's (3 digits)
+    assert max(half_range) <= 1.1 * step                              # at most one count's step

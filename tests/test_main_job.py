@@ -96,12 +96,15 @@ def test_interrupted_run_leaves_no_partial_files(tmp_path, sig, code):
     (out / "index.md").write_text("earlier report")
     proc = subprocess.Popen([sys.executable, "-m", "shoulder_ctrl.cli", "run", str(PAPER_PROBLEM), "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    from shoulder_ctrl.pipeline import STAGES
+    names = [name for name, _ in STAGES]
+    after_plan = f"[{names.index('plan') + 1}/{len(names)}] plan:"     # printed when the plan stage ends
     seen = []
     for line in proc.stderr:               # inside the stages: the plan's figures are with the worker
         seen.append(line)
-        if line.startswith("[2/5] plan:"):
+        if line.startswith(after_plan):
             break
-    assert seen and seen[-1].startswith("[2/5] plan:"), seen
+    assert seen and seen[-1].startswith(after_plan), seen
     children = Path(f"/proc/{proc.pid}/task/{proc.pid}/children")       # Linux (CONFIG_PROC_CHILDREN)
     workers = [int(p) for p in children.read_text().split()] if children.exists() else []
     assert workers or not children.exists()             # the figure worker runs beside the stages

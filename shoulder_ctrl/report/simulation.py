@@ -241,7 +241,17 @@ def encoder_chatter_note(runs: StageSimulations, actuators) -> str:
         return f"{x[0]:{f}}" if np.allclose(x, x[0], rtol=1e-9) else "/".join(f"{v:{f}}" for v in x)
     cutoff = sensors.get("velocity_cutoff")
     filt = f" (before the {cutoff:g} Hz rate filter)" if cutoff else ""
-    return (f"At rest the PD + feedforward torque chatters by +-{fmt(step)} N*m: one encoder count at the joint "
-            f"({fmt(res, '.4g')} rad) differenced at {rate:g} Hz is a rate step of {fmt(res * rate)} rad/s{filt}, "
-            f"times kd = {fmt(kd, '.4g')} N*m*s/rad gives {fmt(step)} N*m. It is the encoder's quantisation "
-            "seen through the differenced velocity, not an instability of the loop.")
+    t, tau = np.asarray(r.t, float), np.asarray(r.tau_cmd, float)
+    rest = t > t[-1] - REST_WINDOW_S         # the reference held at rest at the end of the run
+    swing = (tau[rest].max(axis=0) - tau[rest].min(axis=0)) / 2 if rest.any() else np.zeros(3)
+    rare = (" Counts flip rarely at rest here (the measured swing is well below one count's step)"
+            if np.all(swing < 0.5 * step) else "")
+    return (f"At rest (the last {REST_WINDOW_S:g} s) the PD + feedforward torque swings by +-{fmt(swing)} N*m "
+            f"about its mean (measured): one encoder count at the joint ({fmt(res, '.4g')} rad) differenced at "
+            f"{rate:g} Hz is a rate step of {fmt(res * rate)} rad/s{filt}, times kd = {fmt(kd, '.4g')} N*m*s/rad gives "
+            f"{fmt(step)} N*m. It is the encoder's quantisation seen through the differenced velocity, not an "
+            f"instability of the loop.{rare}")
+
+
+#: the final stretch of a run (s) over which :func:`encoder_chatter_note` measures the torque's swing at rest
+REST_WINDOW_S = 0.3
