@@ -41,6 +41,17 @@ HANG_S = 900.0
 
 
 @pytest.fixture(scope="session")
+def fast_run_problem(tmp_path_factory) -> Path:
+    """The paper's problem with one configuration in the selection's closed loop (default 4), for tests of
+    the main job's mechanics (interrupts, a full disk) that need every stage but not the drive search:
+    the loop still runs, a quarter as long. In a folder of its own (the tests check their tmp_path)."""
+    folder = tmp_path_factory.mktemp("fast_run_problem")
+    path = folder / "zhang2015_shoulder_fast.toml"
+    path.write_text(PAPER_PROBLEM.read_text() + "\n[selection]\nclosed_loop_candidates = 1\n")
+    return path
+
+
+@pytest.fixture(scope="session")
 def paper_problem():
     import shoulder_ctrl
     return shoulder_ctrl.load_problem(PAPER_PROBLEM)

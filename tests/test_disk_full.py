@@ -54,10 +54,10 @@ COMMANDS = {
 }
 
 
-def test_a_full_disk_in_the_main_job_keeps_the_earlier_report(tmp_path, monkeypatch, capsys):
+def test_a_full_disk_in_the_main_job_keeps_the_earlier_report(tmp_path, monkeypatch, capsys, fast_run_problem):
     """The main job's report folder (staged, swapped in whole at the end): its last file fails."""
     out = tmp_path / "report"
-    args = ["run", str(PROBLEM), "--no-figures", "--out", str(out)]
+    args = ["run", str(fast_run_problem), "--no-figures", "--out", str(out)]
     with monkeypatch.context() as m:
         written = _full_disk_at(m, 0)
         assert cli.main(args) in (0, 1)

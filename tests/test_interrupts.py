@@ -110,10 +110,10 @@ def _interrupted(args, cwd: Path, at: str, sig: str = "INT", env: dict | None = 
     ("stage:simulate", "INT", 4),
     ("stage:deploy", "INT", 5),              # the C build of deploy/ (interrupts.run) follows
 ], ids=lambda v: str(v))
-def test_run_stops_in_every_stage_and_keeps_the_earlier_report(tmp_path, at, sig, done):
+def test_run_stops_in_every_stage_and_keeps_the_earlier_report(tmp_path, at, sig, done, fast_run_problem):
     out = tmp_path / "report"
     earlier = _earlier_output(out)
-    before, _ = _interrupted(["run", PAPER_PROBLEM, "--out", out, "--no-figures"], tmp_path, at, sig)
+    before, _ = _interrupted(["run", fast_run_problem, "--out", out, "--no-figures"], tmp_path, at, sig)
     stages = [s for s in before if s.startswith("[")]
     assert len(stages) == done, stages                    # the stage signalled never finished
     assert _snapshot(out) == earlier

@@ -87,14 +87,14 @@ def test_staged_folder_replaces_whole_or_leaves_the_old_one(tmp_path):
 
 
 @pytest.mark.parametrize("sig, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)], ids=["SIGTERM", "SIGINT"])
-def test_interrupted_run_leaves_no_partial_files(tmp_path, sig, code):
+def test_interrupted_run_leaves_no_partial_files(tmp_path, sig, code, fast_run_problem):
     """The signal reaches the job's whole process group (a terminal's Ctrl-C) while the plan's figures
     are with the worker: exit 128 + signal, one line, the worker stopped and reaped, the earlier report
     kept (tests/test_interrupts.py: every stage, command and solver)."""
     out = tmp_path / "report"
     out.mkdir()
     (out / "index.md").write_text("earlier report")
-    proc = subprocess.Popen([sys.executable, "-m", "shoulder_ctrl.cli", "run", str(PAPER_PROBLEM), "--out", str(out)],
+    proc = subprocess.Popen([sys.executable, "-m", "shoulder_ctrl.cli", "run", str(fast_run_problem), "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     from shoulder_ctrl.pipeline import STAGES
     names = [name for name, _ in STAGES]
