@@ -22,7 +22,6 @@ docs/outputs.md ("deploy/") and docs/export.md.
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -31,6 +30,7 @@ import numpy as np
 
 from .. import interrupts
 from ..errors import InputError
+from ..toml_writer import toml_value
 
 #: the controllers the main job deploys: the law its decision judges (computed_torque may be asked for too)
 DEPLOY_KINDS = ("pd_feedforward",)
@@ -116,19 +116,6 @@ class DeployResult:
                 "checks": [c.summary() for c in self.checks], "scenario_note": self.scenario_note}
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        v = float(v)
-        return repr(v) if math.isfinite(v) else ("inf" if v > 0 else "-inf")
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-
-
 def scenario_text(problem, run, kind: str, extra_time: float, law_file: str, problem_file: str | None = None) -> str:
     """The scenario file (TOML) that reproduces ``run`` (a SimulationResult of the main job) with
     ``shoulder-ctrl simulate``: every value the run used, floats exactly (repr). ``problem_file``: the
@@ -138,24 +125,24 @@ def scenario_text(problem, run, kind: str, extra_time: float, law_file: str, pro
     sensors = st["sensors"]
     lines = [f"# Reproduces the report's closed loop of {kind} on the planned trajectory (shoulder-ctrl run).",
              f"# shoulder-ctrl simulate {Path(law_file).with_name(f'scenario_{kind}.toml').name}",
-             f"name = {_toml_value(f'deploy_{kind}')}",
-             f"description = {_toml_value(comment_text(f'{problem.name}: {kind} on the planned trajectory'))}",
-             f"problem = {_toml_value(problem_file or str(Path(problem.path).resolve()))}",
-             f"extra_time = {_toml_value(float(extra_time))}", "",
-             "[reference]", 'kind = "trajectory"', f"file = {_toml_value(law_file)}", "",
-             "[controller]", f"kind = {_toml_value(kind)}",
-             f"kp = {_toml_value([float(v) for v in run.controller['kp']])}",
-             f"kd = {_toml_value([float(v) for v in run.controller['kd']])}", "",
-             "[control]", f"rate = {_toml_value(float(st['control_rate']))}", f"substeps = {int(st['substeps'])}",
-             f"sampling = {_toml_value(st['sampling'])}", "", "[sensors]", f"kind = {_toml_value(sensors['kind'])}"]
+             f"name = {toml_value(f'deploy_{kind}')}",
+             f"description = {toml_value(comment_text(f'{problem.name}: {kind} on the planned trajectory'))}",
+             f"problem = {toml_value(problem_file or str(Path(problem.path).resolve()))}",
+             f"extra_time = {toml_value(float(extra_time))}", "",
+             "[reference]", 'kind = "trajectory"', f"file = {toml_value(law_file)}", "",
+             "[controller]", f"kind = {toml_value(kind)}",
+             f"kp = {toml_value([float(v) for v in run.controller['kp']])}",
+             f"kd = {toml_value([float(v) for v in run.controller['kd']])}", "",
+             "[control]", f"rate = {toml_value(float(st['control_rate']))}", f"substeps = {int(st['substeps'])}",
+             f"sampling = {toml_value(st['sampling'])}", "", "[sensors]", f"kind = {toml_value(sensors['kind'])}"]
     if sensors["kind"] != "exact":
-        lines += [f"counts_per_rev = {_toml_value(np.broadcast_to(np.asarray(sensors['counts_per_rev'], float), (3,)).tolist())}",
-                  f"noise_std = {_toml_value(np.broadcast_to(np.asarray(sensors['noise_std'], float), (3,)).tolist())}",
+        lines += [f"counts_per_rev = {toml_value(np.broadcast_to(np.asarray(sensors['counts_per_rev'], float), (3,)).tolist())}",
+                  f"noise_std = {toml_value(np.broadcast_to(np.asarray(sensors['noise_std'], float), (3,)).tolist())}",
                   f"delay_ticks = {int(sensors['delay_ticks'])}", f"seed = {int(sensors['seed'])}"]
         if sensors["velocity_cutoff"] is not None:
-            lines.append(f"velocity_cutoff = {_toml_value(float(sensors['velocity_cutoff']))}")
-    lines += ["", "[actuators]", f"lag = {_toml_value(float(st['actuator_lag']))}",
-              f"saturate = {_toml_value(bool(st['saturate']))}", ""]
+            lines.append(f"velocity_cutoff = {toml_value(float(sensors['velocity_cutoff']))}")
+    lines += ["", "[actuators]", f"lag = {toml_value(float(st['actuator_lag']))}",
+              f"saturate = {toml_value(bool(st['saturate']))}", ""]
     return "\n".join(lines)
 
 

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..toml_writer import toml_text
+
 #: the Drive fields a ``[drives]`` table gives by numbers (``shoulder_ctrl.drives.NUMBER_KEYS`` and the
 #: common keys), written when set (an infinite rating or a missing value is the parser's default)
 DRIVE_NUMBER_FIELDS = ("motor_peak_torque", "motor_max_speed", "ratio", "efficiency", "rotor_inertia", "gear_inertia",
@@ -28,50 +30,6 @@ DRIVE_NUMBER_FIELDS = ("motor_peak_torque", "motor_max_speed", "ratio", "efficie
                        "coulomb_friction", "supply_voltage", "counts_per_rev")
 #: the problem's tables not written (the drive is chosen)
 _DROPPED = ("drives", "selection", "actuators")
-
-
-def _value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        x = float(v)
-        return repr(x) if math.isfinite(x) else ("nan" if math.isnan(x) else ("inf" if x > 0 else "-inf"))
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
-    if isinstance(v, np.ndarray):
-        return _value(v.tolist())
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{_key(k)} = {_value(x)}" for k, x in v.items()) + "}"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
-def _key(k: str) -> str:
-    return k if k.replace("_", "").replace("-", "").isalnum() else _value(k)
-
-
-def _tables(v) -> bool:
-    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
-
-
-def toml_text(data: dict, prefix: str = "") -> str:
-    """``data`` (nested dicts, lists of tables, numbers, strings) as TOML: scalars first, then sub-tables."""
-    lines, subs = [], []
-    for k, v in data.items():
-        if isinstance(v, dict) or _tables(v):
-            subs.append((k, v))
-        else:
-            lines.append(f"{_key(k)} = {_value(v)}")
-    text = "\n".join(lines) + ("\n" if lines else "")
-    for k, v in subs:
-        name = f"{prefix}.{_key(k)}" if prefix else _key(k)
-        for table in (v if isinstance(v, list) else [v]):
-            text += f"\n[[{name}]]\n" if isinstance(v, list) else f"\n[{name}]\n"
-            text += toml_text(table, name)
-    return text
 
 
 def drive_table(drive) -> dict:

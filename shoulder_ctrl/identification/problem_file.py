@@ -13,69 +13,15 @@ header says so). Files the problem names are not copied: a CSV motion is written
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
 from ..parametric import INERTIAL
+from ..toml_writer import toml_text
 
 _ACTUATOR_FIELDS = ("max_torque", "max_speed", "rotor_inertia", "gear_ratio", "viscous_friction", "coulomb_friction")
 #: the problem's tables written as they are
 _KEPT = ("mechanism", "motion", "path", "timing", "sensors", "criteria", "workspace", "selection")
-
-
-def _value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        x = float(v)
-        if math.isnan(x):
-            return "nan"
-        if math.isinf(x):
-            return "inf" if x > 0 else "-inf"
-        return repr(x)
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
-    if isinstance(v, np.ndarray):
-        return _value(v.tolist())
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{_key(k)} = {_value(x)}" for k, x in v.items()) + "}"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
-def _key(k: str) -> str:
-    return k if k.replace("_", "").replace("-", "").isalnum() else _value(k)
-
-
-def _is_tables(v) -> bool:
-    return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
-
-
-def toml_text(data: dict, prefix: str = "") -> str:
-    """``data`` (nested dicts, lists, numbers, strings) as TOML: scalars first, then sub-tables."""
-    lines, subs = [], []
-    for k, v in data.items():
-        if isinstance(v, dict):
-            subs.append((k, v, False))
-        elif _is_tables(v):
-            subs.append((k, v, True))
-        else:
-            lines.append(f"{_key(k)} = {_value(v)}")
-    text = "\n".join(lines) + ("\n" if lines else "")
-    for k, v, many in subs:
-        name = f"{prefix}.{_key(k)}" if prefix else _key(k)
-        for table in (v if many else [v]):
-            scalars = {a: b for a, b in table.items() if not (isinstance(b, dict) or _is_tables(b))}
-            nested = {a: b for a, b in table.items() if a not in scalars}
-            text += f"\n[[{name}]]\n" if many else f"\n[{name}]\n"
-            text += toml_text(scalars, name)
-            if nested:
-                text += toml_text(nested, name)
-    return text
 
 
 def _body(q) -> dict:

@@ -8,7 +8,6 @@ required workspace; ``design.md`` (the page); then the main job on the recommend
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -16,6 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .figures import figures_on, legend_outside, new_figure, render_figure, wait_figures
+from ..toml_writer import toml_text
 from .writers import check_output_folder, write_csv, write_json, write_text
 
 if TYPE_CHECKING:
@@ -54,44 +54,6 @@ def _or_nan(v) -> float:
 
 
 # ----------------------------------------------------------------------------- problem files
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, np.integer)):
-        return str(int(v))
-    if isinstance(v, (float, np.floating)):
-        v = float(v)
-        if not math.isfinite(v):
-            raise ValueError(f"not a finite number: {v}")
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple, np.ndarray)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {type(v).__name__} to TOML")
-
-
-def toml_text(data: dict, prefix: str = "") -> str:
-    """``data`` (nested dicts of numbers, strings, booleans, lists; lists of tables) as TOML."""
-    lines, tables, arrays = [], [], []
-    for k, v in data.items():
-        key = k if k.replace("_", "").isalnum() else json.dumps(k)
-        if isinstance(v, dict):
-            tables.append((key, v))
-        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
-            arrays.append((key, v))
-        else:
-            lines.append(f"{key} = {_toml_value(v)}")
-    out = "\n".join(lines) + ("\n" if lines else "")
-    for key, v in tables:
-        name = f"{prefix}{key}"
-        out += f"\n[{name}]\n" + toml_text(v, name + ".")
-    for key, items in arrays:
-        for item in items:
-            out += f"\n[[{prefix}{key}]]\n" + toml_text(item, f"{prefix}{key}.")
-    return out
-
-
 def _body_table(body) -> dict:
     return {"mass": float(body.mass), "com": [float(x) for x in body.com],
             "inertia": [[float(x) for x in row] for row in body.inertia]}
