@@ -265,7 +265,7 @@ def plan(problem: Path = typer.Argument(..., help="problem file (TOML) with a [p
                   s["limits"]["max_speed"][j]] for j in range(3)])
     if result.interpolation:
         from .report.timing import interpolation_text
-        typer.echo(interpolation_text(result.interpolation))
+        typer.echo(interpolation_text(result.interpolation, (result.details or {}).get("torque_headroom")))
     _conclude(result, out, json_path, s)
 
 

@@ -290,7 +290,7 @@ def plan_report(result: TimingResult, model, out_dir, *, rate: float = 1000.0, a
                "the rest is left for the feedback.", ""]
     md += [markdown_table(header, rows),
            "", f"Samples at {rate:g} Hz: [plan.csv](plan.csv); summary: [plan.json](plan.json).", "",
-           interpolation_text(result.interpolation), "",
+           interpolation_text(result.interpolation, (result.details or {}).get("torque_headroom")), "",
            "![torque](plan_torque.png)", "", "![speed](plan_speed.png)"]
     if lim.has_envelope:
         md += ["", "![torque against speed](plan_torque_speed.png)"]
@@ -304,12 +304,16 @@ def plan_report(result: TimingResult, model, out_dir, *, rate: float = 1000.0, a
     return StageReport("plan", TITLE, s, "\n".join(md), bool(result.success), tuple(files), verdicts=tuple(verdicts))
 
 
-def interpolation_text(interp: dict) -> str:
+def interpolation_text(interp: dict, torque_headroom: float | None = None) -> str:
     """One line: the worst use of each limit when a drive interpolates the exported samples (the
-    plan's ``interpolation``, :func:`shoulder_ctrl.timing.check.interpolation_check`)."""
+    plan's ``interpolation``, :func:`shoulder_ctrl.timing.check.interpolation_check`). The torque is
+    measured against what the plan obeyed: with ``torque_headroom`` < 1 that is the torque budget
+    (headroom x max_torque), and the line says so."""
     if not interp:
         return "No trajectory: no interpolation check."
-    names = {"torque": "max_torque", "torque_rate": "max_torque_rate", "speed": "max_speed",
+    torque = (f"the torque budget ({torque_headroom:g} x max_torque)"
+              if torque_headroom is not None and torque_headroom < 1 else "max_torque")
+    names = {"torque": torque, "torque_rate": "max_torque_rate", "speed": "max_speed",
              "acceleration": "max_acceleration", "jerk": "max_jerk", "envelope": "the speed-torque envelope"}
 
     def uses(r: dict) -> str:
