@@ -84,7 +84,9 @@ def test_one_bad_reading_is_rejected_and_the_next_velocity_is_right(enc, name, g
         assert np.array_equal(s[key], before[key]), key
     assert s["since_good"] == 1 and s["rejected"] == 1
     # the estimate is the last good one propagated one tick at its rates
-    np.testing.assert_allclose(s["psi_est"], before["psi_good"] + dt * before["dpsi_good"], rtol=0, atol=1e-15)
+    want = before["psi_good"] + dt * before["dpsi_good"]
+    # the same sum in C and numpy: equal to a few ulp of the posture's scale (rad)
+    np.testing.assert_allclose(s["psi_est"], want, rtol=0, atol=8 * np.finfo(float).eps * max(1.0, np.abs(want).max()))
     # the next good reading: the difference spans two ticks and is divided by two (no spike)
     st, tau, s = got[kbad + 1]
     assert st & FAULT_MASK == 0 and not st & SATURATED and st & LATCHED, st
@@ -131,7 +133,8 @@ def test_rates_divide_by_the_elapsed_ticks_through_the_filter(enc):
         np.testing.assert_allclose(s["dtheta_f"], df, rtol=1e-12, atol=1e-12 * np.abs(W).max())
         # dpsi from the rates: K(psi)^-1 dtheta_f with the model's velocity map
         K = sc.problem.model.np.velocity_map(s["psi_est"])
-        np.testing.assert_allclose(K @ s["dpsi_est"], df, rtol=1e-9, atol=1e-12)
+        # a 3x3 solve and its product back: conditioned by K, 1e-9 of the rates' scale
+        np.testing.assert_allclose(K @ s["dpsi_est"], df, rtol=1e-9, atol=1e-9 * max(np.abs(df).max(), 1e-3))
     assert got[-1][2]["rejected"] == len(bad)
 
 

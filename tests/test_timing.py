@@ -103,7 +103,7 @@ def test_trajectory_sampling_is_consistent(ref_plan):
     np.testing.assert_allclose(((pp - pm) / (2 * h))[away], dpsi[away], atol=1e-5 * max(1.0, np.abs(dpsi).max()))
     np.testing.assert_allclose(((dp - dm) / (2 * h))[away], ddpsi[away], atol=1e-3 * np.abs(ddpsi).max())
     start, _, _ = traj.sample(np.array([0.0, traj.duration]))
-    np.testing.assert_allclose(start[0], [0, np.pi / 6, 0], atol=1e-12)
+    np.testing.assert_allclose(start[0], [0, np.pi / 6, 0], atol=1e-12 * np.pi / 6)   # of the path's scale (rad)
     _, v, _ = traj.sample(np.array([0.0, traj.duration]))
     np.testing.assert_allclose(v, 0, atol=1e-12)                     # at rest at both ends
     smp = traj.evaluate(ref_plan_model(ref_plan), rate=1000.0)
