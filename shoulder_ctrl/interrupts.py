@@ -312,3 +312,19 @@ def point(name: str) -> None:
         os.killpg(0, sig)                # group, as a terminal's Ctrl-C (children in it get it too)
     else:
         os.kill(os.getpid(), sig)
+
+
+def gather(client, futures, progress=None) -> list:
+    """``client.gather(futures)`` (Dask) that an interrupt stops: the futures are cancelled on the
+    scheduler before the exception goes on, so no block keeps running for a run that ended.
+    ``progress(1)`` is called as each future completes, when given."""
+    try:
+        point("dask")
+        if progress is not None:
+            from distributed import as_completed
+            for _ in as_completed(futures):
+                progress(1)
+        return client.gather(futures)
+    except BaseException:
+        client.cancel(futures)
+        raise

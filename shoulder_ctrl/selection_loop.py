@@ -608,12 +608,7 @@ def _run(problem, jobs: list, scheduler, workers) -> tuple:
         try:
             pr = runner.client.scatter(problem, broadcast=True)
             futures = [runner.client.submit(_evaluate_remote, pr, job, pure=False) for job in jobs]
-            try:
-                interrupts.point("dask")
-                out = runner.client.gather(futures)
-            except BaseException:
-                runner.client.cancel(futures)
-                raise
+            out = interrupts.gather(runner.client, futures)
             return [dataclasses.replace(c, artifacts=None) for c in out], runner.backend
         finally:
             runner.close()

@@ -180,12 +180,7 @@ class Runner:
                 parts.append(evaluate_block(self.ctx, b))
         else:
             futures = [self.client.submit(evaluate_block, self._ctx_future, b, pure=False) for b in blocks]
-            try:
-                interrupts.point("dask")
-                parts = self.client.gather(futures)
-            except BaseException:
-                self.client.cancel(futures)
-                raise
+            parts = interrupts.gather(self.client, futures)
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
     def close(self):

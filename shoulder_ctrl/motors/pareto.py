@@ -16,6 +16,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .. import interrupts
 from ..errors import InfeasibleError, InputError
 from .catalog import CandidateSet
 from .checks import CHECKS, FAIL, FEASIBLE, REJECTED, SKIP, UNVERIFIED, VERDICTS, _load_features, evaluate_chunk
@@ -295,12 +296,9 @@ def codesign(problem, cand: CandidateSet, options: SizingOptions, copt: Codesign
         if scheduler is not None:
             runner = _Runner(scheduler)
             try:
-                from distributed import as_completed
                 pr = runner.client.scatter(light, broadcast=True)
                 futs = [runner.client.submit(codesign_one, pr, q, options, copt, dwell, dt, pure=False) for q in params]
-                for _ in as_completed(futs):
-                    bar(1)
-                results = runner.client.gather(futs)
+                results = interrupts.gather(runner.client, futs, progress=bar)
             finally:
                 runner.close()
         elif workers and workers > 1 and len(indices) > 1:

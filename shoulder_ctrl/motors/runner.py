@@ -88,18 +88,9 @@ class _Runner:
         blocks = _chunks(len(cand), options.chunk_size)
         params = [cand.take(b).params for b in blocks]
         if self.client is not None:
-            from distributed import as_completed
             feat = self.client.scatter(features, broadcast=True)
             futures = [self.client.submit(evaluate_chunk, feat, pr, options, pure=False) for pr in params]
-            try:
-                interrupts.point("dask")
-                for _ in as_completed(futures):
-                    if progress:
-                        progress(1)
-                parts = self.client.gather(futures)
-            except BaseException:         # an interrupt: the scheduler drops the blocks
-                self.client.cancel(futures)
-                raise
+            parts = interrupts.gather(self.client, futures, progress)   # an interrupt: the scheduler drops the blocks
         elif self.workers == 1 or len(blocks) == 1:
             parts = []
             for pr in params:
