@@ -216,6 +216,20 @@ def resolve_inside(node: "Node", key: str, base: Path, value: str | None = None)
     return target
 
 
+def read_utf8(path: str | Path, where: str, max_bytes: int, error=ProblemFileError) -> str:
+    """The text of a CSV file, one ``error`` line else (never quoting its content): too big
+    (``max_bytes``), unreadable, or not UTF-8 (a byte-order mark is dropped)."""
+    try:
+        size = Path(path).stat().st_size
+        if size > max_bytes:
+            raise error(f"{where}: the file is {size} bytes: must be at most {max_bytes} bytes")
+        return Path(path).read_bytes().decode("utf-8-sig")
+    except OSError as exc:
+        raise error(f"{where}: cannot be read ({exc.strerror or type(exc).__name__})") from None
+    except UnicodeDecodeError as exc:
+        raise error(f"{where}: byte {exc.start} is not UTF-8 (a CSV file must be UTF-8 text)") from None
+
+
 def read_csv_table(path: Path, required: list[str], groups: tuple = (), *, where: str | None = None,
                    ) -> tuple[list[str], np.ndarray]:
     """Read a numeric CSV table with a header line.
@@ -246,15 +260,7 @@ def read_csv_table(path: Path, required: list[str], groups: tuple = (), *, where
         header, a non-number or non-finite value (naming the line), too many rows.
     """
     where = where or str(path)
-    try:
-        size = Path(path).stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise ProblemFileError(f"{where}: the file is {size} bytes: must be at most {MAX_FILE_BYTES} bytes")
-        text = Path(path).read_bytes().decode("utf-8-sig")
-    except OSError as exc:
-        raise ProblemFileError(f"{where}: cannot be read ({exc.strerror or type(exc).__name__})") from None
-    except UnicodeDecodeError as exc:
-        raise ProblemFileError(f"{where}: byte {exc.start} is not UTF-8 (a CSV file must be UTF-8 text)") from None
+    text = read_utf8(path, where, MAX_FILE_BYTES)
     lines = text.splitlines()
     try:
         reader = csv.reader(lines)

@@ -16,10 +16,10 @@ from __future__ import annotations
 import csv
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
+from ..config import read_utf8
 from ..errors import InputError
 
 REQUIRED = ("t", "theta1", "theta2", "theta3", "tau1", "tau2", "tau3")
@@ -88,15 +88,7 @@ def read_measurements(path, *, min_rows: int = MIN_ROWS, where: str | None = Non
         too few rows; time not strictly increasing (row) or not at a constant rate (row).
     """
     where = where or str(path)
-    try:
-        size = Path(path).stat().st_size
-        if size > MAX_BYTES:
-            raise DataFileError(f"{where}: {size} bytes: a data file may have at most {MAX_BYTES} bytes")
-        text = Path(path).read_bytes().decode("utf-8-sig")
-    except OSError as exc:
-        raise DataFileError(f"{where}: cannot be read ({exc.strerror or type(exc).__name__})") from None
-    except UnicodeDecodeError as exc:
-        raise DataFileError(f"{where}: byte {exc.start} is not UTF-8 (a CSV file must be UTF-8 text)") from None
+    text = read_utf8(path, where, MAX_BYTES, DataFileError)
     lines = text.splitlines()
     if not lines:
         raise DataFileError(f"{where}: empty: a data file needs a header line naming {', '.join(REQUIRED)}")
