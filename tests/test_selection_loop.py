@@ -216,3 +216,32 @@ def test_plan_stage_plans_the_selected_drive(paper_problem, tmp_path):
     link = paper_problem.model.np.inverse_dynamics(smp.psi, smp.dpsi, smp.ddpsi)
     assert np.abs(smp.tau_ff).max() <= headroom * d.joint_peak_torque * (1 + 1e-3)
     assert np.abs(smp.tau_ff - link).max() > 0.5 * np.abs(link).max()    # the reflected inertia is in it
+
+
+def test_a_candidate_drive_is_planned_from_the_previous_drives_plan(paper_problem, monkeypatch):
+    """The smooth plan of a second drive on the same path starts from the first drive's solution
+    (stretched in time, no multipliers) and reaches the optimum a cold start (the TOPP start) reaches:
+    the same duration to IPOPT's tolerance (tol 1e-7 on the scaled problem, re-expanded until the nodes
+    move by < 1e-3 in s: 1e-6 of the duration is well above both)."""
+    from shoulder_ctrl.timing import plan, smooth
+    d = drive_from_catalog(load_catalog(), MOTOR, GEAR)
+    q = problem_with_drives(paper_problem, (d,) * 3)
+    used = []
+    real = smooth._remembered
+
+    def spy(memory, model, ref_s, n):
+        used.append(memory.model is not model)
+        return real(memory, model, ref_s, n)
+
+    monkeypatch.setattr(smooth, "_remembered", spy)
+    first = plan(paper_problem, "smooth")
+    cont = plan(q, "smooth")
+    assert first.success and cont.success and cont.details["restarts"] == 0
+    assert used and used[-1] is True                   # the last plan began from another model's solution
+    for nlp in smooth._NLPS.values():                  # forget every solution: the cold start
+        nlp.memory.clear()
+    used.clear()
+    cold = plan(q, "smooth")
+    assert cold.success and not used
+    assert cont.duration_s == pytest.approx(cold.duration_s, rel=1e-6)
+    assert cont.duration_s > 1.05 * first.duration_s    # a different plan indeed (the rotor's inertia)

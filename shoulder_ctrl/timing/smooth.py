@@ -36,8 +36,11 @@ variables are the derivatives in normalised time t / T (T sdot, T^2 sddot, T^3 u
 integrator steps are linear and T-free. A jerk
 regularisation of ~1e-4 of the duration keeps the problem well posed when no rate or jerk
 limit binds (the path jerk is otherwise free). Starts, tried in turn when IPOPT fails: the last
-solution on the same path (kept per model, path and end conditions: a continuation along a
-trade-off sweep, and repeated plans are cheap), the TOPP optimum under the headroom slowed by
+solution on the same path geometry and end conditions (a continuation: with its multipliers for the
+same model, along a trade-off sweep or a repeated plan; for another model, i.e. another candidate
+drive of the selection loop, its profile in normalised time stretched by the ratio of the two
+torque-only durations: 23-62 IPOPT iterations per candidate on the paper's problem where the TOPP
+start took 139-208), the TOPP optimum under the headroom slowed by
 10 % with its sddot averaged over the time the torque rate needs to sweep the torque range, and
 the same slowed by 50 % and twice as smooth; IPOPT runs the monotone barrier rule from mu = 1e-3
 (the adaptive rule drove mu to 1e7 from such starts and took hundreds of iterations; from 1e-2 the
@@ -214,8 +217,8 @@ class _Transcription:
         if self is None:
             self = _NLPS[key] = cls(act, n, limits)
         self.model, self.path = model, path
-        if not hasattr(self, "memory") or getattr(self, "memory_model", None) is not model:
-            self.memory, self.memory_model = {}, model      # last solution per path (warm starts)
+        if not hasattr(self, "memory"):
+            self.memory = {}             # last solution per path geometry and end conditions (warm starts)
         self.cg = coefficients(model, path, np.linspace(0.0, 1.0, n + 1))
         self.zero_acc, self.sd = zero_end_acceleration, np.array([sd_start, sd_end], float)
         return self
@@ -456,8 +459,8 @@ def smooth_topp(problem, path: Path | None = None, *, grid_points: int = DEFAULT
     first = None
     # starts, in order: the last solution on this path (any limits: a continuation, e.g. along a
     # trade-off curve), the smoothed torque-only optimum slowed by 10 %, then by 50 % and smoother
-    memory_key = (path, bool(zero_end_acceleration), float(sd_start), float(sd_end))
-    starts = [nlp.memory[memory_key]] if memory_key in nlp.memory else []
+    memory_key = (_geometry_key(path, n), bool(zero_end_acceleration), float(sd_start), float(sd_end))
+    starts = [_remembered(nlp.memory[memory_key], model, ref.duration_s, n)] if memory_key in nlp.memory else []
     starts += [lambda: (_initial_guess(ref, n, 1.1, window), None),
                lambda: (_initial_guess(ref, n, 1.5, 2 * window), None)]
     it, restarts, (x0, lam) = 0, 0, starts[0]()
@@ -470,7 +473,7 @@ def smooth_topp(problem, path: Path | None = None, *, grid_points: int = DEFAULT
             it, (x0, lam), scale = 0, starts[restarts](), {k: np.ones(3) for k in kinds}
             continue
         if stats.get("success", False):
-            nlp.memory[memory_key] = lambda x=x, lam=nlp.lam: (x, lam)
+            nlp.memory[memory_key] = _Memory(x, nlp.lam, model, ref.duration_s)
         if status == "Infeasible_Problem_Detected":
             err = _diagnose(nlp.cg, s, lim, None)
             raise InfeasibleError(f"IPOPT: {status} under torque_headroom {torque_headroom:g}, max_torque_rate "
@@ -509,6 +512,35 @@ def smooth_topp(problem, path: Path | None = None, *, grid_points: int = DEFAULT
     return TimingResult(ok, msg, "smooth", traj.duration, traj, chk.max_violation, chk.max_abs_torque,
                         chk.max_abs_joint_rate, nominal, time.perf_counter() - t0, first, traj.duration - first,
                         it, details)
+
+
+class _Memory:
+    """The last solution on one path geometry: ``x`` (physical layout), IPOPT's multipliers ``lam``,
+    the ``model`` it was solved with and that model's torque-only duration ``ref_s``."""
+
+    def __init__(self, x, lam, model, ref_s: float):
+        self.x, self.lam, self.model, self.ref_s = x, lam, model, float(ref_s)
+
+
+def _geometry_key(path, n: int) -> bytes:
+    """The path's positions at the NLP's nodes, as bytes: equal for every Path object of one
+    geometry (a candidate drive's problem parses its own), different for any other."""
+    psi, _, _ = path.evaluate(np.linspace(0.0, 1.0, n + 1))
+    return np.ascontiguousarray(psi, float).tobytes()
+
+
+def _remembered(memory: _Memory, model, ref_s: float, n: int):
+    """The start a remembered solution gives: itself with its multipliers for the same model (a
+    repeated plan, a trade-off sweep); for another model (another drive on the same path, as the
+    selection loop plans each candidate) its profile in normalised time t / T, stretched by the
+    ratio of the two torque-only durations, without multipliers (they belong to other limits)."""
+    def start():
+        if memory.model is model:
+            return memory.x, memory.lam
+        z = _to_scaled(memory.x, n)
+        z[-1] *= ref_s / memory.ref_s
+        return _from_scaled(z, n), None
+    return start
 
 
 def _ramp_time(limits: Limits, duration: float) -> float:
