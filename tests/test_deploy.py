@@ -239,12 +239,41 @@ def test_an_interrupt_stops_the_check_build(bundle, tmp_path):
             "from shoulder_ctrl.export.deploy import _run_check; interrupts.install(); "
             "\ntry:\n    _run_check(Path(sys.argv[1]), 'cc')\nexcept interrupts.Interrupted:\n"
             "    print('interrupted'); sys.exit(130)\nprint('finished')")
-    env = dict(__import__("os").environ, SHOULDER_CTRL_TEST_SIGNAL_AT="compile")
+    # an empty cache: the bundle's own check left its result in the session's, which would answer it
+    env = dict(__import__("os").environ, SHOULDER_CTRL_TEST_SIGNAL_AT="compile",
+               SHOULDER_CTRL_CACHE=str(tmp_path / "cache"))
     res = subprocess.run([sys.executable, "-c", code, str(folder)], capture_output=True, text=True, env=env,
                          timeout=HANG_S, cwd=ROOT)
     assert res.returncode == 130 and "interrupted" in res.stdout, (res.stdout, res.stderr[-1500:])
     assert "test: SIGINT at compile" in res.stderr
     assert not (folder / "shc_check").exists()
+
+
+def test_the_check_result_is_cached_for_identical_sources_only(bundle, tmp_path, monkeypatch):
+    """A successful ``make check`` is kept in the cache under the hash of its sources, compiler and flags:
+    the same folder again is answered from it (said in its output, the same figures); one changed byte
+    of a source, or other CFLAGS, builds again; a failing check is not kept."""
+    from shoulder_ctrl.export.deploy import CACHED_NOTE, _run_check
+    problem, traj, runs, result, report = bundle
+    monkeypatch.setenv("SHOULDER_CTRL_CACHE", str(tmp_path / "cache"))
+    monkeypatch.delenv("CFLAGS", raising=False)
+    folder = tmp_path / "c"
+    shutil.copytree(result.folder / result.checks[0].folder, folder)
+    built, out, code = _run_check(folder, "cc")
+    assert code == 0 and not out.startswith(CACHED_NOTE) and built == result.checks[0].measured
+    again, out, code = _run_check(folder, "cc")
+    assert code == 0 and out.startswith(CACHED_NOTE) and again == built
+    assert not (folder / "shc_check").exists()          # nothing was built the second time (clean left none)
+    monkeypatch.setenv("CFLAGS", "-O1 -fno-math-errno")
+    _, out, code = _run_check(folder, "cc")
+    assert code == 0 and not out.startswith(CACHED_NOTE)
+    monkeypatch.delenv("CFLAGS")
+    src = folder / "shc_check.c"
+    src.write_text(src.read_text() + "\n#error changed\n")
+    failed, out, code = _run_check(folder, "cc")
+    assert failed is None and code != 0 and "changed" in out
+    failed, out, code = _run_check(folder, "cc")
+    assert failed is None and code != 0 and not out.startswith(CACHED_NOTE)
 
 
 def test_cli_export_check_writes_the_check_program(tmp_path):

@@ -70,13 +70,18 @@ class DeployCheck:
     status: str
     output: str
 
+    @property
+    def cached(self) -> bool:
+        """The figures are the cached result of an identical build (see :func:`_run_check`)."""
+        return self.output.startswith(CACHED_NOTE)
+
     def summary(self) -> dict:
         """JSON-able."""
         diff = None
         if self.measured is not None:
             diff = {k: abs(self.measured[k] - self.expected[k]) for k in self.expected}
         return {"kind": self.kind, "folder": self.folder, "scenario": self.scenario, "expected": self.expected,
-                "measured": self.measured, "abs_difference": diff, "status": self.status, "output": self.output}
+                "measured": self.measured, "abs_difference": diff, "status": self.status, "cached": self.cached, "output": self.output}
 
 
 @dataclass(frozen=True)
@@ -170,10 +175,55 @@ def file_reproduces(problem, path=None) -> str:
                             "the scenario simulates the file's")
 
 
+#: what a successful check's cache key covers besides the folder's files (the environment make reads)
+_CHECK_ENV = ("CFLAGS", "WARNINGS", "LDFLAGS", "MAKEFLAGS")
+#: prefix of a check's output when it is the cached result of an identical build
+CACHED_NOTE = "cached: the result of make check on byte-identical sources with the same compiler and flags"
+
+
+def _check_key(folder: Path, cc: str | None) -> str | None:
+    """The cache key of ``make check`` in ``folder``: SHA-256 over the build's inputs (the ``.c`` and ``.h``
+    files and the Makefile: names and bytes), the compiler (its resolved path, size and modification time) and the environment make reads
+    (:data:`_CHECK_ENV`); None when a file or the compiler cannot be read (then the check is run)."""
+    import hashlib
+    import shutil
+    h = hashlib.sha256(b"shoulder_ctrl make check 1\0")
+    try:
+        exe = Path(shutil.which(cc or "cc") or "").resolve(strict=True)
+        st = exe.stat()
+        h.update(f"{exe}\0{st.st_size}\0{st.st_mtime_ns}\0".encode())
+        for name in _CHECK_ENV:
+            h.update(f"{name}={os.environ.get(name, '')}\0".encode())
+        for f in sorted(folder.iterdir()):      # the build's inputs (export.json, README.md are not)
+            if f.is_file() and (f.suffix in (".c", ".h") or f.name == "Makefile"):
+                h.update(f.name.encode() + b"\0" + f.read_bytes() + b"\0")
+    except (OSError, ValueError):
+        return None
+    return h.hexdigest()
+
+
 def _run_check(folder: Path, cc: str | None) -> tuple[dict | None, str, int]:
     """``make -s check`` then ``make -s clean`` in ``folder`` (through :func:`interrupts.run`): (figures or
-    None, output, exit code of the check)."""
+    None, output, exit code of the check).
+
+    A successful check's output is kept in the compile cache (``<cache>/checks/<key>.json``, key
+    :func:`_check_key`): the same sources built by the same compiler with the same flags give the same
+    program and the same line, so a repeated run (the warm main job) reads it back instead of compiling
+    again (the output then starts with :data:`CACHED_NOTE`). ``SHOULDER_CTRL_JIT=0`` or an unusable
+    cache folder always builds. A failing check is never cached."""
+    import json
+
+    from ..codegen import _jit_disabled, cache_dir
     from .check_loop import parse_check_line
+    key = None if _jit_disabled() else _check_key(folder, cc)
+    record = None
+    if key is not None:
+        try:
+            record = cache_dir() / "checks" / f"{key}.json"
+            data = json.loads(record.read_text(encoding="utf-8"))
+            return parse_check_line(data["stdout"]), f"{CACHED_NOTE}\n{data['output']}"[-2000:], 0
+        except (OSError, ValueError, KeyError, TypeError, InputError):
+            pass                          # no entry (or an unreadable one): build
     env = dict(os.environ)
     if cc:
         env["CC"] = cc
@@ -184,9 +234,17 @@ def _run_check(folder: Path, cc: str | None) -> tuple[dict | None, str, int]:
         return None, f"cannot run make: {exc.strerror or exc}", -1
     out = (proc.stdout + proc.stderr).strip()
     try:
-        return parse_check_line(proc.stdout), out[-2000:], proc.returncode
+        measured = parse_check_line(proc.stdout)
     except ValueError:
         return None, out[-2000:], proc.returncode
+    if record is not None and proc.returncode == 0:
+        from ..codegen import _publish
+        try:
+            record.parent.mkdir(parents=True, exist_ok=True)
+            _publish(record, json.dumps({"stdout": proc.stdout, "output": out[-1800:]}).encode())
+        except OSError:                   # a read-only or full cache: the result stands, uncached
+            pass
+    return measured, out[-2000:], proc.returncode
 
 
 def deploy_bundle(problem, context: dict, folder, *, build: bool = True, kinds=DEPLOY_KINDS) -> DeployResult:

@@ -365,7 +365,7 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
         texts.update(render_check(prefix, check_data(sc, reference, model, plant, psi0, dpsi0, expected,
                                                      controller=controller)))
     files = [write_text(out_dir / name, text) for name, text in sorted(texts.items())]
-    manifest = {"scenario": sc.name, "scenario_file": str(sc.path), "prefix": prefix, "controller": controller.describe(),
+    manifest = {"scenario": sc.name, "scenario_file": _scenario_file(sc.path, out_dir), "prefix": prefix, "controller": controller.describe(),
                 "reference": ref.kind, "duration_s": ref.duration, "dt_s": dt, "tau_max_Nm": tau_max,
                 "saturate": bool(settings.saturate), "encoders": encoders, "velocity_alpha": alpha,
                 "fault": fault, "with_plant": with_plant,
@@ -380,3 +380,14 @@ def export_controller(scenario, out_dir, *, prefix: str = "shc", fault: str = "z
     message = f"exported {kind} of {sc.name} as {prefix}_step ({len(files)} files in {out_dir})"
     return ExportResult(True, message, out_dir, prefix, kind, ref.kind, encoders, dt, tau_max, tuple(files),
                         tuple(sources), tuple(include_dirs), sizes, {"psi": psi0, "dpsi": dpsi0}, check)
+
+
+def _scenario_file(path, out_dir) -> str | None:
+    """The scenario file as ``export.json`` names it: relative to the C folder when it sits beside it
+    (the deploy bundle's ``../scenario_<kind>.toml``: the bundle is staged under a temporary name and
+    moved into place, so an absolute path would name the staging folder), else as given (None: none)."""
+    if path is None:
+        return None
+    path, out_dir = Path(path).absolute(), Path(out_dir).absolute()
+    return os.path.relpath(path, out_dir) if path.parent == out_dir.parent else str(path)
+

@@ -43,7 +43,8 @@ def deploy_report(result, model, out_dir) -> StageReport:
         rows.append([c.kind, f"[{c.folder}/]({rel}/{c.folder}/)", f"[{c.scenario}]({rel}/{c.scenario})",
                      f"{_fig(e['max_error_deg'])} / {_fig(m.get('max_error_deg'))}",
                      f"{_fig(e['rms_error_deg'])} / {_fig(m.get('rms_error_deg'))}",
-                     f"{_fig(e['saturated_fraction'])} / {_fig(m.get('saturated_fraction'))}", c.status])
+                     f"{_fig(e['saturated_fraction'])} / {_fig(m.get('saturated_fraction'))}",
+                     f"{c.status} (cached: the same sources built before)" if c.cached else c.status])
     body = [
         f"Everything in [{rel}/]({rel}/) (layout and units: docs/outputs.md, docs/export.md; "
         f"manifest [{rel}/deploy.json]({rel}/deploy.json)):",
