@@ -17,7 +17,7 @@ from typing import Optional
 from . import interrupts
 
 if __name__ == "__main__" or os.path.basename(sys.argv[0] if sys.argv else "") == "shoulder-ctrl":
-    interrupts.install(armed=False)      # before the slower imports: a signal there is recorded, main() ends it
+    interrupts.install(armed=False, watchdog=True)   # before the slower imports: a signal there is recorded
 
 import typer
 
@@ -665,10 +665,9 @@ def main(argv: Optional[list[str]] = None) -> int:
     Usage errors (unknown option, missing argument, a value of the wrong type) are one line on
     stderr naming the option, with exit code 2, like every other input error.
     """
-    usage_error = _usage_error_class()
-    interrupted = False
+    usage_error, interrupted = _usage_error_class(), False
     try:
-        interrupts.install()   # SIGINT and SIGTERM unwind (temporary files removed), then one line below
+        interrupts.install(watchdog=True)   # SIGINT, SIGTERM unwind (files removed), then one line below
         code = app(args=argv, prog_name="shoulder-ctrl", standalone_mode=False)
     except usage_error as exc:
         if type(exc).__name__ == "NoArgsIsHelpError":       # bare command: its help, as --help would
@@ -689,9 +688,10 @@ def main(argv: Optional[list[str]] = None) -> int:
             raise
         else:                           # a consequence of the interrupt (e.g. a killed child's pipe)
             interrupted = True
+    finally:                            # the watchdog (for a stuck native call) stops before the line below
+        interrupts.uninstall()
     if interrupted or interrupts.requested() is not None:     # SIGINT 130, SIGTERM 143: one line
-        import signal
-        typer.echo(f"error: {interrupts.Interrupted(interrupts.requested() or signal.SIGINT)}", err=True)
+        typer.echo(f"error: {interrupts.Interrupted(interrupts.exit_code() - 128)}", err=True)
         return interrupts.exit_code()
     return code if isinstance(code, int) else 0
 

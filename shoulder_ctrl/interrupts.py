@@ -21,6 +21,26 @@ the figure workers, ``.part`` files) on the way out. Native code cannot be unwou
 Only the first signal raises; later ones within :data:`RAISE_AGAIN_S` set nothing new, so the
 clean-up they would interrupt is not cut short (SIGKILL still ends the process at once).
 
+A long native call. Python runs a handler only when the main thread is back in bytecode, and one
+call into native code can last a minute (a MUMPS factorisation in IPOPT's restoration phase: the
+iteration callback comes too late). So the command line (``install(watchdog=True)``) also starts a
+daemon thread, ``shoulder_ctrl-interrupt-watchdog``, blocked on a socket that is the process's
+:func:`signal.set_wakeup_fd`: Python's C-level handler writes the signal's number there at once,
+whatever the main thread is doing, and CasADi releases the GIL during its calls. From that byte the
+watchdog gives the process :data:`ABORT_AFTER_S` to end through the path above (it takes 0.04-0.8 s)
+and to say so (:func:`uninstall`, in ``cli.main``'s ``finally``, before its own last line). If it has
+not, the main thread is stuck: the watchdog waits for an open :func:`deferred` block (at most
+:data:`DEFERRED_WAIT_S`: a report's swap is two renames), runs the clean-ups registered with
+:func:`on_abort` (the staged report folder, the ``.part`` files being written, the figure workers, the
+compiler's private folders, the co-design's worker processes), kills the children of :func:`run`,
+flushes stdout, writes ``error: interrupted by SIGINT`` (or ``SIGTERM``) to fd 2 with ``os.write``
+(no stream lock the stuck thread may hold) and calls ``os._exit(128 + signum)``. Skipping the
+interpreter's own exit is safe there: nothing this package writes gets its final name except by a
+rename (a staged folder swapped in, a ``.part`` file renamed), every temporary file or folder and
+child process is one of those clean-ups, and the swap's renames are waited for, so the earlier
+output stays whole. A library caller that catches :class:`Interrupted` and carries on keeps the
+default ``watchdog=False``.
+
 For tests, ``SHOULDER_CTRL_TEST_SIGNAL_AT=PATTERN`` (an ``fnmatch`` pattern) makes the process
 send itself ``SHOULDER_CTRL_TEST_SIGNAL`` (``INT``, the default, or ``TERM``) once, at the first
 :func:`point` whose name matches (to its whole process group when it leads one, as a terminal's
@@ -29,23 +49,38 @@ solve), ``compile`` (a C compiler running), ``stage:<name>`` (a stage of the mai
 ``figures`` (a figure worker just started, still importing), ``sizing`` (a candidate block in a
 worker thread), ``dask`` (blocks submitted to a Dask scheduler), ``tune:<step>``,
 ``simulate:progress``, ``write:<file name>`` (a file about to be written). It prints
-``test: SIGINT at <point>`` on stderr first.
+``test: SIGINT at <point>`` on stderr first. With ``SHOULDER_CTRL_TEST_NATIVE_HANG=1`` as well, the
+thread that sent the signal then blocks for good in native code, the GIL released and deaf to
+signals (a default pthread mutex locked twice through ctypes), as a never-ending MUMPS factorisation
+would (``ipopt:*``: inside the solve): only the watchdog can end the process.
 """
 
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
+import shutil
 import signal
+import socket
 import subprocess
+import sys
 import threading
 import time
 from fnmatch import fnmatchcase
+from typing import Callable
 
 #: the signals :func:`install` handles
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 #: environment variables of the test hook (:func:`point`)
 TEST_AT_ENV, TEST_SIGNAL_ENV = "SHOULDER_CTRL_TEST_SIGNAL_AT", "SHOULDER_CTRL_TEST_SIGNAL"
+#: environment variable of the test hook that hangs the signalled thread in native code (:func:`point`)
+TEST_HANG_ENV = "SHOULDER_CTRL_TEST_NATIVE_HANG"
+#: seconds the watchdog gives the process, from the signal, to end through its own clean-up before
+#: it ends it (a stuck native call); the Python path takes 0.04-0.8 s (docs/outputs.md)
+ABORT_AFTER_S = 1.5
+#: seconds more the watchdog waits, at most, for an open :func:`deferred` block (two renames) to end
+DEFERRED_WAIT_S = 5.0
 
 
 class Interrupted(KeyboardInterrupt):
@@ -102,22 +137,183 @@ def _handler(signum, frame) -> None:
         raise Interrupted(_signum)
 
 
-def install(*, armed: bool = True) -> None:
+def install(*, armed: bool = True, watchdog: bool = False) -> None:
     """Handle SIGINT and SIGTERM as described in the module docstring (main thread only: elsewhere,
     e.g. an embedding application's worker thread, signals are left alone).
 
     ``armed=False`` only records a signal (the command line installs the handlers before its
     slower imports, where an exception would be a traceback); a later ``install()`` arms them and
     raises for a signal already received.
+
+    ``watchdog=True`` (the command line) also starts the watchdog thread, which ends the process
+    :data:`ABORT_AFTER_S` after a signal if it has not ended by then (see the module docstring);
+    :func:`uninstall` stops it. Calling ``install`` again keeps the one watchdog. A library caller
+    that catches :class:`Interrupted` and carries on leaves it off.
     """
     global _armed
     if not _in_main_thread():
         return
     for sig in SIGNALS:
         signal.signal(sig, _handler)
+    if watchdog:
+        _start_watchdog()
     _armed = armed
     if armed:
         check()
+
+
+def uninstall() -> None:
+    """The process is ending normally (the command line's ``main`` returns): stop the watchdog and put
+    back the wakeup fd found by :func:`install`, so an in-process caller of ``main`` is left as it
+    was (the handlers stay: they only act on a signal). From here the caller prints its own line.
+    Blocks for good if the watchdog is already ending the process (it then exits meanwhile)."""
+    global _watchdog
+    if not _in_main_thread():
+        return
+    while True:                              # held for good by a watchdog that is ending the process
+        try:
+            _exit_lock.acquire()
+            break
+        except KeyboardInterrupt:            # a further signal meanwhile: the watchdog exits anyway
+            continue
+    try:
+        _finished.set()
+        wd, _watchdog = _watchdog, None
+    finally:
+        _exit_lock.release()
+    with _deferred_done:
+        _deferred_done.notify_all()
+    if wd is None:
+        return
+    thread, reader, writer, previous = wd
+    try:
+        signal.set_wakeup_fd(previous)
+    except (ValueError, OSError):            # an invalid earlier fd (closed meanwhile): none
+        signal.set_wakeup_fd(-1)
+    try:
+        writer.send(b"\0")                  # wakes its recv (a close would not); it sees _finished
+    except OSError:                          # full: it has a byte to read already
+        pass
+    thread.join(1.0)
+    writer.close()
+    reader.close()
+
+
+def _start_watchdog() -> None:
+    global _watchdog
+    previous = None
+    if _watchdog is not None:
+        if _watchdog[0].is_alive():
+            return
+        _, old_reader, old_writer, previous = _watchdog      # ended (cannot happen before uninstall)
+        old_reader.close()
+        old_writer.close()
+    _finished.clear()
+    reader, writer = socket.socketpair()
+    reader.setblocking(True)
+    writer.setblocking(False)                # the C handler must never block
+    found = signal.set_wakeup_fd(writer.fileno(), warn_on_full_buffer=False)
+    previous = found if previous is None else previous
+    thread = threading.Thread(target=_watch, args=(reader,), name="shoulder_ctrl-interrupt-watchdog",
+                              daemon=True)
+    _watchdog = (thread, reader, writer, previous)
+    thread.start()
+
+
+def _watch(reader: socket.socket) -> None:
+    """The watchdog thread: the first SIGINT / SIGTERM byte on the wakeup socket, then the grace
+    period, then (the process still running) :func:`_abort`."""
+    signum = None
+    while signum is None:
+        try:
+            data = reader.recv(64)
+        except OSError:                      # closed by uninstall()
+            return
+        if not data or _finished.is_set():
+            return
+        signum = next((b for b in data if b in SIGNALS), None)
+    if _finished.wait(ABORT_AFTER_S):
+        return
+    with _deferred_done:                     # two renames of a report swap: let them end (bounded)
+        _deferred_done.wait_for(lambda: _deferred == 0 or _finished.is_set(), DEFERRED_WAIT_S)
+    _exit_lock.acquire()                     # never released: the process ends below
+    if _finished.is_set():                   # main() got there first: it prints its own line
+        _exit_lock.release()
+        return
+    _abort(signum)
+
+
+def _abort(signum: int) -> None:
+    """End the process whose main thread is stuck: the registered clean-ups (:func:`on_abort`), the
+    children of :func:`run` killed, one line on stderr, exit 128 + ``signum``."""
+    global _signum
+    if _signum is None:
+        _signum = signum
+    for fn in _abort_actions():
+        try:
+            fn()
+        except BaseException:                # noqa: BLE001  (one failing clean-up must not stop the others)
+            pass
+    _kill_children()
+    flush = threading.Thread(target=_flush_std, daemon=True)     # its lock may be the stuck thread's:
+    flush.start()                                                # waited for a little, not for good
+    flush.join(0.5)
+    try:
+        os.write(2, f"error: {Interrupted(_signum)}\n".encode())
+    except OSError:
+        pass
+    os._exit(128 + _signum)
+
+
+def _flush_std() -> None:
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except BaseException:                # noqa: BLE001  (closed, a broken pipe: nothing to keep)
+            pass
+
+
+@contextlib.contextmanager
+def on_abort(fn: Callable[[], object]):
+    """A context manager: while its block runs, ``fn()`` is among the clean-ups the watchdog runs
+    before it ends a stuck process (remove a staging folder or a ``.part`` file, kill a worker
+    process). ``fn`` must be quick, must not take locks the main thread may hold, and may run
+    while the main thread is still busy with the same files (``ignore_errors`` style). Thread-safe;
+    :func:`register` / :func:`unregister` are the same without a block."""
+    key = register(fn)
+    try:
+        yield
+    finally:
+        unregister(key)
+
+
+
+def register(fn: Callable[[], object]) -> int:
+    """Add ``fn`` to the abort clean-ups (see :func:`on_abort`); returns the key for :func:`unregister`."""
+    key = next(_abort_keys)
+    with _abort_registry_lock:
+        _abort_registry[key] = fn
+    return key
+
+
+def unregister(key: int) -> None:
+    """Remove the abort clean-up ``key`` (none: nothing)."""
+    with _abort_registry_lock:
+        _abort_registry.pop(key, None)
+
+
+def _abort_actions() -> list:
+    with _abort_registry_lock:
+        return list(reversed(_abort_registry.values()))     # the newest first, as unwinding would
+
+
+_watchdog: tuple | None = None      # (thread, reader, writer, the wakeup fd found)
+_finished = threading.Event()       # the process ends normally (uninstall): the watchdog stands down
+_exit_lock = threading.Lock()       # the watchdog's abort against main()'s own last line
+_deferred_done = threading.Condition()
+_abort_registry: dict[int, Callable] = {}
+_abort_registry_lock = threading.Lock()
+_abort_keys = itertools.count()
 
 
 def reset() -> None:
@@ -162,7 +358,9 @@ def deferred():
         yield
     finally:
         if main:
-            _deferred -= 1
+            with _deferred_done:
+                _deferred -= 1
+                _deferred_done.notify_all()
     if main and _deferred == 0 and not _raised:
         check()
 
@@ -312,6 +510,19 @@ def point(name: str) -> None:
         os.killpg(0, sig)                # group, as a terminal's Ctrl-C (children in it get it too)
     else:
         os.kill(os.getpid(), sig)
+    if os.environ.get(TEST_HANG_ENV) == "1":
+        _hang_natively()
+
+
+def _hang_natively() -> None:
+    """Block this thread for good in native code, the GIL released, deaf to signals (a MUMPS
+    factorisation that never returns): a default pthread mutex locked twice through ctypes (a
+    zeroed ``pthread_mutex_t`` is ``PTHREAD_MUTEX_INITIALIZER`` on glibc; ctypes releases the GIL)."""
+    import ctypes
+    libc = ctypes.CDLL(None)
+    mutex = ctypes.create_string_buffer(64)
+    libc.pthread_mutex_lock(mutex)
+    libc.pthread_mutex_lock(mutex)
 
 
 def gather(client, futures, progress=None) -> list:
