@@ -51,13 +51,17 @@ running code. The rules that exclude it:
   file system without ``flock``) the entry is built unlocked;
 * clean-up never touches another process's work in progress: :func:`_remove_stale_parts` deletes
   ``.part`` files only after :data:`STALE_PART_SECONDS` (a publish takes milliseconds), and
-  :func:`_clear_folder` only moves aside a *folder* standing where a library must go.
+  :func:`_clear_folder` only moves aside a *folder* standing where a library must go. A process
+  that the interrupt watchdog ends while stuck in native code removes its own ``.part`` files and
+  private compile folder first (:func:`shoulder_ctrl.interrupts.on_abort`); a process killed
+  outright leaves them to this clean-up.
 """
 
 from __future__ import annotations
 
 import contextlib
 import fcntl
+import functools
 import hashlib
 import json
 import os
@@ -320,7 +324,8 @@ def _cached_library(fun: ca.Function, cc: str, lib: Path | None = None) -> Path:
     target_dir = lib.parent
     if _verified(lib, record):
         return lib
-    with tempfile.TemporaryDirectory(prefix="shoulder_ctrl_cc_") as tmp_name:
+    with tempfile.TemporaryDirectory(prefix="shoulder_ctrl_cc_") as tmp_name, \
+            interrupts.on_abort(functools.partial(shutil.rmtree, tmp_name, ignore_errors=True)):
         tmp = Path(tmp_name).absolute()
         cgen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
         cgen.add(fun)
@@ -407,17 +412,24 @@ def _publish(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically: a uniquely named ``.part`` file, then ``os.replace``."""
     _clear_folder(path)
     fd, part = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    key = interrupts.register(functools.partial(_unlink_quietly, part))   # removed if the watchdog ends us
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
         os.chmod(part, 0o644)
         os.replace(part, path)
     except BaseException:
-        try:
-            os.unlink(part)
-        except OSError:
-            pass
+        _unlink_quietly(part)
         raise
+    finally:
+        interrupts.unregister(key)
+
+
+def _unlink_quietly(path) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
 
 
 def _clear_folder(path: Path) -> None:

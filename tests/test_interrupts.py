@@ -215,3 +215,113 @@ def test_select_motors_thread_runner_stops(tmp_path):
     assert res.returncode == 0, res.stderr[-2000:]
     assert res.stdout.strip() == f"stopped {int(signal.SIGINT)} []", res.stdout
     assert "Traceback" not in res.stderr
+
+
+# ------------------------------------------------------------------ a long native call (the watchdog)
+HANG_ENV = "SHOULDER_CTRL_TEST_NATIVE_HANG"
+
+
+def _hung(args, cwd: Path, at: str, sig: str, env: dict | None = None):
+    """Run ``ARGS`` (a Python command line) in a session of its own, signalled at the point ``at``
+    whose thread then hangs in native code for good (``SHOULDER_CTRL_TEST_NATIVE_HANG``): only the
+    watchdog can end it. Returns (exit code, stderr lines, processes left in the session); the
+    timeout is the failure guard only (without the watchdog the process never ends)."""
+    environ = {k: v for k, v in os.environ.items() if not k.startswith("SHOULDER_CTRL_TEST_")}
+    environ.update(env or {}, SHOULDER_CTRL_TEST_SIGNAL_AT=at, SHOULDER_CTRL_TEST_SIGNAL=sig, **{HANG_ENV: "1"})
+    proc = subprocess.Popen(args, cwd=cwd, env=environ, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        _, err = proc.communicate(timeout=HANG_S)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        raise
+    return proc.returncode, err.splitlines(), _session_processes(proc.pid)
+
+
+@pytest.mark.parametrize("sig", ["INT", "TERM"])
+def test_run_stuck_in_a_native_call_is_ended_by_the_watchdog(tmp_path, sig, fast_run_problem):
+    """Issue 19: one IPOPT iteration (a MUMPS factorisation) can last a minute, and Python runs its
+    signal handler only when the main thread is back in bytecode. Here the main thread never comes
+    back (a mutex locked twice inside the iteration callback, the GIL released): the watchdog
+    thread ends the run, with figures on (a figure worker is running), the staged report folder
+    in the making and the earlier report in place."""
+    out = tmp_path / "report"
+    earlier = _earlier_output(out)
+    code, err, left = _hung([sys.executable, "-m", "shoulder_ctrl.cli", "run", fast_run_problem, "--out", out],
+                            tmp_path, "ipopt:*", sig)
+    assert f"test: SIG{sig} at ipopt:" in "\n".join(err), err
+    assert code == CODES[sig], (code, err[-5:])
+    assert err[-1] == f"error: interrupted by SIG{sig}", err[-5:]
+    assert err.index(err[-1]) == len(err) - 1                  # one such line
+    assert not any("Traceback" in s or "Fatal" in s or "WARNING" in s for s in err), err
+    assert not left, f"processes left behind: {[_describe(pid) for pid in left]}"
+    assert _snapshot(out) == earlier
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report"]     # no .report.*.tmp, no .part
+
+
+def test_abort_runs_every_clean_up_and_exits_128_plus_the_signal(tmp_path):
+    """The watchdog's end of a stuck process, alone (no CasADi): every registered clean-up runs,
+    newest first, a failing one does not stop the others, a finished block's clean-up is gone, the
+    buffered stdout is flushed, the one line is the last on stderr."""
+    script = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(ROOT)!r})
+        from pathlib import Path
+        from shoulder_ctrl import interrupts
+        interrupts.install(watchdog=True)
+        log = Path(sys.argv[1])
+        def mark(text):
+            with log.open("a") as fh:
+                fh.write(text + "\\n")
+        def fail():
+            raise OSError("a failing clean-up")
+        with interrupts.on_abort(lambda: mark("finished block")):
+            pass
+        interrupts.register(lambda: mark("first"))
+        interrupts.register(fail)
+        with interrupts.on_abort(lambda: mark("last")), interrupts.native():   # as inside a solve
+            print("buffered", end="")
+            interrupts.point("here")
+    """)
+    log = tmp_path / "log.txt"
+    environ = {k: v for k, v in os.environ.items() if not k.startswith("SHOULDER_CTRL_TEST_")}
+    environ.update(SHOULDER_CTRL_TEST_SIGNAL_AT="here", SHOULDER_CTRL_TEST_SIGNAL="TERM", **{HANG_ENV: "1"})
+    res = subprocess.run([sys.executable, "-c", script, str(log)], capture_output=True, text=True, env=environ,
+                         timeout=HANG_S, start_new_session=True)
+    assert res.returncode == 143, res.stderr
+    assert res.stdout == "buffered"
+    assert res.stderr.splitlines() == ["test: SIGTERM at here", "error: interrupted by SIGTERM"], res.stderr
+    assert log.read_text().splitlines() == ["last", "first"]
+
+
+def test_main_in_process_leaves_no_watchdog_and_the_wakeup_fd_as_it_was(monkeypatch):
+    """``cli.main`` starts the watchdog (its thread, the wakeup fd on its socket) and stops it on the
+    way out, twice in a row: the caller's wakeup fd back, no thread, no file descriptor left."""
+    import socket
+    import threading
+    from shoulder_ctrl import cli
+    name = "shoulder_ctrl-interrupt-watchdog"
+    seen = []
+
+    def app(**kwargs):
+        fd = signal.set_wakeup_fd(-1)            # read it ...
+        signal.set_wakeup_fd(fd)                 # ... and put it back
+        seen.append((fd, [t.name for t in threading.enumerate()].count(name)))
+        return 0
+
+    monkeypatch.setattr(cli, "app", app)
+    reader, writer = socket.socketpair()
+    writer.setblocking(False)
+    try:
+        signal.set_wakeup_fd(writer.fileno())    # the caller's own (as an asyncio loop would set)
+        fds = sorted(os.listdir("/proc/self/fd"))
+        assert cli.main(["analyze"]) == 0 and cli.main(["analyze"]) == 0
+        assert sorted(os.listdir("/proc/self/fd")) == fds
+        assert signal.set_wakeup_fd(-1) == writer.fileno()
+    finally:
+        signal.set_wakeup_fd(-1)
+        reader.close()
+        writer.close()
+    assert len(seen) == 2 and all(fd not in (-1, writer.fileno()) and n == 1 for fd, n in seen), seen
+    assert name not in [t.name for t in threading.enumerate()]

@@ -304,7 +304,9 @@ def codesign(problem, cand: CandidateSet, options: SizingOptions, copt: Codesign
         elif workers and workers > 1 and len(indices) > 1:
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
-            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool, \
+                    interrupts.on_abort(lambda: [p.kill() for p in list((pool._processes or {}).values())]):
+                # (a process ended while stuck in native code: its pool's processes killed, not orphaned)
                 futs = [pool.submit(codesign_one, light, q, options, copt, dwell, dt) for q in params]
                 for f in futs:
                     results.append(f.result())

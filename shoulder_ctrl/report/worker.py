@@ -58,6 +58,8 @@ class FigurePool:
         self._closed = False
         self._procs: list[subprocess.Popen] = []
         self._threads: list[threading.Thread] = []
+        # a process ended while stuck in native code (interrupts.on_abort): no worker outlives it
+        self._abort_key = interrupts.register(self._kill_workers)
         try:
             with interrupts.deferred():  # a signal while a worker starts waits until it is in the list
                 for k in range(n):
@@ -70,7 +72,16 @@ class FigurePool:
             for p in self._procs:
                 p.kill()
                 p.wait()
+            interrupts.unregister(self._abort_key)
             raise
+
+    def _kill_workers(self) -> None:
+        for p in list(self._procs):
+            if p.returncode is None:     # not reaped: its pid is still its own
+                try:
+                    p.kill()
+                except OSError:
+                    pass
 
     @staticmethod
     def _start() -> subprocess.Popen:
@@ -161,6 +172,7 @@ class FigurePool:
                 p.kill()
                 p.wait()
             p.stdout.close()
+        interrupts.unregister(self._abort_key)
 
 
 def _serve() -> None:

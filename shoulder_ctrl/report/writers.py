@@ -8,8 +8,10 @@ usual umask), not the 0600 that :func:`tempfile.mkstemp` gives.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
+import shutil
 import tempfile
 from contextlib import contextmanager
 from contextvars import ContextVar
@@ -34,10 +36,12 @@ def _atomic_write(path: Path, write: Callable[[Path], None]) -> Path:
     interrupts.point(f"write:{path.name}")
     tmp = None
     batch = _BATCH.get()
+    key = None
     try:
         with interrupts.deferred():     # a signal cannot fall between creating the .part file and naming it
             fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
             os.close(fd)
+            key = interrupts.register(functools.partial(_unlink, tmp))   # a process ended while stuck
             if batch is not None:
                 batch.append((tmp, path))
         os.chmod(tmp, FILE_MODE)
@@ -50,7 +54,17 @@ def _atomic_write(path: Path, write: Callable[[Path], None]) -> Path:
         if batch is not None and tmp is not None:
             batch.remove((tmp, path))
         raise
+    finally:
+        if key is not None:
+            interrupts.unregister(key)  # a batch's .part files are all_or_nothing's own clean-up
     return path
+
+
+def _unlink(path) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
 
 
 @contextmanager
@@ -64,6 +78,8 @@ def all_or_nothing(keep: tuple = ()):
     batch: list = []
     token = _BATCH.set(batch)
     commit = False
+    # a process ended while stuck in native code (interrupts.on_abort): the batch's .part files removed
+    key = interrupts.register(lambda: [_unlink(tmp) for tmp, _ in list(batch)])
     try:
         yield
         commit = True
@@ -72,16 +88,16 @@ def all_or_nothing(keep: tuple = ()):
         raise
     finally:
         _BATCH.reset(token)
-        with interrupts.deferred():
-            if commit and interrupts.requested() is None:
-                for tmp, path in batch:
-                    os.replace(tmp, path)
-            else:
-                for tmp, _ in batch:
-                    try:
-                        os.unlink(tmp)
-                    except OSError:
-                        pass
+        try:
+            with interrupts.deferred():
+                if commit and interrupts.requested() is None:
+                    for tmp, path in batch:
+                        os.replace(tmp, path)
+                else:
+                    for tmp, _ in batch:
+                        _unlink(tmp)
+        finally:
+            interrupts.unregister(key)
 
 
 def to_jsonable(obj: Any) -> Any:
@@ -200,6 +216,8 @@ class StagedFolder:
     def __init__(self, out_dir: Path):
         self.out = Path(out_dir).absolute()
         self.tmp: Path | None = None
+        self._old: Path | None = None       # the earlier folder's hidden holder during the swap
+        self._abort_key: int | None = None
 
     def __enter__(self) -> Path:
         import time
@@ -215,29 +233,44 @@ class StagedFolder:
         try:
             with interrupts.deferred():   # a signal cannot fall between creating the folder and naming it
                 self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".tmp", dir=parent))
+                self._abort_key = interrupts.register(self._abort)
             os.chmod(self.tmp, 0o755)
         except BaseException:             # __exit__ is not called when __enter__ raises
             if self.tmp is not None:
-                import shutil
                 shutil.rmtree(self.tmp, ignore_errors=True)
+            interrupts.unregister(self._abort_key)
             raise
         self._batch = _BATCH.set(None)    # the folder is all or nothing already: files go in at once
         return self.tmp
 
     def __exit__(self, exc_type, exc, tb) -> bool:
-        import shutil
         _BATCH.reset(self._batch)
         # a signal during the renames and removals waits for their end (never no report at all, no
         # half-removed hidden folder); one received before keeps the earlier report
-        with interrupts.deferred():
-            if exc_type is not None or interrupts.requested() is not None:
-                shutil.rmtree(self.tmp, ignore_errors=True)
-                return False
-            old = None
-            if self.out.exists():
-                old = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".tmp", dir=self.out.parent))
-                os.replace(self.out, old / "previous")
-            os.replace(self.tmp, self.out)
-            if old is not None:
-                shutil.rmtree(old, ignore_errors=True)
+        try:
+            with interrupts.deferred():
+                if exc_type is not None or interrupts.requested() is not None:
+                    shutil.rmtree(self.tmp, ignore_errors=True)
+                    return False
+                if self.out.exists():
+                    self._old = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".tmp",
+                                                      dir=self.out.parent))
+                    os.replace(self.out, self._old / "previous")
+                os.replace(self.tmp, self.out)
+                if self._old is not None:
+                    shutil.rmtree(self._old, ignore_errors=True)
+        finally:
+            interrupts.unregister(self._abort_key)
         return False
+
+    def _abort(self) -> None:
+        """The clean-up of a process ended while stuck in native code (:func:`interrupts.on_abort`):
+        the staged folder removed; cut between the swap's two renames (only if the watchdog's wait
+        for the swap ran out), the earlier folder put back."""
+        if self.tmp is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+        old = self._old
+        if old is not None:
+            if not self.out.exists() and (old / "previous").exists():
+                os.replace(old / "previous", self.out)
+            shutil.rmtree(old, ignore_errors=True)

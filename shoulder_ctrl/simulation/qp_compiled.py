@@ -33,6 +33,7 @@ import ctypes
 import hashlib
 import json
 import os
+import shutil
 import tempfile
 import threading
 import time
@@ -271,7 +272,8 @@ def _build(key: str, generate, cc: str) -> Path:
     if codegen._verified(lib, record):
         return lib
     folder.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix="shoulder_ctrl_qp_cc_") as tmp:
+    with tempfile.TemporaryDirectory(prefix="shoulder_ctrl_qp_cc_") as tmp, \
+            interrupts.on_abort(lambda: shutil.rmtree(tmp, ignore_errors=True)):   # a stuck process ended
         root = Path(tmp).absolute()
         loop = generate(root)
         sources = [f"{PREFIX}_casadi.c", f"osqp/{PREFIX}_workspace.c",
