@@ -341,7 +341,10 @@ def _cached_library(fun: ca.Function, cc: str, lib: Path | None = None) -> Path:
         t0 = time.perf_counter()
         out = tmp / "lib.so"
         try:
-            proc = interrupts.run([cc, *CFLAGS, src.name, "-o", out.name, "-lm"], cwd=tmp, text=True)
+            # the compiler's own temporary files (cc*.s, cc*.o) in the private folder too: a compiler
+            # killed at an interrupt cannot remove them, the folder's removal does
+            proc = interrupts.run([cc, *CFLAGS, src.name, "-o", out.name, "-lm"], cwd=tmp, text=True,
+                                  env=dict(os.environ, TMPDIR=str(tmp)))
         except OSError as exc:
             raise _CacheUnusable(f"cannot run the C compiler {cc}: {exc.strerror or exc}") from None
         if proc.returncode != 0:

@@ -52,7 +52,8 @@ worker thread), ``dask`` (blocks submitted to a Dask scheduler), ``tune:<step>``
 ``test: SIGINT at <point>`` on stderr first. With ``SHOULDER_CTRL_TEST_NATIVE_HANG=1`` as well, the
 thread that sent the signal then blocks for good in native code, the GIL released and deaf to
 signals (a default pthread mutex locked twice through ctypes), as a never-ending MUMPS factorisation
-would (``ipopt:*``: inside the solve): only the watchdog can end the process.
+would, at any point (in the main thread the handler then only sets the flag, as inside a solve; in
+a worker thread only that thread hangs): only the watchdog can end the process.
 """
 
 from __future__ import annotations
@@ -287,7 +288,6 @@ def on_abort(fn: Callable[[], object]):
         unregister(key)
 
 
-
 def register(fn: Callable[[], object]) -> int:
     """Add ``fn`` to the abort clean-ups (see :func:`on_abort`); returns the key for :func:`unregister`."""
     key = next(_abort_keys)
@@ -504,14 +504,15 @@ def point(name: str) -> None:
         return
     _fired = True
     sig = {"INT": signal.SIGINT, "TERM": signal.SIGTERM}[os.environ.get(TEST_SIGNAL_ENV, "INT").upper()]
-    import sys
     print(f"test: SIG{sig.name[3:]} at {name}", file=sys.stderr, flush=True)   # the test's time mark
-    if os.getpgrp() == os.getpid():      # leading its own process group, as a shell's job: the whole
-        os.killpg(0, sig)                # group, as a terminal's Ctrl-C (children in it get it too)
-    else:
-        os.kill(os.getpid(), sig)
-    if os.environ.get(TEST_HANG_ENV) == "1":
-        _hang_natively()
+    hang = os.environ.get(TEST_HANG_ENV) == "1"
+    with native() if hang else contextlib.nullcontext():    # hung: as if inside a native call already
+        if os.getpgrp() == os.getpid():  # leading its own process group, as a shell's job: the whole
+            os.killpg(0, sig)            # group, as a terminal's Ctrl-C (children in it get it too)
+        else:
+            os.kill(os.getpid(), sig)
+        if hang:
+            _hang_natively()
 
 
 def _hang_natively() -> None:

@@ -156,12 +156,14 @@ def test_plan_interrupted_while_writing_leaves_the_earlier_files(tmp_path):
 def test_compiler_is_killed_and_the_cache_keeps_no_part_file(tmp_path):
     """A cold cache: Ctrl-C reaches the C compilers too; none is left, none is reported as a cache
     failure (no CacheWarning line), no half library in the cache."""
-    cache = tmp_path / "cache"
+    cache, tmp = tmp_path / "cache", tmp_path / "tmp"
+    tmp.mkdir()
     before, _ = _interrupted(["plan", PAPER_PROBLEM, "--method", "topp", "--out", tmp_path / "plan"], tmp_path,
-                             "compile", "INT", env={"SHOULDER_CTRL_CACHE": str(cache)})
+                             "compile", "INT", env={"SHOULDER_CTRL_CACHE": str(cache), "TMPDIR": str(tmp)})
     assert not any("warning" in s.lower() for s in before), before
     assert not (tmp_path / "plan").exists()
     assert not [p.name for p in cache.rglob("*") if p.suffix == ".so"]
+    assert not list(tmp.iterdir())           # the private folder, the killed compiler's cc*.s files in it
 
 
 # -------------------------------------------------------------------------- the other commands
@@ -248,16 +250,46 @@ def test_run_stuck_in_a_native_call_is_ended_by_the_watchdog(tmp_path, sig, fast
     in the making and the earlier report in place."""
     out = tmp_path / "report"
     earlier = _earlier_output(out)
-    code, err, left = _hung([sys.executable, "-m", "shoulder_ctrl.cli", "run", fast_run_problem, "--out", out],
-                            tmp_path, "ipopt:*", sig)
-    assert f"test: SIG{sig} at ipopt:" in "\n".join(err), err
+    _ended_by_the_watchdog(["run", fast_run_problem, "--out", out], tmp_path, "ipopt:*", sig)
+    assert _snapshot(out) == earlier
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report"]     # no .report.*.tmp, no .part
+
+
+def test_plan_stuck_while_writing_leaves_no_part_file(tmp_path):
+    """Stuck between two files of ``plan`` (plan.csv under its ``.part`` name, the figures not yet
+    drawn): the watchdog removes the batch's ``.part`` files, the earlier files stay."""
+    out = tmp_path / "plan"
+    earlier = _earlier_output(out, report=False)
+    _ended_by_the_watchdog(["plan", PAPER_PROBLEM, "--method", "topp", "--out", out], tmp_path,
+                           "write:plan_torque.png", "TERM")
+    assert _snapshot(out) == earlier
+    assert not [p for p in tmp_path.rglob("*") if p.name.startswith(".")]
+
+
+def test_compiler_stuck_is_ended_with_no_cache_leftover(tmp_path):
+    """A cold cache, the signal while the first C compiler runs (in the main thread), which then stays
+    stuck: the compiler is killed, and no half library, no ``.part`` file in the cache and no
+    private compile folder in the temporary folder are left (the interpreter's own clean-up of a
+    TemporaryDirectory never runs after ``os._exit``)."""
+    cache, tmp = tmp_path / "cache", tmp_path / "tmp"
+    tmp.mkdir()
+    _ended_by_the_watchdog(["plan", PAPER_PROBLEM, "--method", "topp", "--out", tmp_path / "plan"], tmp_path,
+                           "compile", "INT", env={"SHOULDER_CTRL_CACHE": str(cache), "TMPDIR": str(tmp)})
+    assert not (tmp_path / "plan").exists()
+    assert not [p.name for p in cache.rglob("*") if p.suffix == ".so" or p.name.startswith(".")]
+    assert not list(tmp.iterdir())
+
+
+def _ended_by_the_watchdog(args, cwd: Path, at: str, sig: str, env: dict | None = None) -> None:
+    """``shoulder-ctrl ARGS`` hung at ``at`` (:func:`_hung`) ends as any interrupted command: 128 + the
+    signal, the one line last on stderr, no traceback, no process left."""
+    code, err, left = _hung([sys.executable, "-m", "shoulder_ctrl.cli", *map(str, args)], cwd, at, sig, env)
+    assert f"test: SIG{sig} at " in "\n".join(err), err
     assert code == CODES[sig], (code, err[-5:])
     assert err[-1] == f"error: interrupted by SIG{sig}", err[-5:]
     assert err.index(err[-1]) == len(err) - 1                  # one such line
     assert not any("Traceback" in s or "Fatal" in s or "WARNING" in s for s in err), err
     assert not left, f"processes left behind: {[_describe(pid) for pid in left]}"
-    assert _snapshot(out) == earlier
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["report"]     # no .report.*.tmp, no .part
 
 
 def test_abort_runs_every_clean_up_and_exits_128_plus_the_signal(tmp_path):
@@ -293,6 +325,45 @@ def test_abort_runs_every_clean_up_and_exits_128_plus_the_signal(tmp_path):
     assert res.stdout == "buffered"
     assert res.stderr.splitlines() == ["test: SIGTERM at here", "error: interrupted by SIGTERM"], res.stderr
     assert log.read_text().splitlines() == ["last", "first"]
+
+
+def test_abort_waits_for_an_open_deferred_block(tmp_path):
+    """A report's swap (a :func:`deferred` block) is never cut by the watchdog while it goes on: here
+    the block is still open when the grace period ends (its thread waits on an event); a helper
+    thread lets it end only once the watchdog waits for it, and the block's last act (a marker file)
+    is seen by the clean-up; then the main thread hangs for good."""
+    script = textwrap.dedent(f"""
+        import sys, threading
+        sys.path.insert(0, {str(ROOT)!r})
+        from pathlib import Path
+        from shoulder_ctrl import interrupts
+        interrupts.install(watchdog=True)
+        marker, log = Path(sys.argv[1]), Path(sys.argv[2])
+        interrupts.register(lambda: log.write_text("swap done" if marker.exists() else "cut in the swap"))
+        go = threading.Event()
+
+        def release():                   # the watchdog waits on the deferred block: let the block end
+            while not interrupts._deferred_done._waiters:
+                threading.Event().wait(0.01)
+            go.set()
+
+        try:
+            with interrupts.deferred():
+                interrupts.point("here")     # the signal: held back by the block
+                threading.Thread(target=release, daemon=True).start()
+                go.wait()
+                marker.write_text("renamed")
+        except interrupts.Interrupted:       # raised at the block's end; then stuck on the way out
+            interrupts._hang_natively()
+    """)
+    marker, log = tmp_path / "marker", tmp_path / "log.txt"
+    environ = {k: v for k, v in os.environ.items() if not k.startswith("SHOULDER_CTRL_TEST_")}
+    environ.update(SHOULDER_CTRL_TEST_SIGNAL_AT="here")
+    res = subprocess.run([sys.executable, "-c", script, str(marker), str(log)], capture_output=True, text=True,
+                         env=environ, timeout=HANG_S, start_new_session=True)
+    assert res.returncode == 130, res.stderr
+    assert res.stderr.splitlines() == ["test: SIGINT at here", "error: interrupted by SIGINT"], res.stderr
+    assert log.read_text() == "swap done"
 
 
 def test_main_in_process_leaves_no_watchdog_and_the_wakeup_fd_as_it_was(monkeypatch):

@@ -282,7 +282,8 @@ def _build(key: str, generate, cc: str) -> Path:
         t0 = time.perf_counter()
         # the loop's source on stdin (-x c -), the generated files from the folder
         proc = interrupts.run([cc, *codegen.CFLAGS, *includes, "-x", "c", "-", "-x", "none", *sources, "-o", "lib.so",
-                               "-lm"], cwd=root, input=loop, text=True)
+                               "-lm"], cwd=root, input=loop, text=True,
+                              env=dict(os.environ, TMPDIR=str(root)))    # its cc*.s files removed with the folder
         if proc.returncode != 0:
             raise RuntimeError(f"{cc} failed on the QP loop (exit {proc.returncode}): "
                                f"{codegen._first_line(proc.stderr, 'error')}")
