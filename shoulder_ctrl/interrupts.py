@@ -80,8 +80,10 @@ TEST_HANG_ENV = "SHOULDER_CTRL_TEST_NATIVE_HANG"
 #: seconds the watchdog gives the process, from the signal, to end through its own clean-up before
 #: it ends it (a stuck native call); the Python path takes 0.04-0.8 s (docs/outputs.md)
 ABORT_AFTER_S = 1.5
-#: seconds more the watchdog waits, at most, for an open :func:`deferred` block (two renames) to end
-DEFERRED_WAIT_S = 5.0
+#: seconds more the watchdog waits, at most, for an open :func:`deferred` block to end: a report's swap
+#: (two renames, then the earlier folder removed) or a batch's renames take milliseconds; other blocks
+#: hold a thread pool's join, which a thread stuck in native code would hold for good
+DEFERRED_WAIT_S = 2.0
 
 
 class Interrupted(KeyboardInterrupt):

@@ -366,6 +366,32 @@ def test_abort_waits_for_an_open_deferred_block(tmp_path):
     assert log.read_text() == "swap done"
 
 
+def test_sizing_thread_stuck_is_ended_in_the_join(tmp_path):
+    """A local sizing runner's worker thread stuck for good in native code when the signal comes: the
+    main thread raises and then waits in the pool's join (a deferred block, held for good); the
+    watchdog's wait for the block is bounded, it ends the process anyway."""
+    script = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(ROOT)!r})
+        from shoulder_ctrl import interrupts
+        from shoulder_ctrl.problem import load_problem
+        import shoulder_ctrl.motors as mo
+        interrupts.install(watchdog=True)
+        problem = load_problem({str(PAPER_PROBLEM)!r})
+        cyc = mo.duty_cycle(problem, "motion", dt=5e-3)
+        try:
+            mo.select(problem, None, [cyc], mo.SizingOptions(chunk_size=8), workers=2)
+        finally:
+            print("never here: the join waits for good", file=sys.stderr)
+    """)
+    environ = {k: v for k, v in os.environ.items() if not k.startswith("SHOULDER_CTRL_TEST_")}
+    environ.update(SHOULDER_CTRL_TEST_SIGNAL_AT="sizing", SHOULDER_CTRL_TEST_SIGNAL="TERM", **{HANG_ENV: "1"})
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=environ,
+                         timeout=HANG_S, start_new_session=True)
+    assert res.returncode == 143, res.stderr[-2000:]
+    assert res.stderr.splitlines()[-2:] == ["test: SIGTERM at sizing", "error: interrupted by SIGTERM"], res.stderr
+
+
 def test_main_in_process_leaves_no_watchdog_and_the_wakeup_fd_as_it_was(monkeypatch):
     """``cli.main`` starts the watchdog (its thread, the wakeup fd on its socket) and stops it on the
     way out, twice in a row: the caller's wakeup fd back, no thread, no file descriptor left."""
