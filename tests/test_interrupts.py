@@ -10,6 +10,10 @@ to be written, ...), an event, not a moment guessed with a sleep. The stop is ti
 process's ``test: SIGxxx at ...`` mark to its exit against a loose ceiling (the stops measured take
 well under a second), and each case checks that the work after the point never happened (the next
 stage line, the next file).
+
+With ``SHOULDER_CTRL_TEST_NATIVE_HANG=1`` the signalled thread then blocks for good in native code
+(a long MUMPS factorisation that never ends): only the watchdog thread can end those processes, so
+these cases are timed by nothing; without the watchdog they fail by the ``HANG_S`` guard.
 """
 
 import os
