@@ -1,10 +1,11 @@
-"""Drive mass and cost of a design (issue 23 item 1): the motor selection's quick sizing
-(:func:`shoulder_ctrl.motors.selection.select`, every catalogue motor and gearhead, every check) on the
+"""Drive mass and cost of a design by the full sizing (issue 23 item 1): the motor selection
+(:func:`shoulder_ctrl.motors.selection.select`, every catalogue motor and gearhead, every check: the
+ratings at the winding temperature, the thermal model, the voltage line, the inertia ratio) on the
 design's task at the study's ``duration``, the lightest feasible drive per joint (the selection's own
-ranking). The sizing takes 0.1-0.4 s per design (the design's model and the catalogue's checks), about
-100 x one design's batched evaluation, and the drive mass is a step function of the design (the
-catalogue is discrete): it is computed for the re-checked front's designs and the problem's own design,
-not used as an optimiser objective (docs/design.md).
+ranking). It takes about 0.1-0.2 s per design, about 100 x one design's batched evaluation: the study's
+objectives ``drive_mass`` and ``drive_cost`` use the batched quick sizing of :mod:`.quick_drives`
+instead, and this one sizes the re-checked front's designs and the problem's own design (the check of
+the quick picks with everything; docs/design.md).
 """
 
 from __future__ import annotations
@@ -34,8 +35,9 @@ def task_cycle(smp) -> object:
                      np.asarray(smp.task_d2) / (D * D), D)
 
 
-def drive_sizing(problem, mechanism, cycle, catalog=None, cand=None) -> dict:
-    """The lightest feasible drive per joint of ``mechanism`` (the problem's other tables) on ``cycle``.
+def drive_sizing(problem, mechanism, cycle, catalog=None, cand=None, options=None) -> dict:
+    """The lightest feasible drive per joint of ``mechanism`` (the problem's other tables) on ``cycle``
+    (``options``: the sizing's :class:`~shoulder_ctrl.motors.options.SizingOptions`, default its defaults).
 
     Returns
     -------
@@ -52,7 +54,7 @@ def drive_sizing(problem, mechanism, cycle, catalog=None, cand=None) -> dict:
     with _LOCK:
         # its model bound from the parametric one (no CasADi graph built per design: that was 3/4 of the time)
         own.__dict__["model"] = bind(parameter_vector(mechanism), mechanism)
-        res = select(own, catalog, cycles=[cycle], cand=cand, workers=1)
+        res = select(own, catalog, cycles=[cycle], options=options, cand=cand, workers=1)
     dec = res.decision()
     masses = [d.get("mass_kg") for d in dec]
     costs = [d.get("cost") for d in dec]

@@ -20,6 +20,9 @@ of :func:`~shoulder_ctrl.workspace.geometry.cone_grid` and the home posture) and
   duration; ``scaled_time``, the least T of this uniform scaling: the largest u = 1/T for which every
   slower scaling keeps |b u^2 + f_v k u + c| <= headroom max_torque - |f_c| (the Coulomb term bounded by
   its magnitude), |k| u <= max_speed and |j| u^2 <= max_acceleration (closed-form roots per sample);
+* **drive mass and cost** (when the context has a catalogue's :class:`~.quick_drives.DriveTable`): the
+  lightest catalogue configuration per joint covering the task's peak and RMS torque (with the drive's
+  reflected inertia) and peak speed at T = duration (:func:`~.quick_drives.quick_sizing`), NaN without;
 * **cycle time**: the time-optimal timing of the task's geometric path (the [path], or the motion's
   psi(t / duration)) from rest to rest under the same limits, by :func:`~.topp.min_time` on a grid of
   ``grid_points`` intervals, batched over the designs.
@@ -27,6 +30,7 @@ of :func:`~shoulder_ctrl.workspace.geometry.cone_grid` and the home posture) and
 
 from __future__ import annotations
 
+import math
 import threading
 from dataclasses import dataclass
 
@@ -40,7 +44,8 @@ from .family import Family, middle_axes
 METRICS = {"moving_mass": "kg", "cycle_time": "s", "scaled_time": "s", "peak_torque": "N*m", "rms_torque": "N*m",
            "min_dexterity": "1",
            "gci": "1", "home_dexterity": "1", "min_reach_margin": "rad", "min_singularity": "1",
-           "min_link_angle": "rad", "drive_ratio": "1"}
+           "min_link_angle": "rad", "drive_ratio": "1", "drive_mass": "kg", "drive_cost": "cost",
+           "drive_catalog_ratio": "1"}
 #: a process's evaluations one at a time (the numpy adapters' buffers are shared)
 _LOCK = threading.Lock()
 
@@ -126,6 +131,8 @@ class Context:
     headroom: float
     #: compute the link clearance (the study does when a min_link_angle is asked for)
     links: bool = True
+    #: the catalogue's configurations for the drive mass and cost (:func:`~.quick_drives.drive_table`; None: NaN)
+    drives: object = None
 
     @property
     def limits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -251,7 +258,7 @@ def scaled_task(abckj, duration, limits, headroom, fv, fc, eps) -> dict:
     bad = ~np.isfinite(tau).all(axis=(1, 2))
     for arr in (peak, rms, scaled):
         arr[bad] = np.inf
-    return {"tau": tau, "peak_torque": peak, "rms_torque": rms,
+    return {"tau": tau, "dtheta": k * u, "ddtheta": jj * u * u, "peak_torque": peak, "rms_torque": rms,
             "drive_ratio": np.where(bad, np.inf, ratio.max(axis=(1, 2))), "scaled_time": scaled}
 
 
@@ -281,6 +288,7 @@ def evaluate_block(ctx: Context, X) -> dict:
         X = np.atleast_2d(np.asarray(X, float))
         kin = kinematics(ctx.family, X, smp.psi, pm, links=ctx.links)
         dyn = torques(ctx.family, X, smp, ctx.limits, ctx.headroom, pm)
+        drv = _drives(ctx, dyn["tau"], dyn["dtheta"], dyn["ddtheta"], ctx.family.parameters(X))
     mc = len(smp.cone_psi)
     cone = slice(1, 1 + mc)
     dex = kin["dexterity"]
@@ -290,11 +298,36 @@ def evaluate_block(ctx: Context, X) -> dict:
         gci = np.where(ok, dex[:, cone] * w, 0.0).sum(axis=1) / np.where(ok, w, 0.0).sum(axis=1)
     nan_min = lambda a: np.where(np.isfinite(a).any(axis=1), np.nanmin(np.where(np.isfinite(a), a, np.inf), axis=1), np.nan)   # noqa: E731
     sing = np.minimum(kin["serial"].min(axis=2), kin["parallel"])
-    return {"moving_mass": ctx.family.link_mass(X) + ctx.family.fixed_mass(), "cycle_time": dyn["cycle_time"],
+    return drv | {"moving_mass": ctx.family.link_mass(X) + ctx.family.fixed_mass(), "cycle_time": dyn["cycle_time"],
             "scaled_time": dyn["scaled_time"],
             "peak_torque": dyn["peak_torque"], "rms_torque": dyn["rms_torque"], "min_dexterity": nan_min(dex),
             "gci": gci, "home_dexterity": dex[:, 0], "min_reach_margin": kin["reach"].min(axis=1),
             "min_singularity": nan_min(sing), "min_link_angle": nan_min(kin["link"]), "drive_ratio": dyn["drive_ratio"]}
+
+
+def _reflected(act) -> np.ndarray:
+    """The actuators' reflected rotor inertia N^2 J (3,), kg*m^2: the part of the model's torque the
+    catalogue's drives replace with their own."""
+    return np.asarray(act.rotor_inertia, float) * np.asarray(act.gear_ratio, float) ** 2
+
+
+def _drives(ctx: Context, tau, dtheta, ddtheta, P) -> dict:
+    """drive_mass, drive_cost, drive_catalog_ratio (n,) of the batch of parameters P (n, N_PARAMETERS)
+    (NaN without a drive table)."""
+    n = len(P)
+    if ctx.drives is None:
+        return {k: np.full(n, np.nan) for k in ("drive_mass", "drive_cost", "drive_catalog_ratio")}
+    from .quick_drives import quick_sizing, task_weights
+    smp = ctx.samples
+    r0 = _reflected(ctx.family.template.actuators)
+    pm = _parametric()
+    pm.compile(["joint_inertia"])
+    M = len(smp.task_psi)
+    Mth = np.asarray(pm.np.call("joint_inertia", np.tile(smp.task_psi, (n, 1)), np.repeat(P, M, axis=0))).reshape(n, M, 3, 3)
+    inertia = np.einsum("nmjj->nmj", Mth).max(axis=1) - r0
+    q = quick_sizing(ctx.drives, tau - r0 * ddtheta, dtheta, ddtheta, task_weights(smp.task_sigma, smp.duration),
+                     inertia)
+    return {k: q[k] for k in ("drive_mass", "drive_cost", "drive_catalog_ratio")}
 
 
 # ----------------------------------------------------------------------------- the plain path
@@ -362,7 +395,14 @@ def plain_metrics_of(ctx: Context, mech, *, bisection: int = 44) -> dict:
     okc = np.isfinite(dex[1:1 + mc])
     w = smp.cone_weights[okc]
     mass = sum(b.mass for b in mech.frame_links + mech.connecting_links) + fam.fixed_mass()
-    return {"moving_mass": mass, "cycle_time": float(topp_T[0]), "scaled_time": cycle,
+    drv = {k: math.nan for k in ("drive_mass", "drive_cost", "drive_catalog_ratio")}
+    if ctx.drives is not None:
+        from .quick_drives import plain_sizing
+        r0 = _reflected(mech.actuators)
+        Mth = np.asarray(model.np.joint_inertia(smp.task_psi)).reshape(-1, 3, 3) - np.diag(r0)
+        q = plain_sizing(ctx.drives, tau - r0 * ddth, dth, ddth, smp.task_sigma * D, Mth)
+        drv = {k: q[k] for k in drv}
+    return drv | {"moving_mass": mass, "cycle_time": float(topp_T[0]), "scaled_time": cycle,
             "peak_torque": float(np.max(np.abs(tau))),
             "rms_torque": float(np.sqrt(np.mean(tau * tau, axis=0)).max()), "min_dexterity": float(np.nanmin(dex)),
             "gci": float(np.sum(dex[1:1 + mc][okc] * w) / w.sum()) if w.size else np.nan,

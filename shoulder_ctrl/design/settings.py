@@ -5,7 +5,8 @@ line's budget options.
 The table (every angle in rad, lengths in m)::
 
     [design]
-    objectives = ["cycle_time", "moving_mass", "min_dexterity"]   # from OBJECTIVES (cycle_time: time-optimal)
+    objectives = ["cycle_time", "moving_mass", "min_dexterity"]   # from OBJECTIVES (cycle_time: time-optimal;
+                                 # drive_mass, drive_cost: the catalogue's lightest covering drives, quick sizing)
     task = "path"                # "path" (the [path] at the quintic time scaling) or "motion"
     duration = 2.0               # s: the task's time scaling for the torques and drive feasibility
     max_tilt = 0.4               # the required orientation workspace: tilt cone ...
@@ -50,7 +51,10 @@ DESIGN_KEYS = ("objectives", "task", "duration", "max_tilt", "torsion", "resolut
 CONSTRAINT_KEYS = ("min_reach_margin", "min_singularity", "min_dexterity", "min_link_angle", "torque_headroom")
 #: objective -> (unit, sense): +1 minimised, -1 maximised
 OBJECTIVES = {"cycle_time": ("s", 1), "scaled_time": ("s", 1), "moving_mass": ("kg", 1), "peak_torque": ("N*m", 1), "rms_torque": ("N*m", 1),
-              "min_dexterity": ("1", -1), "gci": ("1", -1), "home_dexterity": ("1", -1)}
+              "min_dexterity": ("1", -1), "gci": ("1", -1), "home_dexterity": ("1", -1), "drive_mass": ("kg", 1),
+              "drive_cost": ("cost", 1)}
+#: objectives of the catalogue's drives (:mod:`.quick_drives`): they add the constraint that a drive covers each joint
+DRIVE_OBJECTIVES = ("drive_mass", "drive_cost")
 TASKS = ("path", "motion")
 #: defaults of the arcs' mass model when the table gives none: radii (m) and linear density (kg/m)
 DEFAULT_ARCS = {"frame_radius": 0.10, "connecting_radius": 0.09, "linear_density": 0.63}
@@ -243,6 +247,11 @@ def design_settings(problem, **overrides) -> DesignSettings:
                 hint = f"; did you mean {close[0]!r}?" if close else ""
                 raise node.error(f"objectives[{i}]", o, "must be one of " + ", ".join(OBJECTIVES) + hint)
         values["objectives"] = tuple(objs)
+        for i, o in enumerate(objs):
+            if o in DRIVE_OBJECTIVES:
+                why = _drive_objective_problem(problem, o)
+                if why:
+                    raise node.error(f"objectives[{i}]", o, why)
     has_path, has_motion = "path" in problem.raw, problem.motion is not None
     task = node.str("task", "path" if has_path else "motion", choices=TASKS)
     if (task == "path" and not has_path) or (task == "motion" and not has_motion):
@@ -301,6 +310,20 @@ def design_settings(problem, **overrides) -> DesignSettings:
         values.get("population", d["population"]), values.get("evaluations", d["evaluations"]),
         values.get("max_seconds", d["max_seconds"]), values.get("seed", d["seed"]), values.get("chosen", d["chosen"]),
         values.get("refine", d["refine"]))
+
+
+def _drive_objective_problem(problem, objective: str) -> str:
+    """Why the catalogue of the design study (``[selection] catalog``, default the shipped one) cannot give
+    ``objective`` ('' when it can): no usable configuration, or (``drive_cost``) rows without a cost."""
+    from ..errors import ShoulderCtrlError
+    from .quick_drives import design_catalog, drive_table, unpriced
+    try:
+        catalog, options = design_catalog(problem)
+        drive_table(catalog, direct_drive=options.direct_drive)
+        why = unpriced(catalog, direct_drive=options.direct_drive) if objective == "drive_cost" else ""
+    except ShoulderCtrlError as exc:
+        return f"needs the catalogue's drives: {exc}"
+    return f"{why}: price every row or drop the objective" if why else ""
 
 
 def _override(key: str, value):

@@ -6,8 +6,10 @@ evaluated the same way for comparison.
 
 Objectives are minimised as ``sense * value`` (:data:`~.settings.OBJECTIVES`); constraints are
 ``g <= 0``: ``min_reach_margin - reach``, ``min_singularity - singularity``, ``min_dexterity -
-dexterity``, ``min_link_angle - link angle`` (when asked for) and ``drive_ratio - 1``. A design
-with a non-finite objective (a task sample out of reach) gets :data:`PENALTY`.
+dexterity``, ``min_link_angle - link angle`` (when asked for), ``drive_ratio - 1`` and, with a drive
+objective (``drive_mass``, ``drive_cost``), ``drive_catalog_ratio - 1`` (some catalogue drive covers each
+joint: :mod:`.quick_drives`). A design with a non-finite objective (a task sample out of reach) gets
+:data:`PENALTY`.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 from .. import interrupts
 from .evaluate import METRICS, Context, evaluate_block, plain_metrics, samples
 from .family import Family, family_frame
-from .settings import OBJECTIVES, DesignSettings, design_settings
+from .settings import DRIVE_OBJECTIVES, OBJECTIVES, DesignSettings, design_settings
 
 #: objective value given to a design whose objective is not finite
 PENALTY = 1e6
@@ -126,17 +128,31 @@ def make_family(problem, settings: DesignSettings) -> Family:
                   np.array([settings.variables[v][0] for v in free]), np.array([settings.variables[v][1] for v in free]))
 
 
+def _terms(settings: DesignSettings, m: dict) -> list:
+    """(name, g) of every constraint the settings impose on metrics ``m``."""
+    g = [("min_reach_margin", settings.min_reach_margin - m["min_reach_margin"]),
+         ("min_singularity", settings.min_singularity - m["min_singularity"]),
+         ("min_dexterity", settings.min_dexterity - m["min_dexterity"]), ("drive_ratio", m["drive_ratio"] - 1.0)]
+    if settings.min_link_angle > 0:
+        g.append(("min_link_angle", settings.min_link_angle - m["min_link_angle"]))
+    if uses_drives(settings):
+        g.append(("drive_catalog", m["drive_catalog_ratio"] - 1.0))
+    return g
+
+
+def uses_drives(settings: DesignSettings) -> bool:
+    """A drive objective is asked for (the study's evaluations then size the catalogue's drives)."""
+    return any(o in DRIVE_OBJECTIVES for o in settings.objectives)
+
+
 def constraints(settings: DesignSettings, m: dict) -> np.ndarray:
     """g <= 0 of metrics ``m`` (arrays (N,)), shape (N, n_g) (NaN counts as violated)."""
-    g = [settings.min_reach_margin - m["min_reach_margin"], settings.min_singularity - m["min_singularity"],
-         settings.min_dexterity - m["min_dexterity"], m["drive_ratio"] - 1.0]
-    if settings.min_link_angle > 0:
-        g.append(settings.min_link_angle - m["min_link_angle"])
-    G = np.stack([np.asarray(x, float) for x in g], axis=-1)
+    G = np.stack([np.asarray(x, float) for _, x in _terms(settings, m)], axis=-1)
     return np.where(np.isfinite(G), G, PENALTY)
 
 
-CONSTRAINT_NAMES = ("min_reach_margin", "min_singularity", "min_dexterity", "drive_ratio", "min_link_angle")
+CONSTRAINT_NAMES = ("min_reach_margin", "min_singularity", "min_dexterity", "drive_ratio", "min_link_angle",
+                    "drive_catalog")
 
 
 def objectives(settings: DesignSettings, m: dict) -> np.ndarray:
@@ -147,8 +163,9 @@ def objectives(settings: DesignSettings, m: dict) -> np.ndarray:
 
 def violations(settings: DesignSettings, m: dict) -> tuple:
     """Names of the constraints that metrics ``m`` (one design, floats) break."""
-    g = constraints(settings, {k: np.atleast_1d(v) for k, v in m.items()})[0]
-    return tuple(n for n, gi in zip(CONSTRAINT_NAMES, g) if gi > RECHECK_TOL)
+    m = {k: np.atleast_1d(v) for k, v in m.items()}
+    g = constraints(settings, m)[0]
+    return tuple(n for (n, _), gi in zip(_terms(settings, m), g) if gi > RECHECK_TOL)
 
 
 class Runner:
@@ -270,8 +287,10 @@ def run_design(problem, settings: DesignSettings | None = None, *, scheduler=Non
     settings = design_settings(problem) if settings is None else settings
     family = make_family(problem, settings)
     smp = samples(problem, settings)
-    ctx = Context(family, smp, settings.torque_headroom, links=settings.min_link_angle > 0)
-    fine = Context(family, samples(problem, settings, fine=2), settings.torque_headroom)
+    table = study_drives(problem, settings)
+    ctx = Context(family, smp, settings.torque_headroom, links=settings.min_link_angle > 0,
+                  drives=table if uses_drives(settings) else None)
+    fine = Context(family, samples(problem, settings, fine=2), settings.torque_headroom, drives=table)
     runner = Runner(ctx, scheduler)
     bar = _Progress(progress, settings.evaluations, f"design: {settings.population} designs a generation")
     last = [0]
@@ -335,6 +354,21 @@ def run_design(problem, settings: DesignSettings | None = None, *, scheduler=Non
                              {"study": len(smp.psi), "recheck": len(fine.samples.psi)}, reference)
 
 
+def study_drives(problem, settings: DesignSettings):
+    """The catalogue's :class:`~.quick_drives.DriveTable` of the study (``[selection]``'s catalogue and
+    options); None when it cannot be built and no drive objective needs it (the re-check then reports no
+    quick drive mass)."""
+    from ..errors import ShoulderCtrlError
+    from .quick_drives import design_catalog, drive_table
+    try:
+        catalog, options = design_catalog(problem)
+        return drive_table(catalog, direct_drive=options.direct_drive, max_inertia_ratio=options.max_inertia_ratio)
+    except ShoulderCtrlError:
+        if uses_drives(settings):
+            raise
+        return None
+
+
 def _free(family: Family, pt: DesignPoint) -> np.ndarray:
     return np.array([pt.variables[v] for v in family.free])
 
@@ -351,9 +385,10 @@ def _sized(problem, fine: Context, front: list, baseline, reference):
     (:mod:`.drives`, on the re-check's task samples); a sizing that cannot run says why in ``drives``."""
     from .drives import drive_sizing, task_cycle
     try:
-        from ..motors.catalog import candidates, load_catalog
-        catalog = load_catalog()
-        cand = candidates(catalog)
+        from ..motors.catalog import candidates
+        from .quick_drives import design_catalog
+        catalog, options = design_catalog(problem)
+        cand = candidates(catalog, direct_drive=options.direct_drive)
         cycle = task_cycle(fine.samples)
     except Exception as exc:          # noqa: BLE001  (no catalogue: the study stands without drives)
         why = {"error": f"{type(exc).__name__}: {str(exc)[:160]}"}
@@ -364,7 +399,7 @@ def _sized(problem, fine: Context, front: list, baseline, reference):
     def size(pt, mech):
         interrupts.check()
         try:
-            return replace(pt, drives=drive_sizing(problem, mech, cycle, catalog, cand))
+            return replace(pt, drives=drive_sizing(problem, mech, cycle, catalog, cand, options))
         except Exception as exc:      # noqa: BLE001  (one design's sizing failing is said in its row)
             return replace(pt, drives={"error": f"{type(exc).__name__}: {str(exc)[:160]}"})
 

@@ -22,12 +22,13 @@ if TYPE_CHECKING:
     from ..design import DesignStudyResult
 
 FIGURES = ("design_front.png", "design_geometry.png", "design_history.png")   # and design<k>_workspace_maps.png
-_SUFFIX = {"rad": "rad", "m": "m", "kg/m": "kg_per_m", "s": "s", "kg": "kg", "N*m": "Nm", "1": "1"}
+_SUFFIX = {"rad": "rad", "m": "m", "kg/m": "kg_per_m", "s": "s", "kg": "kg", "N*m": "Nm", "1": "1", "cost": ""}
 
 
 def column(name: str, unit: str) -> str:
-    """A CSV column name with its unit, e.g. ``cycle_time_s``, ``linear_density_kg_per_m``, ``gci_1``."""
-    return f"{name}_{_SUFFIX[unit]}"
+    """A CSV column name with its unit, e.g. ``cycle_time_s``, ``linear_density_kg_per_m``, ``gci_1``
+    (a cost, in the catalogue's currency: its name alone, ``drive_cost``)."""
+    return f"{name}_{_SUFFIX[unit]}" if _SUFFIX[unit] else name
 
 
 def pareto_columns(result: DesignStudyResult) -> dict:
@@ -43,9 +44,10 @@ def pareto_columns(result: DesignStudyResult) -> dict:
         cols[column(v, UNITS[v])] = np.array([p.variables[v] for p in front], float)
     for m, unit in METRICS.items():
         cols[column(m, unit)] = np.array([p.metrics[m] for p in front], float)
-    # the motor selection's lightest feasible drives on the task (NaN: not sized or no feasible drive)
-    cols["drive_mass_kg"] = np.array([_or_nan(p.drives.get("drive_mass_kg")) for p in front], float)
-    cols["drive_cost"] = np.array([_or_nan(p.drives.get("drive_cost")) for p in front], float)
+    # drive_mass_kg, drive_cost: the quick sizing (the objectives); the full sizing's (the motor selection's
+    # lightest feasible drives on the task, every check; NaN: not sized or no feasible drive):
+    cols["drive_mass_full_kg"] = np.array([_or_nan(p.drives.get("drive_mass_kg")) for p in front], float)
+    cols["drive_cost_full"] = np.array([_or_nan(p.drives.get("drive_cost")) for p in front], float)
     return cols
 
 
@@ -255,7 +257,7 @@ def design_page(summary: dict) -> str:
     head = "| design | " + " | ".join(f"{m} ({METRICS[m]})" for m in shown) + " |"
     rows = [head, "|" + "---|" * (len(shown) + 1)]
     front = summary["front"]
-    head = head[:-1] + "| drive mass (kg) |"
+    head = head[:-1] + "| drive mass, full sizing (kg) |"
     rows = [head, "|" + "---|" * (len(shown) + 2)]
 
     def cells(pt):
