@@ -221,12 +221,15 @@ def quick_sizing(table: DriveTable, tau, dtheta, ddtheta, weights, inertia) -> d
     w = np.asarray(weights, float)
     r = table.reflected_inertia
     N = len(tau)
-    # peak |tau + r ddtheta| over the samples, (N, C, 3): blocks of designs keep the (N, C, Mt, 3) temporary small
-    peak = np.empty((N, len(r), 3))
-    step = max(1, 2_000_000 // max(1, len(r) * tau.shape[1] * 3))
-    for s in range(0, N, step):
-        t = tau[s:s + step, None] + r[None, :, None, None] * ddth[s:s + step, None]
-        peak[s:s + step] = np.abs(t).max(axis=2)
+    # peak |tau + r ddtheta| over the samples, (N, C, 3), one sample at a time into one (N, C, 3) buffer (half
+    # the time of the (N, C, Mt, 3) temporary)
+    peak = np.zeros((N, len(r), 3))
+    buf = np.empty_like(peak)
+    rc = r[None, :, None]
+    for m in range(tau.shape[1]):
+        np.multiply(rc, ddth[:, m, None, :], out=buf)
+        buf += tau[:, m, None, :]
+        np.maximum(peak, np.abs(buf, out=buf), out=peak)
     W = w.sum()
     Stt, Sta, Saa = (np.einsum("m,nmj,nmj->nj", w, a, b) / W for a, b in ((tau, tau), (tau, ddth), (ddth, ddth)))
     rms = np.sqrt(np.maximum(Stt[:, None] + 2 * r[None, :, None] * Sta[:, None] + (r * r)[None, :, None] * Saa[:, None],
