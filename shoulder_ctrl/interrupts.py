@@ -36,10 +36,11 @@ compiler's private folders, the co-design's worker processes), kills the childre
 flushes stdout, writes ``error: interrupted by SIGINT`` (or ``SIGTERM``) to fd 2 with ``os.write``
 (no stream lock the stuck thread may hold) and calls ``os._exit(128 + signum)``. Skipping the
 interpreter's own exit is safe there: nothing this package writes gets its final name except by a
-rename (a staged folder swapped in, a ``.part`` file renamed), every temporary file or folder and
-child process is one of those clean-ups, and the swap's renames are waited for, so the earlier
-output stays whole. A library caller that catches :class:`Interrupted` and carries on keeps the
-default ``watchdog=False``.
+rename (a staged folder swapped in, a ``.part`` file renamed), the temporary files, folders and
+child processes are those clean-ups' (not yet: ``export/``'s private compile folders and the
+selection loop's process pool), and the swap's renames are waited for, so the earlier output stays
+whole. A library caller that catches :class:`Interrupted` and carries on keeps the default
+``watchdog=False``.
 
 For tests, ``SHOULDER_CTRL_TEST_SIGNAL_AT=PATTERN`` (an ``fnmatch`` pattern) makes the process
 send itself ``SHOULDER_CTRL_TEST_SIGNAL`` (``INT``, the default, or ``TERM``) once, at the first
