@@ -426,3 +426,25 @@ def test_main_in_process_leaves_no_watchdog_and_the_wakeup_fd_as_it_was(monkeypa
         writer.close()
     assert len(seen) == 2 and all(fd not in (-1, writer.fileno()) and n == 1 for fd, n in seen), seen
     assert name not in [t.name for t in threading.enumerate()]
+
+
+def test_install_twice_keeps_one_watchdog():
+    """The command line installs before its imports (``armed=False``) and again in ``main``: one
+    thread, one socket pair; :func:`uninstall` puts back the wakeup fd found by the first."""
+    import threading
+    from shoulder_ctrl import interrupts
+    name = "shoulder_ctrl-interrupt-watchdog"
+    fds = sorted(os.listdir("/proc/self/fd"))
+    try:
+        interrupts.install(armed=False, watchdog=True)
+        during = signal.set_wakeup_fd(-1)
+        signal.set_wakeup_fd(during)
+        interrupts.install(watchdog=True)
+        assert signal.set_wakeup_fd(during) == during
+        assert [t.name for t in threading.enumerate()].count(name) == 1
+        assert len(os.listdir("/proc/self/fd")) == len(fds) + 2         # the one socket pair
+    finally:
+        interrupts.uninstall()
+    assert signal.set_wakeup_fd(-1) == -1
+    assert name not in [t.name for t in threading.enumerate()]
+    assert sorted(os.listdir("/proc/self/fd")) == fds
