@@ -245,8 +245,9 @@ def _hung(args, cwd: Path, at: str, sig: str, env: dict | None = None):
     return proc.returncode, err.splitlines(), _session_processes(proc.pid)
 
 
-@pytest.mark.parametrize("sig", ["INT", "TERM"])
-def test_run_stuck_in_a_native_call_is_ended_by_the_watchdog(tmp_path, sig, fast_run_problem):
+@pytest.mark.parametrize("at, sig", [("ipopt:*", "INT"), ("ipopt:*", "TERM"),
+                                     ("stage:plan", "INT")])   # two stages' files in the staged folder
+def test_run_stuck_in_a_native_call_is_ended_by_the_watchdog(tmp_path, at, sig, fast_run_problem):
     """Issue 19: one IPOPT iteration (a MUMPS factorisation) can last a minute, and Python runs its
     signal handler only when the main thread is back in bytecode. Here the main thread never comes
     back (a mutex locked twice inside the iteration callback, the GIL released): the watchdog
@@ -254,7 +255,7 @@ def test_run_stuck_in_a_native_call_is_ended_by_the_watchdog(tmp_path, sig, fast
     in the making and the earlier report in place."""
     out = tmp_path / "report"
     earlier = _earlier_output(out)
-    _ended_by_the_watchdog(["run", fast_run_problem, "--out", out], tmp_path, "ipopt:*", sig)
+    _ended_by_the_watchdog(["run", fast_run_problem, "--out", out], tmp_path, at, sig)
     assert _snapshot(out) == earlier
     assert sorted(p.name for p in tmp_path.iterdir()) == ["report"]     # no .report.*.tmp, no .part
 
