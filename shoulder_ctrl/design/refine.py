@@ -1,5 +1,7 @@
-"""Gradient refinement of chosen designs: SLSQP (scipy) on the study grid, gradients by central
-differences whose 2 n + 1 designs are evaluated in one batch (:func:`~.evaluate.evaluate_block`).
+"""Gradient refinement of chosen designs: IPOPT (:mod:`.refine_ipopt`) when the study has an objective
+the parametric CasADi model expresses smoothly (moving mass, peak or RMS torque), else SLSQP (scipy) on
+the study grid, gradients by central differences whose 2 n + 1 designs are evaluated in one batch
+(:func:`~.evaluate.evaluate_block`); :func:`refine_design` chooses.
 
 Each design x0 is refined by the epsilon-constraint problem
 
@@ -67,6 +69,19 @@ def refine_one(ctx: Context, settings, x0, evaluate=None):
     return x0
 
 
+def refine_design(ctx: Context, settings, x0) -> tuple:
+    """(refined design (n_free,), a line saying how): IPOPT when an objective is smooth
+    (:data:`~.refine_ipopt.SMOOTH`), else SLSQP (:func:`refine_one`)."""
+    from .refine_ipopt import SMOOTH, refine_ipopt
+    if any(o in SMOOTH for o in settings.objectives):
+        r = refine_ipopt(ctx, settings, x0)
+        return r.x, f"ipopt: {r.message}"
+    x = refine_one(ctx, settings, x0)
+    lo, hi = ctx.family.lower, ctx.family.upper
+    start = np.clip(np.asarray(x0, float), lo + STEP * (hi - lo), hi - STEP * (hi - lo))    # refine_one's start
+    return x, "slsqp: " + ("no step accepted" if np.array_equal(x, start) else "step accepted")
+
+
 def refine(ctx: Context, settings, designs) -> list[np.ndarray]:
-    """:func:`refine_one` of each design of ``designs`` (each (n_free,))."""
-    return [refine_one(ctx, settings, x) for x in designs]
+    """:func:`refine_design` of each design of ``designs`` (each (n_free,)), the designs alone."""
+    return [refine_design(ctx, settings, x)[0] for x in designs]

@@ -80,7 +80,8 @@ class DesignStudyResult:
     history : tuple of (int, float)
         (evaluations, best feasible first objective) after each generation.
     refined : tuple of DesignPoint
-        The chosen designs after the gradient refinement (empty when off).
+        The chosen designs after the gradient refinement (empty when off); ``refine_notes`` how each was
+        refined (:func:`~.refine.refine_design`).
     success : bool
     message : str
     """
@@ -105,6 +106,8 @@ class DesignStudyResult:
     #: the problem's own geometry (when it is a member of the family) with the family's arcs: separates
     #: what the geometry buys from what the lighter mass model does
     reference: DesignPoint | None = None
+    #: per refined design, how it was refined (IPOPT or SLSQP, the objective's change, steps)
+    refine_notes: tuple = ()
 
     def summary(self) -> dict:
         """JSON-able summary (SI units; see docs)."""
@@ -115,7 +118,7 @@ class DesignStudyResult:
                 "front": [p.summary() for p in self.front], "rejected_on_recheck": [p.summary() for p in self.rejected],
                 "chosen": list(self.chosen), "baseline": None if self.baseline is None else self.baseline.summary(),
                 "reference_with_arcs": None if self.reference is None else self.reference.summary(),
-                "refined": [p.summary() for p in self.refined],
+                "refined": [p.summary() for p in self.refined], "refine_notes": list(self.refine_notes),
                 "history": [list(h) for h in self.history], "units": dict(METRICS)}
 
 
@@ -323,12 +326,14 @@ def run_design(problem, settings: DesignSettings | None = None, *, scheduler=Non
     F_front = np.array([[OBJECTIVES[o][1] * p.metrics[o] for o in settings.objectives] for p in front]).reshape(
         len(front), len(settings.objectives))
     chosen = tuple(spread(F_front, settings.chosen))
-    refined = ()
+    refined, refine_notes = (), ()
     if settings.refine and chosen:
-        from .refine import refine
-        refined = tuple(_point(family, x, plain_metrics(fine, x), settings)
-                        for x in refine(ctx, settings, [_free(family, front[i]) for i in chosen]))
+        from .refine import refine_design
+        xs, refine_notes = zip(*(refine_design(ctx, settings, _free(family, front[i])) for i in chosen))
+        refined = tuple(_point(family, x, plain_metrics(fine, x), settings) for x in xs)
         # a refined design the finer grid refuses is not reported: its front design stands
+        refine_notes = tuple(n if r.feasible else n + "; refused by the re-check on the finer grid: the front design stands"
+                             for n, r in zip(refine_notes, refined))
         refined = tuple(r if r.feasible else front[i] for r, i in zip(refined, chosen))
     baseline = None
     try:
@@ -351,7 +356,7 @@ def run_design(problem, settings: DesignSettings | None = None, *, scheduler=Non
            f"{problem.name}: no feasible design found in {done} evaluations ({len(rejected)} refused on re-check)")
     return DesignStudyResult(problem.name, settings, family, tuple(front), tuple(rejected), chosen, baseline, done, gens,
                              where, wall, done / wall if wall > 0 else float("nan"), tuple(history), refined, ok, msg,
-                             {"study": len(smp.psi), "recheck": len(fine.samples.psi)}, reference)
+                             {"study": len(smp.psi), "recheck": len(fine.samples.psi)}, reference, tuple(refine_notes))
 
 
 def study_drives(problem, settings: DesignSettings):
