@@ -279,3 +279,13 @@ def test_drive_cost_needs_a_priced_catalogue(tmp_path):
     # a misspelt drive objective: did-you-mean, as every key
     with pytest.raises(ProblemFileError, match=r"design\.objectives\[1\] = 'drive_mas': .*did you mean 'drive_mass'"):
         load_problem(_with(tmp_path, '["cycle_time", "drive_mas"]'))
+
+
+def test_cli_refuses_drive_cost_with_the_shipped_catalogue(tmp_path, capsys):
+    """Through the command line: exit 2, one line on stderr naming the key, before any work (no --out)."""
+    from shoulder_ctrl.cli import main
+    f = _with(tmp_path, '["cycle_time", "drive_cost"]')
+    assert main(["design", str(f), "--no-main-job", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "design.objectives[1] = 'drive_cost'" in err and "\n" not in err
+    assert not (tmp_path / "o").exists()

@@ -25,13 +25,10 @@ def task_cycle(smp) -> object:
         :func:`~shoulder_ctrl.design.evaluate.samples` (the re-check's: the torques the front reports).
     """
     from ..motors.loads import DutyCycle
+    from .quick_drives import task_weights
     D = float(smp.duration)
     sigma = np.asarray(smp.task_sigma, float)
-    w = np.empty(len(sigma))
-    h = np.diff(sigma) * D
-    w[:-1], w[-1] = h / 2, 0.0
-    w[1:] += h / 2
-    return DutyCycle("design task", sigma * D, w, np.asarray(smp.task_psi, float), np.asarray(smp.task_d1) / D,
+    return DutyCycle("design task", sigma * D, task_weights(sigma, D), np.asarray(smp.task_psi, float), np.asarray(smp.task_d1) / D,
                      np.asarray(smp.task_d2) / (D * D), D)
 
 
