@@ -4,12 +4,15 @@ SLSQP, and a study refined with it."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from conftest import PROBLEMS
+from conftest import HANG_S, PROBLEMS
 from shoulder_ctrl import load_problem
 from shoulder_ctrl.design import evaluate as ev
 from shoulder_ctrl.design import study as st
@@ -118,3 +121,18 @@ def test_refined_study(problem):
         F = st.objectives(s, ev.evaluate_block(study, np.vstack([free(r), free(result.front[i])])))
         assert (F[0] <= F[1] + 1e-12 * np.abs(F[1])).all(), (F, note)   # on the study grid, where it was accepted
     assert result.summary()["refine_notes"] == list(result.refine_notes)
+
+
+def test_ctrl_c_inside_the_ipopt_refinement(tmp_path):
+    """The command line signalled inside an IPOPT iteration of the refinement (interrupts.point in the
+    solver's iteration callback, an event, not a sleep): exit 130, the one line last, no traceback, nothing
+    written."""
+    out = tmp_path / "out"
+    env = dict(os.environ, SHOULDER_CTRL_TEST_SIGNAL_AT="ipopt:design_refine", MPLBACKEND="Agg")
+    res = subprocess.run([sys.executable, "-m", "shoulder_ctrl.cli", "design", str(DESIGN), "--evaluations", "32",
+                          "--population", "16", "--refine", "--no-figures", "--no-main-job", "--out", str(out)],
+                         capture_output=True, text=True, env=env, timeout=HANG_S, start_new_session=True)
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 130, res.stderr
+    assert "test: SIGINT at ipopt:design_refine" in lines and lines[-1] == "error: interrupted by SIGINT", res.stderr
+    assert "Traceback" not in res.stderr and not out.exists()
