@@ -187,6 +187,11 @@ def test_batched_drive_mass_equals_the_plain_path(problem):
             b, p = batch[name][k], plain[name]
             assert (b == pytest.approx(p, rel=1e-9)) if np.isfinite(p) else not np.isfinite(b), (k, name, b, p)
         assert np.isnan(batch["drive_cost"][k]) and np.isnan(plain["drive_cost"])      # an unpriced catalogue
+    # the context as a Dask worker gets it (pickled, the drive table with it): the same numbers
+    import pickle
+    again = ev.evaluate_block(pickle.loads(pickle.dumps(ctx)), X)
+    np.testing.assert_array_equal(again["drive_mass"], batch["drive_mass"])
+    np.testing.assert_array_equal(again["drive_catalog_ratio"], batch["drive_catalog_ratio"])
     # without a drive table (no drive objective) the metrics are NaN and the study's constraints unchanged
     bare = ev.evaluate_block(replace(ctx, drives=None), X[:2])
     assert np.isnan(bare["drive_mass"]).all() and st.constraints(s, bare).shape[1] == 4
