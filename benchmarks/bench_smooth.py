@@ -74,6 +74,7 @@ def main(argv=None) -> None:
     first, warm = [], []
     for _ in range(args.repeat):
         smooth_module._NLPS.clear()          # the NLP and its stored solutions dropped: a first call
+        smooth_module._MEMORY.clear()
         t0 = time.perf_counter()
         smooth(15.0)
         first.append(time.perf_counter() - t0)

@@ -238,8 +238,7 @@ def test_a_candidate_drive_is_planned_from_the_previous_drives_plan(paper_proble
     cont = plan(q, "smooth")
     assert first.success and cont.success and cont.details["restarts"] == 0
     assert used and used[-1] is True                   # the last plan began from another model's solution
-    for nlp in smooth._NLPS.values():                  # forget every solution: the cold start
-        nlp.memory.clear()
+    smooth._MEMORY.clear()                             # forget every solution: the cold start
     used.clear()
     cold = plan(q, "smooth")
     assert cold.success and not used

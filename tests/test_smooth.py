@@ -238,3 +238,63 @@ def test_plan_report_shows_ruckig_beside_topp(ref, tmp_path):
     rep = plan_report(res, timing.model_for(ref), tmp_path)
     assert f"TOPP along the same path and limits: {res.details['topp_duration_s']:.4f} s" in rep.markdown
     assert rep.summary["details"]["topp_duration_s"] == res.details["topp_duration_s"]
+
+
+def _geared(ref):
+    from shoulder_ctrl.drives import drive_from_catalog
+    from shoulder_ctrl.motors.catalog import load_catalog
+    from shoulder_ctrl.selection_loop import problem_with_drives
+    d = drive_from_catalog(load_catalog(), "faulhaber-3564K012B", "robotis-DYD-11-033")
+    return problem_with_drives(ref, (d,) * 3)
+
+
+def _plan_with(monkeypatch, problem, above, after=None):
+    """The smooth plan of ``problem`` with SPEED_ROWS_ABOVE = ``above``, from an empty memory (or the one
+    the smooth plan of ``after`` leaves); also whether each IPOPT solve had the speed rows."""
+    from shoulder_ctrl.timing import smooth as sm
+    sm._MEMORY.clear()
+    if after is not None:
+        timing.plan(after, "smooth")
+    monkeypatch.setattr(sm, "SPEED_ROWS_ABOVE", above)
+    used = []
+    real = sm._Transcription.solve
+
+    def spy(self, *a, **k):
+        used.append(self.speed_rows)
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(sm._Transcription, "solve", spy)
+    res = timing.plan(problem, "smooth")
+    monkeypatch.undo()
+    return res, used
+
+
+def test_speed_rows_are_dropped_only_where_the_speed_cannot_bind(ref, monkeypatch):
+    """The selection loop's case: a geared drive planned after the direct drive on the paper's path. The
+    start (the direct drive's timing, stretched) uses ~30 % of the geared joint speed limit, so the smooth
+    NLP has no speed rows and gives the plan the full NLP gives from the same start (the same optimum: 1e-6
+    of the duration, IPOPT's tol 1e-7 and the re-expansion's 1e-3 in s leave less), within the speed
+    limit on the fine re-check. The direct drive itself (its 6 rad/s binds) keeps them; so does a first
+    plan whose torque-only optimum comes near the limit (the geared drive's TOPP reaches > 90 % of it)."""
+    q = _geared(ref)
+    fast, used = _plan_with(monkeypatch, q, 0.9, after=ref)
+    assert fast.success and used and not any(used)
+    full, used_full = _plan_with(monkeypatch, q, 0.0, after=ref)
+    assert full.success and all(used_full)
+    assert fast.duration_s == pytest.approx(full.duration_s, rel=1e-6)
+    assert np.all(fast.max_abs_joint_rate < 0.9 * q.actuators.max_speed)
+    direct, used = _plan_with(monkeypatch, ref, 0.9)
+    assert direct.success and all(used)
+    assert np.max(direct.max_abs_joint_rate / ref.actuators.max_speed) > 0.9
+    first, used = _plan_with(monkeypatch, q, 0.9)
+    assert first.success and all(used) and first.duration_s == pytest.approx(full.duration_s, rel=1e-6)
+
+
+def test_a_speed_violation_without_the_rows_puts_them_back(ref, monkeypatch):
+    """Rows dropped where the speed does bind (the threshold forced above any use): the fine re-check finds
+    the speed exceeded, the full NLP is solved from there, and the plan is the normal one."""
+    forced, used = _plan_with(monkeypatch, ref, 1e9)
+    assert used[0] is False and used[-1] is True
+    normal, _ = _plan_with(monkeypatch, ref, 0.9)
+    assert forced.success and forced.duration_s == pytest.approx(normal.duration_s, rel=1e-6)
+    assert forced.max_limit_violation <= 1e-3

@@ -16,7 +16,8 @@ re-timing removed. Here instead the transcription is over *time*, which has no s
     nodes, constant path jerk u per interval (s(t) piecewise cubic: C2 in time; theta C2; the
     feed-forward torque continuous, its rate bounded), exact triple-integrator steps;
     at every node: |tau_j| <= headroom * max_torque_j, |k_j sdot| <= max_speed_j (also at
-    the interval midpoints),
+    the interval midpoints; these speed rows are left out where the speed cannot bind, see
+    :func:`smooth_topp`: half the inequality rows, ~45 % of an IPOPT iteration),
     |k_j sddot + j_j sdot^2| <= max_acceleration_j, and with the jerk on either side of the node
     |dtau_j/dt| = |a' sdot sddot + a u + b' sdot^3 + 2 b sdot sddot + c' sdot (+ friction)|
     <= max_torque_rate_j and |dddtheta_j| = |k' sdot sddot + k u + j' sdot^3 + 2 j sdot sddot|
@@ -129,7 +130,7 @@ class _Transcription:
     :meth:`solve` re-expands about the solution until the nodes move by less than 1e-3.
     """
 
-    def __init__(self, act, n, limits: Limits):
+    def __init__(self, act, n, limits: Limits, speed_rows: bool = True):
         # normalised time tau = t / T: the variables are s and its tau-derivatives V = T sdot,
         # W = T^2 sddot and Z = T^3 u (all O(1)-O(100)), so the triple-integrator steps are
         # *linear* (T-free) and only the limit rows carry T. x = (S, V, W at the n + 1 nodes, Z on
@@ -172,10 +173,11 @@ class _Transcription:
 
         g = [s1 - (s0 + v0 * dt + w0 * dt**2 / 2 + z * dt**3 / 6), v1 - (v0 + w0 * dt + z * dt**2 / 2),
              w1 - (w0 + z * dt)]
-        g += [k_of(s0, pk0, jj) * sd_mid for jj in range(3)] + [k_of(s1, pk1, jj) * sd_mid for jj in range(3)]
+        if speed_rows:
+            g += [k_of(s0, pk0, jj) * sd_mid for jj in range(3)] + [k_of(s1, pk1, jj) * sd_mid for jj in range(3)]
         fun = ca.Function("smooth_interval", [ca.vertcat(s0, v0, w0, z, s1, v1, w1, T), ca.vertcat(pk0, pk1, sh)],
                           [reg * z**2 * dt, ca.vertcat(*g)])
-        labels = [("dynamics", -1)] * 3 + [("speed", jj) for jj in range(3)] * 2
+        labels = [("dynamics", -1)] * 3 + ([("speed", jj) for jj in range(3)] * 2 if speed_rows else [])
         blocks.append(Block(fun, np.array([[iS(k), iV(k), iW(k), iZ(k), iS(k + 1), iV(k + 1), iW(k + 1), iT]
                                            for k in range(n)]),
                             rows=np.array([rows(labels) for _ in range(n)]),
@@ -185,6 +187,8 @@ class _Transcription:
         # side; one interval's at the ends)
         s_, v_, w_, ul, ur = (ca.SX.sym(nm) for nm in ("s", "v", "w", "ul", "ur"))
         par = ca.SX.sym("par", NPAR)
+        if speed_rows:
+            kinds = ["speed", *kinds]
         node_g, labels = _node_rows(act, kinds, s_, v_, w_, [ul, ur], T, par, env)
         end_g, _ = _node_rows(act, kinds, s_, v_, w_, [ul, ul], T, par, env)
         mid = ca.Function("smooth_node", [ca.vertcat(s_, v_, w_, ul, ur, T), ca.vertcat(par, sh)], [ca.SX(0), node_g])
@@ -206,20 +210,21 @@ class _Transcription:
         self.solver = None
 
     @classmethod
-    def cached(cls, model, path, act, n, limits: Limits, zero_end_acceleration, sd_start, sd_end, ipopt_options):
-        """The transcription for this structure (built once per interval count, friction and kinds
-        of limit; the path enters through the parameters), set up for ``model`` and ``path``."""
+    def cached(cls, model, path, act, n, limits: Limits, zero_end_acceleration, sd_start, sd_end, ipopt_options,
+               cg=None, speed_rows: bool = True):
+        """The transcription for this structure (built once per interval count, friction, kinds of
+        limit and whether it has speed rows; the path enters through the parameters), set up for
+        ``model`` and ``path`` (``cg``: the path coefficients at the nodes, when computed already)."""
         kinds = tuple(bool(np.isfinite(getattr(limits, k)).any())
                       for k in ("max_acceleration", "max_torque_rate", "max_jerk", "no_load_speed"))
         key = (n, act.has_friction, tuple(np.ravel(act.viscous_friction)), tuple(np.ravel(act.coulomb_friction)),
-               float(act.coulomb_smoothing), kinds, repr(sorted((ipopt_options or {}).items())))
+               float(act.coulomb_smoothing), kinds, bool(speed_rows), repr(sorted((ipopt_options or {}).items())))
         self = _NLPS.get(key)
         if self is None:
-            self = _NLPS[key] = cls(act, n, limits)
+            self = _NLPS[key] = cls(act, n, limits, speed_rows)
+        self.speed_rows = bool(speed_rows)
         self.model, self.path = model, path
-        if not hasattr(self, "memory"):
-            self.memory = {}             # last solution per path geometry and end conditions (warm starts)
-        self.cg = coefficients(model, path, np.linspace(0.0, 1.0, n + 1))
+        self.cg = cg if cg is not None else coefficients(model, path, np.linspace(0.0, 1.0, n + 1))
         self.zero_acc, self.sd = zero_end_acceleration, np.array([sd_start, sd_end], float)
         return self
 
@@ -330,7 +335,7 @@ def _node_rows(act, kinds, S, V, W, jerks, T, par, env):
 
     ``S``, ``V``, ``W``: the node's s and normalised derivatives; ``jerks``: the normalised path
     jerk Z before and after the node; ``par``: its NPAR expansion parameters; ``env``: T / w0 per
-    joint. Rows: per joint torque and speed, then the ``kinds`` present (acceleration, envelope
+    joint. Rows: per joint torque, then the ``kinds`` present (speed, acceleration, envelope
     (two rows), torque rate and jerk (one per side)).
     """
     SD, SDD = V / T, W / T**2
@@ -353,7 +358,7 @@ def _node_rows(act, kinds, S, V, W, jerks, T, par, env):
             fv, fc = float(act.viscous_friction[jj]), float(act.coulomb_friction[jj])
             tau = tau + fv * th_d + fc * ca.tanh(th_d / eps)
             fric_rate = fv * th_dd + fc * (1 - ca.tanh(th_d / eps) ** 2) * th_dd / eps
-        rows = [("torque", tau), ("speed", th_d)]
+        rows = [("torque", tau)] + ([("speed", th_d)] if "speed" in kinds else [])
         if "acceleration" in kinds:
             rows.append(("acceleration", th_dd))
         if "envelope" in kinds:     # |tau| + (T / w0) |dtheta| <= T, exactly, as two rows in [-T, T]
@@ -438,13 +443,12 @@ def smooth_topp(problem, path: Path | None = None, *, grid_points: int = DEFAULT
                      base.no_load_speed, base.peak_torque, _per_joint(max_torque_rate, "max_torque_rate"),
                      _per_joint(max_jerk, "max_jerk"))
     n = int(grid_points) - 1
-    nlp = _Transcription.cached(model, path, act, n, nominal, bool(zero_end_acceleration), sd_start, sd_end,
-                                ipopt_options)
-    s = np.linspace(0.0, 1.0, len(nlp.cg["c"]))
+    s = np.linspace(0.0, 1.0, n + 1)
+    cg = coefficients(model, path, s)
     try:
-        _check_rest_ends(nlp.cg, s, nominal, sd_start, sd_end)
-        if (np.abs(nlp.cg["c"]) > nominal.max_torque).any():
-            raise _diagnose(nlp.cg, s, nominal, None)
+        _check_rest_ends(cg, s, nominal, sd_start, sd_end)
+        if (np.abs(cg["c"]) > nominal.max_torque).any():
+            raise _diagnose(cg, s, nominal, None)
     except InfeasibleError as exc:
         raise InfeasibleError(f"{exc} (torque_headroom = {torque_headroom:g} of max_torque)", joint=exc.joint,
                               s=exc.s, psi=exc.psi, needed=exc.needed, limit=exc.limit) from exc
@@ -458,22 +462,35 @@ def smooth_topp(problem, path: Path | None = None, *, grid_points: int = DEFAULT
     scale = {k: np.ones(3) for k in kinds}
     first = None
     # starts, in order: the last solution on this path (any limits: a continuation, e.g. along a
-    # trade-off curve), the smoothed torque-only optimum slowed by 10 %, then by 50 % and smoother
-    memory_key = (_geometry_key(path, n), bool(zero_end_acceleration), float(sd_start), float(sd_end))
-    starts = [_remembered(nlp.memory[memory_key], model, ref.duration_s, n)] if memory_key in nlp.memory else []
-    starts += [lambda: (_initial_guess(ref, n, 1.1, window), None),
-               lambda: (_initial_guess(ref, n, 1.5, 2 * window), None)]
-    it, restarts, (x0, lam) = 0, 0, starts[0]()
+    # trade-off curve), the smoothed torque-only optimum slowed by 10 %, then by 50 % and smoother;
+    # each a function of the transcription (a remembered one's multipliers fit its own rows only)
+    memory_key = (n, _geometry_key(path, n), bool(zero_end_acceleration), float(sd_start), float(sd_end))
+    starts = [_remembered(_MEMORY[memory_key], model, ref.duration_s, n)] if memory_key in _MEMORY else []
+    starts += [lambda nlp: (_initial_guess(ref, n, 1.1, window), None),
+               lambda nlp: (_initial_guess(ref, n, 1.5, 2 * window), None)]
+    # the speed rows (half the NLP's inequality rows: ~45 % of an IPOPT iteration) only where the speed
+    # can bind. Dropped when (a) the torque-only optimum's joint speeds stay below SPEED_ROWS_ABOVE of
+    # the limit (its velocity profile is the pointwise largest under these torque and speed limits: no
+    # smoother timing is faster at any s), or (b) the remembered solution the plan starts from, as the
+    # start gives it for this model, does (a guess: the previous drive's timing, stretched); either way
+    # the fine re-check checks the speed, and a violation puts the rows back and re-solves from there
+    limit = SPEED_ROWS_ABOVE * np.asarray(nominal.max_speed, float)
+    speed_free = bool(ref.success and np.all(np.asarray(ref.max_abs_joint_rate, float) < limit))
+    if not speed_free and memory_key in _MEMORY:
+        speed_free = bool(np.all(_peak_joint_speed(model, path, starts[0](None)[0], n) < limit))
+    nlp = _Transcription.cached(model, path, act, n, nominal, bool(zero_end_acceleration), sd_start, sd_end,
+                                ipopt_options, cg=cg, speed_rows=not speed_free)
+    it, restarts, (x0, lam) = 0, 0, starts[0](nlp)
     while True:
         lim = nominal.tightened(scale)
         x, stats = nlp.solve(lim, x0, ipopt_options, lam)
         status = stats.get("return_status", "")
         if not stats.get("success", False) and restarts + 1 < len(starts):
             restarts += 1             # fallback: the next start, the multipliers dropped
-            it, (x0, lam), scale = 0, starts[restarts](), {k: np.ones(3) for k in kinds}
+            it, (x0, lam), scale = 0, starts[restarts](nlp), {k: np.ones(3) for k in kinds}
             continue
         if stats.get("success", False):
-            nlp.memory[memory_key] = _Memory(x, nlp.lam, model, ref.duration_s)
+            _remember(memory_key, _Memory(x, nlp.lam, model, nlp, ref.duration_s))
         if status == "Infeasible_Problem_Detected":
             err = _diagnose(nlp.cg, s, lim, None)
             raise InfeasibleError(f"IPOPT: {status} under torque_headroom {torque_headroom:g}, max_torque_rate "
@@ -490,6 +507,12 @@ def smooth_topp(problem, path: Path | None = None, *, grid_points: int = DEFAULT
         traj = SplinePathTrajectory(path, _cubic_spline(x, n))
         chk = check_trajectory(model, traj, nominal, rate=check_rate)
         first = traj.duration if first is None else first
+        if not nlp.speed_rows and np.any(np.asarray(chk.ratios.get("speed", 0.0), float) > 1 + tolerance):
+            # the speed the rows were dropped for was exceeded after all: the full NLP, from here
+            nlp = _Transcription.cached(model, path, act, n, nominal, bool(zero_end_acceleration), sd_start,
+                                        sd_end, ipopt_options, cg=cg, speed_rows=True)
+            x0, lam = x, None
+            continue
         if chk.max_violation <= tolerance or it >= max_retime:
             break
         for kind, ratio in chk.ratios.items():
@@ -514,12 +537,27 @@ def smooth_topp(problem, path: Path | None = None, *, grid_points: int = DEFAULT
                         it, details)
 
 
-class _Memory:
-    """The last solution on one path geometry: ``x`` (physical layout), IPOPT's multipliers ``lam``,
-    the ``model`` it was solved with and that model's torque-only duration ``ref_s``."""
+#: the fraction of the speed limit below which the torque-only optimum's peak joint speed lets the
+#: smooth NLP drop its speed rows (see :func:`smooth_topp`); the margin covers the two grids' differences
+SPEED_ROWS_ABOVE = 0.9
 
-    def __init__(self, x, lam, model, ref_s: float):
-        self.x, self.lam, self.model, self.ref_s = x, lam, model, float(ref_s)
+#: the last solution per (intervals, path geometry, end conditions): the continuation starts
+_MEMORY: dict = {}
+
+
+class _Memory:
+    """The last solution on one path geometry: ``x`` (physical layout), IPOPT's multipliers ``lam``
+    (for the rows of transcription ``nlp``), the ``model`` it was solved with and that model's
+    torque-only duration ``ref_s``."""
+
+    def __init__(self, x, lam, model, nlp, ref_s: float):
+        self.x, self.lam, self.model, self.nlp, self.ref_s = x, lam, model, nlp, float(ref_s)
+
+
+def _remember(key, memory: _Memory) -> None:
+    if key not in _MEMORY and len(_MEMORY) >= 32:          # a long session's many paths: the oldest go
+        _MEMORY.pop(next(iter(_MEMORY)))
+    _MEMORY[key] = memory
 
 
 def _geometry_key(path, n: int) -> bytes:
@@ -529,14 +567,22 @@ def _geometry_key(path, n: int) -> bytes:
     return np.ascontiguousarray(psi, float).tobytes()
 
 
+def _peak_joint_speed(model, path, x, n: int) -> np.ndarray:
+    """max over the nodes of |k_j(s) sdot| per joint (rad/s) of ``x`` (physical layout) on ``model``."""
+    s, sd = np.clip(x[:n + 1], 0.0, 1.0), x[n + 1:2 * n + 2]
+    k = coefficients(model, path, s)["k"]
+    return np.abs(k * sd[:, None]).max(axis=0)
+
+
 def _remembered(memory: _Memory, model, ref_s: float, n: int):
     """The start a remembered solution gives: itself with its multipliers for the same model (a
-    repeated plan, a trade-off sweep); for another model (another drive on the same path, as the
-    selection loop plans each candidate) its profile in normalised time t / T, stretched by the
-    ratio of the two torque-only durations, without multipliers (they belong to other limits)."""
-    def start():
+    repeated plan, a trade-off sweep; the multipliers only for the same rows, ``nlp``); for another
+    model (another drive on the same path, as the selection loop plans each candidate) its profile in
+    normalised time t / T, stretched by the ratio of the two torque-only durations, without
+    multipliers (they belong to other limits)."""
+    def start(nlp):
         if memory.model is model:
-            return memory.x, memory.lam
+            return memory.x, (memory.lam if memory.nlp is nlp else None)
         z = _to_scaled(memory.x, n)
         z[-1] *= ref_s / memory.ref_s
         return _from_scaled(z, n), None
