@@ -38,7 +38,7 @@ import numpy as np
 
 from ..workspace.geometry import (arc_distance, chart, cone_grid, cone_margin, euler_rate_inverse_product,
                                   inverse_condition, tilt_torsion_rotation, zyx_angles)
-from .family import Family, middle_axes
+from .family import Family, middle_axes   # or a free_family.FreeFamily (the same interface)
 
 #: per-design metrics of :func:`evaluate_block`, with their units
 METRICS = {"moving_mass": "kg", "cycle_time": "s", "scaled_time": "s", "peak_torque": "N*m", "rms_torque": "N*m",
@@ -165,13 +165,12 @@ def kinematics(family: Family, X, psi, pm=None, *, links: bool = True) -> dict:
     X = np.atleast_2d(np.asarray(X, float))
     N, M = len(X), len(psi)
     P = family.parameters(X)
-    v = family.full(X)
-    a1, a2 = v[:, 0], v[:, 1]
+    a1, a2 = family.link_angles(X)                                 # (N, limb)
     U, V0 = family.axes(X)                                         # (N, limb, 3)
     R, E = chart(psi)                                               # (M, 3, 3)
     V = np.einsum("mij,nlj->nmli", R, V0)                           # (N, M, limb, 3)
     Ucf = np.moveaxis(U, -1, 0)[:, :, None, :]                      # (3, N, 1, limb)
-    margin = cone_margin(Ucf, np.moveaxis(V, -1, 0), a1[:, None, None], a2[:, None, None])   # (N, M, limb)
+    margin = cone_margin(Ucf, np.moveaxis(V, -1, 0), a1[:, None, :], a2[:, None, :])   # (N, M, limb)
     rows_psi = np.tile(psi, (N, 1))
     rows_p = np.repeat(P, M, axis=0)
     serial, A, _ = pm.np.call("singularity", rows_psi, rows_p)
@@ -182,7 +181,7 @@ def kinematics(family: Family, X, psi, pm=None, *, links: bool = True) -> dict:
     parallel = inverse_condition(np.asarray(A).reshape(-1, 3, 3)).reshape(N, M)
     serial = np.asarray(serial).reshape(N, M, 3)
     # link clearance: W_i = rotation of W_i0 about U_i by theta_i
-    W0 = middle_axes(U, V0, np.broadcast_to(family.working_mode, (N, 3)), a1[:, None], a2[:, None])   # (N, limb, 3)
+    W0 = middle_axes(U, V0, np.broadcast_to(family.working_mode, (N, 3)), a1, a2)   # (N, limb, 3)
     c, s = np.cos(theta)[..., None], np.sin(theta)[..., None]
     Ub, W0b = U[:, None], W0[:, None]
     W = W0b * c + np.cross(Ub, W0b) * s + np.sum(Ub * W0b, -1, keepdims=True) * Ub * (1 - c)   # (N, M, limb, 3)

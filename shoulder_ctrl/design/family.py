@@ -135,6 +135,10 @@ class Family:
     upper: np.ndarray
     _fixed_pi: np.ndarray = field(init=False, repr=False, compare=False)
 
+    names = VARIABLES
+    units = UNITS
+    kind = "symmetric"
+
     def __post_init__(self):
         t = self.template
         act = t.actuators
@@ -159,6 +163,15 @@ class Family:
         """(U, V0), each (N, 3, 3), of designs X (N, n_free)."""
         v = self.full(X)
         return symmetric_axes(v[:, 2], v[:, 3], v[:, 4], self.axis, self.reference)
+
+    def link_angles(self, X) -> tuple[np.ndarray, np.ndarray]:
+        """(alpha1, alpha2), each (N, 3) rad (limb i in column i), of designs X (N, n_free)."""
+        v = self.full(X)
+        return np.repeat(v[:, 0:1], 3, axis=1), np.repeat(v[:, 1:2], 3, axis=1)
+
+    def member_values(self, members: dict) -> dict:
+        """The variables of the symmetric design ``members`` (:func:`family_members`' dict): that dict."""
+        return dict(members)
 
     def parameters(self, X) -> np.ndarray:
         """p of designs X (N, n_free), shape (N, N_PARAMETERS) (:mod:`shoulder_ctrl.parametric`'s layout)."""

@@ -21,6 +21,7 @@ The table (every angle in rad, lengths in m)::
     seed = 1
     chosen = 3                   # designs written as problem files (spread along the front)
     refine = false               # gradient refinement of the chosen designs
+    family = "symmetric"         # or "free": every limb's axes and link angles its own (free_settings.py)
 
     [design.variables]           # a number (fixed) or [lower, upper] (optimised)
     alpha1 = [1.2, 1.9]
@@ -47,7 +48,10 @@ from .family import UNITS, VARIABLES
 #: [design] keys (their one definition: the unknown-key messages list them)
 DESIGN_KEYS = ("objectives", "task", "duration", "max_tilt", "torsion", "resolution", "task_samples", "grid_points",
                "working_mode",
-               "population", "evaluations", "max_seconds", "seed", "chosen", "refine", "variables", "constraints")
+               "population", "evaluations", "max_seconds", "seed", "chosen", "refine", "variables", "constraints",
+               "family")
+#: the design families: "symmetric" (family.py, the default) and "free" (free_family.py)
+FAMILIES = ("symmetric", "free")
 CONSTRAINT_KEYS = ("min_reach_margin", "min_singularity", "min_dexterity", "min_link_angle", "torque_headroom")
 #: objective -> (unit, sense): +1 minimised, -1 maximised
 OBJECTIVES = {"cycle_time": ("s", 1), "scaled_time": ("s", 1), "moving_mass": ("kg", 1), "peak_torque": ("N*m", 1), "rms_torque": ("N*m", 1),
@@ -96,6 +100,8 @@ class DesignSettings:
     population, evaluations, seed, chosen : int
     max_seconds : float or None
     refine : bool
+    family : str
+        One of :data:`FAMILIES`; ``variables`` holds that family's variables.
     """
 
     objectives: tuple
@@ -120,11 +126,13 @@ class DesignSettings:
     seed: int
     chosen: int
     refine: bool
+    family: str = "symmetric"
 
     @property
     def free(self) -> tuple:
-        """The optimised variables, in ``family.VARIABLES`` order."""
-        return tuple(v for v in VARIABLES if isinstance(self.variables[v], tuple))
+        """The optimised variables, in the family's variable order (``family.VARIABLES`` or
+        ``free_family.FREE_VARIABLES``)."""
+        return tuple(v for v, b in self.variables.items() if isinstance(b, tuple))
 
     def summary(self) -> dict:
         """The settings as plain JSON values (SI units)."""
@@ -134,10 +142,15 @@ class DesignSettings:
                 "task_samples": self.task_samples, "grid_points": self.grid_points,
                 "working_mode": [int(m) for m in self.working_mode],
                 "variables": {k: (list(v) if isinstance(v, tuple) else v) for k, v in self.variables.items()},
-                "units": dict(UNITS),
+                "units": {v: _units(self.family)[v] for v in self.variables}, "family": self.family,
                 "constraints": {k: getattr(self, k) for k in CONSTRAINT_KEYS},
                 "population": self.population, "evaluations": self.evaluations, "max_seconds": self.max_seconds,
                 "seed": self.seed, "chosen": self.chosen, "refine": self.refine}
+
+
+def _units(family: str) -> dict:
+    from .free_family import FREE_UNITS
+    return FREE_UNITS if family == "free" else UNITS
 
 
 def _number(node, key, *, lo=None, hi=None, lo_open=False, integer=False):
@@ -284,8 +297,13 @@ def design_settings(problem, **overrides) -> DesignSettings:
         for i, m in enumerate(mode):
             if m not in (1.0, -1.0):
                 raise node.error(f"working_mode[{i}]", m, "must be +1 or -1")
-    variables = _variables(node.table("variables") if node.has("variables")
-                           else Node({}, node.file, "design.variables"), design_defaults(problem))
+    family = node.str("family", "symmetric", choices=FAMILIES)
+    vnode = node.table("variables") if node.has("variables") else Node({}, node.file, "design.variables")
+    if family == "free":
+        from .free_settings import free_variables
+        variables = free_variables(vnode, problem, design_defaults(problem))
+    else:
+        variables = _variables(vnode, design_defaults(problem))
     timing = problem.raw.get("timing", {})
     headroom = float(timing.get("torque_headroom", 1.0)) if isinstance(timing, dict) else 1.0
     constraints = _constraints(node.table("constraints") if node.has("constraints")
@@ -299,6 +317,9 @@ def design_settings(problem, **overrides) -> DesignSettings:
         if key not in ("evaluations", "max_seconds", "population", "seed", "refine"):
             raise TypeError(f"design_settings: unknown setting {key!r}")
         values[key] = _override(key, value)
+    if family == "free" and values.get("refine"):
+        raise InputError(f"{problem.path}: design.refine = true: the gradient refinement takes the symmetric family "
+                         "only (design.family = 'free')")
     d = DEFAULTS
     return DesignSettings(
         values.get("objectives", ("cycle_time", "moving_mass", "min_dexterity")), task, duration,
@@ -309,7 +330,7 @@ def design_settings(problem, **overrides) -> DesignSettings:
         constraints["min_dexterity"], constraints["min_link_angle"], constraints["torque_headroom"],
         values.get("population", d["population"]), values.get("evaluations", d["evaluations"]),
         values.get("max_seconds", d["max_seconds"]), values.get("seed", d["seed"]), values.get("chosen", d["chosen"]),
-        values.get("refine", d["refine"]))
+        values.get("refine", d["refine"]), family)
 
 
 def _drive_objective_problem(problem, objective: str) -> str:

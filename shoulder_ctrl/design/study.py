@@ -123,11 +123,15 @@ class DesignStudyResult:
 
 
 def make_family(problem, settings: DesignSettings) -> Family:
-    """The :class:`Family` of the problem's mechanism and the settings' variables."""
+    """The :class:`Family` (``settings.family`` "symmetric") or :class:`~.free_family.FreeFamily` ("free") of
+    the problem's mechanism and the settings' variables."""
     k, e1 = family_frame(problem.mechanism)
     free = settings.free
     values = {v: (0.5 * (b[0] + b[1]) if isinstance(b, tuple) else b) for v, b in settings.variables.items()}
-    return Family(problem.mechanism, k, e1, np.asarray(settings.working_mode, float), values, free,
+    cls = Family
+    if settings.family == "free":
+        from .free_family import FreeFamily as cls
+    return cls(problem.mechanism, k, e1, np.asarray(settings.working_mode, float), values, free,
                   np.array([settings.variables[v][0] for v in free]), np.array([settings.variables[v][1] for v in free]))
 
 
@@ -211,9 +215,8 @@ class Runner:
 
 def _point(family: Family, x, m: dict, settings: DesignSettings) -> DesignPoint:
     full = family.full(x)[0]
-    from .family import VARIABLES
     viol = violations(settings, m)
-    return DesignPoint({v: float(full[i]) for i, v in enumerate(VARIABLES)}, {k: float(v) for k, v in m.items()},
+    return DesignPoint({v: float(full[i]) for i, v in enumerate(family.names)}, {k: float(v) for k, v in m.items()},
                        not viol, viol)
 
 
@@ -345,7 +348,7 @@ def run_design(problem, settings: DesignSettings | None = None, *, scheduler=Non
     from .family import family_members
     members = family_members(problem.mechanism, family.axis, family.reference)
     if members is not None:
-        ref_family = replace(family, values=dict(family.values) | members)
+        ref_family = replace(family, values=dict(family.values) | family.member_values(members))
         x_ref = np.array([ref_family.values[v] for v in family.free])
         reference = _point(ref_family, x_ref, plain_metrics(replace(fine, family=ref_family), x_ref), settings)
     front, baseline, reference = _sized(problem, fine, front, baseline, reference)

@@ -35,13 +35,13 @@ def pareto_columns(result: DesignStudyResult) -> dict:
     """The columns of ``pareto.csv``: ``design`` (1-based row), ``chosen`` (rank among the chosen, 0 = not),
     every variable and every metric (SI, units in the names)."""
     from ..design.evaluate import METRICS
-    from ..design.family import UNITS, VARIABLES
     front = result.front
+    fam = result.family
     rank = {i: r + 1 for r, i in enumerate(result.chosen)}
     cols = {"design": np.arange(1, len(front) + 1, dtype=float),
             "chosen": np.array([rank.get(i, 0) for i in range(len(front))], float)}
-    for v in VARIABLES:
-        cols[column(v, UNITS[v])] = np.array([p.variables[v] for p in front], float)
+    for v in fam.names:                 # the family's variables (free family: per limb, alpha1_1_rad, ...)
+        cols[column(v, fam.units[v])] = np.array([p.variables[v] for p in front], float)
     for m, unit in METRICS.items():
         cols[column(m, unit)] = np.array([p.metrics[m] for p in front], float)
     # drive_mass_kg, drive_cost: the quick sizing (the objectives); the full sizing's (the motor selection's
@@ -92,9 +92,9 @@ def design_problem(result: DesignStudyResult, problem, k: int, rank: int) -> dic
     raw["mechanism"] = {"base_axes": [[float(x) for x in r] for r in mech.base_axes],
                         "platform_axes": [[float(x) for x in r] for r in mech.platform_axes],
                         "working_mode": [int(m) for m in mech.working_mode],
-                        "link_angles": [float(a) for a in mech.link_angle_pairs[0]]}
-    raw["mass_model"] = {"kind": "rigid", "frame_link": _body_table(mech.frame_links[0]),
-                         "connecting_link": _body_table(mech.connecting_links[0]),
+                        "link_angles": _link_angles(mech)}
+    raw["mass_model"] = {"kind": "rigid", "frame_link": _bodies(mech.frame_links),
+                         "connecting_link": _bodies(mech.connecting_links),
                          "platform": _body_table(mech.platform)}
     raw["workspace"] = workspace_table(result.settings, problem.raw.get("workspace"))
     motion = raw.get("motion")
@@ -102,6 +102,20 @@ def design_problem(result: DesignStudyResult, problem, k: int, rank: int) -> dic
         csv = Path(motion["csv"])
         raw["motion"] = dict(motion, csv=str(csv if csv.is_absolute() else (Path(problem.path).parent / csv).resolve()))
     return raw
+
+
+def _bodies(bodies):
+    """One body table when the three limbs' bodies are equal (the symmetric family), else the three."""
+    tables = [_body_table(b) for b in bodies]
+    return tables[0] if all(t == tables[0] for t in tables) else tables
+
+
+def _link_angles(mech) -> list:
+    """``[mechanism] link_angles``: one pair when every limb has the same, else the three pairs."""
+    la = np.asarray(mech.link_angle_pairs, float)
+    if np.all(la == la[0]):
+        return [float(a) for a in la[0]]
+    return [[float(a) for a in row] for row in la]
 
 
 # ----------------------------------------------------------------------------- figures
@@ -158,8 +172,7 @@ def geometry_data(result: DesignStudyResult, problem) -> dict:
         pt = result.front[k]
         x = np.array([[pt.variables[v] for v in fam.free]])
         U, V0 = fam.axes(x)
-        W0 = middle_axes(U, V0, fam.working_mode[None, :], np.full((1, 3), pt.variables["alpha1"]),
-                         np.full((1, 3), pt.variables["alpha2"]))
+        W0 = middle_axes(U, V0, fam.working_mode[None, :], *fam.link_angles(x))     # per limb
         designs.append({"title": f"design {r + 1}", "U": U[0], "W": W0[0], "V": V0[0]})
     m = problem.mechanism
     designs.append({"title": f"{problem.name} (own)", "U": np.asarray(m.base_axes, float),
