@@ -224,3 +224,26 @@ def test_refine_is_refused_for_the_free_family(tmp_path):
     problem = load_problem(_with_design(tmp_path, FREE))
     with pytest.raises(InputError, match=r"design\.refine = true: the gradient refinement takes the symmetric family"):
         design_settings(problem, refine=True)
+
+
+def test_small_free_study_writes_loadable_problem_files(free, tmp_path):
+    """A whole free-axes study (40 designs) through run_design and write_design: its re-checked front, the
+    paper's geometry with the family's arcs as the reference, and chosen problem files that load with the
+    front design's parameter vector."""
+    from dataclasses import replace
+    from shoulder_ctrl.report.design import write_design
+    from shoulder_ctrl.report.figures import figures_enabled
+    problem, s, fam, _ = free
+    s = replace(s, population=20, evaluations=40, chosen=2, objectives=("moving_mass", "min_dexterity"))
+    result = st.run_design(problem, s)
+    assert result.family.kind == "free" and result.evaluations == 40
+    assert result.reference is not None and result.reference.variables["u_tilt_1"] == 0.0
+    with figures_enabled(False):
+        write_design(result, problem, tmp_path, maps=False)
+    files = sorted((tmp_path / "designs").glob("*.toml"))
+    assert len(files) == len(result.chosen) >= 1
+    for f, k in zip(files, result.chosen):
+        pt = result.front[k]
+        x = np.array([pt.variables[v] for v in fam.free])
+        np.testing.assert_allclose(parameter_vector(load_problem(f).mechanism), fam.parameters(x[None])[0],
+                                   rtol=1e-12, atol=1e-16)
