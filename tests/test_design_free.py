@@ -208,6 +208,8 @@ BAD = [
      r"design\.variables\.alpha2\[2\] = \[1\.7, 1\.4\]: the lower bound"),
     (FREE + "base_cone = [0.8, 1.0]\n", r"design\.variables\.base_cone = \[0\.8, 1\]: must be a number \(rad, fixed\)$"),
     (FREE + "twist = true\n", r"design\.variables\.twist = True: must be a number"),
+    (FREE.replace('family = "free"\n', ""),
+     r"design\.variables\.u_tilt = \[-0\.2, 0\.2\]: a variable of the free family \(design\.family = 'free'\)"),
 ]
 
 

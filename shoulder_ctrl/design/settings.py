@@ -303,6 +303,10 @@ def design_settings(problem, **overrides) -> DesignSettings:
         from .free_settings import free_variables
         variables = free_variables(vnode, problem, design_defaults(problem))
     else:
+        for key in ("u_tilt", "u_turn", "v_tilt", "v_turn"):
+            if vnode.has(key):
+                raise vnode.error(key, vnode.data[key], "a variable of the free family (design.family = 'free'), "
+                                                        "not of the symmetric one")
         variables = _variables(vnode, design_defaults(problem))
     timing = problem.raw.get("timing", {})
     headroom = float(timing.get("torque_headroom", 1.0)) if isinstance(timing, dict) else 1.0
