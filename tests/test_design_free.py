@@ -17,7 +17,7 @@ from shoulder_ctrl.design import study as st
 from shoulder_ctrl.design.family import family_frame, family_members
 from shoulder_ctrl.design.free_family import FREE_VARIABLES, FreeFamily, free_axes
 from shoulder_ctrl.design.settings import design_settings
-from shoulder_ctrl.errors import InputError, ProblemFileError
+from shoulder_ctrl.errors import ProblemFileError
 from shoulder_ctrl.parametric import bind, parameter_vector
 
 DESIGN = PROBLEMS / "design_shoulder.toml"
@@ -222,10 +222,30 @@ def test_bad_free_tables_are_one_line_errors(tmp_path, table, match):
     assert "\n" not in msg and str(f) in msg and re.search(match, msg), msg
 
 
-def test_refine_is_refused_for_the_free_family(tmp_path):
-    problem = load_problem(_with_design(tmp_path, FREE))
-    with pytest.raises(InputError, match=r"design\.refine = true: the gradient refinement takes the symmetric family"):
-        design_settings(problem, refine=True)
+def test_refinement_of_a_free_design_is_slsqp_and_no_worse(free):
+    """--refine on the free family: SLSQP (IPOPT's symbolic p(x) is the symmetric family's), the refined
+    design feasible and no objective worse than the start's on the study grid (the epsilon-constraint rule),
+    the mass lower."""
+    from dataclasses import replace
+    from shoulder_ctrl.design.refine import refine_design
+    problem, s, fam, ctx = free
+    s = replace(s, objectives=("moving_mass",))
+    free = ("alpha1_2", "u_tilt_1", "v_turn_3", "linear_density")      # four of them: a fast test
+    idx = [fam.free.index(v) for v in free]
+    fam = replace(fam, free=free, lower=fam.lower[idx], upper=fam.upper[idx])
+    ctx = replace(ctx, family=fam)
+    X = _random(fam, 30, seed=2)
+    m = ev.evaluate_block(ctx, X)
+    ok = (st.constraints(s, m) <= 0).all(axis=1)
+    assert ok.any()
+    x0 = X[np.argmax(ok)]
+    x, note = refine_design(ctx, s, x0)
+    assert note.startswith("slsqp: ")
+    F0, F1 = (st.objectives(s, ev.evaluate_block(ctx, y[None]))[0] for y in (x0, x))
+    assert (st.constraints(s, ev.evaluate_block(ctx, x[None])) <= 0).all()
+    assert (F1 <= F0 + 1e-12 * np.abs(F0)).all()
+    # the mass falls with the density and alpha1_2 (the constraints inactive there): both to their lower bounds
+    assert F1[0] < F0[0] - 1e-3 and x[3] == pytest.approx(0.4, rel=1e-4) and x[0] == pytest.approx(1.3, rel=1e-4)
 
 
 def test_small_free_study_writes_loadable_problem_files(free, tmp_path):

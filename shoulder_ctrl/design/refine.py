@@ -71,9 +71,10 @@ def refine_one(ctx: Context, settings, x0, evaluate=None):
 
 def refine_design(ctx: Context, settings, x0) -> tuple:
     """(refined design (n_free,), a line saying how): IPOPT when an objective is smooth
-    (:data:`~.refine_ipopt.SMOOTH`), else SLSQP (:func:`refine_one`)."""
+    (:data:`~.refine_ipopt.SMOOTH`) and the family is the symmetric one (its p(x) is rebuilt symbolically),
+    else SLSQP (:func:`refine_one`; the free-axes family always)."""
     from .refine_ipopt import SMOOTH, refine_ipopt
-    if any(o in SMOOTH for o in settings.objectives):
+    if getattr(ctx.family, "kind", "symmetric") == "symmetric" and any(o in SMOOTH for o in settings.objectives):
         r = refine_ipopt(ctx, settings, x0)
         return r.x, f"ipopt: {r.message}"
     x = refine_one(ctx, settings, x0)

@@ -321,9 +321,6 @@ def design_settings(problem, **overrides) -> DesignSettings:
         if key not in ("evaluations", "max_seconds", "population", "seed", "refine"):
             raise TypeError(f"design_settings: unknown setting {key!r}")
         values[key] = _override(key, value)
-    if family == "free" and values.get("refine"):
-        raise InputError(f"{problem.path}: design.refine = true: the gradient refinement takes the symmetric family "
-                         "only (design.family = 'free')")
     d = DEFAULTS
     return DesignSettings(
         values.get("objectives", ("cycle_time", "moving_mass", "min_dexterity")), task, duration,
