@@ -66,6 +66,20 @@ def test_settings_of_the_free_family(free):
     assert s.summary()["units"]["u_tilt_1"] == "rad" and s.summary()["family"] == "free"
 
 
+def test_shipped_free_problem():
+    """problems/design_shoulder_free.toml: the free family, 18 variables (link angles and axis angles per
+    limb), the paper's axes as the reference (its members' zero tilts are the paper's design)."""
+    problem = load_problem(PROBLEMS / "design_shoulder_free.toml")
+    s = design_settings(problem)
+    fam = st.make_family(problem, s)
+    assert s.family == "free" and fam.n_free == 18 and not any(v in fam.free for v in ("base_cone", "linear_density"))
+    ref = dict(fam.values) | {v: 0.0 for v in fam.values if v.startswith(("u_", "v_"))} | {f"alpha{j}_{i}": np.pi / 2 for j in (1, 2)
+                                                                           for i in (1, 2, 3)}
+    U, V0 = free_axes([[ref[v] for v in FREE_VARIABLES]], fam.axis, fam.reference)
+    np.testing.assert_allclose(U[0], problem.mechanism.base_axes, atol=1e-15)
+    np.testing.assert_allclose(V0[0], problem.mechanism.platform_axes, atol=1e-15)
+
+
 def test_parametrisation_tilt_and_turn_are_exact_angles(free):
     """Tilt alone moves U_i along its meridian by that angle (a cone-angle change), turn alone sideways by
     that angle; the axes are unit; all zero is the symmetric reference (the paper's axes here)."""

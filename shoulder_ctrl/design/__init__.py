@@ -2,7 +2,8 @@
 workspace, singularity, dexterity, clearance and drive constraints, by a multi-objective optimiser.
 
 Modules: :mod:`.settings` (the ``[design]`` table), :mod:`.family` (design variables -> axes, arcs'
-mass model, parameter vector p; the plain :class:`~shoulder_ctrl.mechanism.Mechanism`),
+mass model, parameter vector p; the plain :class:`~shoulder_ctrl.mechanism.Mechanism`), :mod:`.free_family`
+and :mod:`.free_settings` (the free-axes family, ``[design] family = "free"``: per-limb axes and link angles),
 :mod:`.evaluate` (a population's metrics in one batch through the parametric model; the plain
 per-design path), :mod:`.study` (NSGA-II, the runner local / Dask, the re-check, the chosen designs),
 :mod:`.refine` (gradient refinement), :mod:`.recommended` (the main job on the recommended design;
