@@ -283,3 +283,14 @@ def test_small_free_study_writes_loadable_problem_files(free, tmp_path):
         x = np.array([pt.variables[v] for v in fam.free])
         np.testing.assert_allclose(parameter_vector(load_problem(f).mechanism), fam.parameters(x[None])[0],
                                    rtol=1e-12, atol=1e-16)
+
+
+def test_free_context_pickles_with_the_same_metrics(free):
+    """The free family's evaluation context as sent to Dask workers (pickled) gives the same metrics."""
+    import pickle
+    _, _, fam, ctx = free
+    X = _random(fam, 4, seed=9)
+    a = ev.evaluate_block(ctx, X)
+    b = ev.evaluate_block(pickle.loads(pickle.dumps(ctx)), X)
+    for k in ev.METRICS:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
