@@ -105,7 +105,46 @@ def middle_axes(U, V, mode, alpha1, alpha2) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class Family:
+class DesignFamily:
+    """What every design family shares (:class:`Family`, the symmetric one, and
+    :class:`~.free_family.FreeFamily`): the template, the reference directions, which variables of the
+    family's ``names`` are free and their bounds; the parameter tail fixed for every design (platform,
+    payload, the drives' reflected inertia and friction). See the subclasses for the attributes."""
+
+    template: Mechanism
+    axis: np.ndarray
+    reference: np.ndarray
+    working_mode: np.ndarray
+    values: dict
+    free: tuple
+    lower: np.ndarray
+    upper: np.ndarray
+    _fixed_pi: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        t = self.template
+        act = t.actuators
+        tail = np.concatenate([body_parameters(t.platform), body_parameters(t.payload), act.reflected_inertia,
+                               act.viscous_friction, act.coulomb_friction])
+        object.__setattr__(self, "_fixed_pi", tail)
+
+    @property
+    def n_free(self) -> int:
+        """Number of free variables."""
+        return len(self.free)
+
+    def full(self, X) -> np.ndarray:
+        """Every variable of designs X (N, n_free) (free ones from X, the others fixed), (N, len(names))."""
+        X = np.atleast_2d(np.asarray(X, float))
+        names = list(self.names)
+        out = np.tile([self.values[v] for v in names], (len(X), 1))
+        for j, name in enumerate(self.free):
+            out[:, names.index(name)] = X[:, j]
+        return out
+
+
+@dataclass(frozen=True)
+class Family(DesignFamily):
     """The symmetric designs of a template mechanism: which variables are free and their bounds.
 
     Attributes
@@ -125,39 +164,9 @@ class Family:
         Their bounds.
     """
 
-    template: Mechanism
-    axis: np.ndarray
-    reference: np.ndarray
-    working_mode: np.ndarray
-    values: dict
-    free: tuple
-    lower: np.ndarray
-    upper: np.ndarray
-    _fixed_pi: np.ndarray = field(init=False, repr=False, compare=False)
-
     names = VARIABLES
     units = UNITS
     kind = "symmetric"
-
-    def __post_init__(self):
-        t = self.template
-        act = t.actuators
-        tail = np.concatenate([body_parameters(t.platform), body_parameters(t.payload), act.reflected_inertia,
-                               act.viscous_friction, act.coulomb_friction])
-        object.__setattr__(self, "_fixed_pi", tail)
-
-    @property
-    def n_free(self) -> int:
-        """Number of free variables."""
-        return len(self.free)
-
-    def full(self, X) -> np.ndarray:
-        """Every variable of designs X (N, n_free) (free ones from X, the others fixed), (N, len(VARIABLES))."""
-        X = np.atleast_2d(np.asarray(X, float))
-        out = np.tile([self.values[v] for v in VARIABLES], (len(X), 1))
-        for j, name in enumerate(self.free):
-            out[:, VARIABLES.index(name)] = X[:, j]
-        return out
 
     def axes(self, X) -> tuple[np.ndarray, np.ndarray]:
         """(U, V0), each (N, 3, 3), of designs X (N, n_free)."""

@@ -27,13 +27,13 @@ template's. Working mode: the study's (per limb), as for the symmetric family.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ..mechanism import Mechanism
-from ..parametric import N_GEOMETRY, N_PARAMETERS, body_parameters
-from .family import arc_body, arc_parameters
+from ..parametric import N_GEOMETRY, N_PARAMETERS
+from .family import DesignFamily, arc_body, arc_parameters
 
 #: per-limb variables (each gives three design variables ``<name>_1`` .. ``<name>_3``)
 PER_LIMB = ("alpha1", "alpha2", "u_tilt", "u_turn", "v_tilt", "v_turn")
@@ -77,7 +77,7 @@ def free_axes(v, axis, reference) -> tuple[np.ndarray, np.ndarray]:
 
 
 @dataclass(frozen=True)
-class FreeFamily:
+class FreeFamily(DesignFamily):
     """The free-axes designs of a template mechanism (module docstring): which variables are free, their bounds.
 
     Attributes
@@ -96,39 +96,9 @@ class FreeFamily:
         Their bounds.
     """
 
-    template: Mechanism
-    axis: np.ndarray
-    reference: np.ndarray
-    working_mode: np.ndarray
-    values: dict
-    free: tuple
-    lower: np.ndarray
-    upper: np.ndarray
-    _fixed_pi: np.ndarray = field(init=False, repr=False, compare=False)
-
     names = FREE_VARIABLES
     units = FREE_UNITS
     kind = "free"
-
-    def __post_init__(self):
-        t = self.template
-        act = t.actuators
-        tail = np.concatenate([body_parameters(t.platform), body_parameters(t.payload), act.reflected_inertia,
-                               act.viscous_friction, act.coulomb_friction])
-        object.__setattr__(self, "_fixed_pi", tail)
-
-    @property
-    def n_free(self) -> int:
-        """Number of free variables."""
-        return len(self.free)
-
-    def full(self, X) -> np.ndarray:
-        """Every variable of designs X (N, n_free), shape (N, len(FREE_VARIABLES))."""
-        X = np.atleast_2d(np.asarray(X, float))
-        out = np.tile([self.values[v] for v in FREE_VARIABLES], (len(X), 1))
-        for j, name in enumerate(self.free):
-            out[:, FREE_VARIABLES.index(name)] = X[:, j]
-        return out
 
     def axes(self, X) -> tuple[np.ndarray, np.ndarray]:
         """(U, V0), each (N, 3, 3), of designs X (N, n_free)."""
