@@ -37,8 +37,9 @@ flushes stdout, writes ``error: interrupted by SIGINT`` (or ``SIGTERM``) to fd 2
 (no stream lock the stuck thread may hold) and calls ``os._exit(128 + signum)``. Skipping the
 interpreter's own exit is safe there: nothing this package writes gets its final name except by a
 rename (a staged folder swapped in, a ``.part`` file renamed), the temporary files, folders and
-child processes are those clean-ups' (not yet: ``export/``'s private compile folders and the
-selection loop's process pool), and the swap's renames are waited for, so the earlier output stays
+child processes are those clean-ups' (all but the process pool of
+:func:`~shoulder_ctrl.selection_loop.closed_loop_selection` with ``workers`` > 1, which the command
+line never asks for), and the swap's renames are waited for, so the earlier output stays
 whole. A library caller that catches :class:`Interrupted` and carries on keeps the default
 ``watchdog=False``.
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from .. import interrupts
 from ..config import _fmt
 from ..errors import InputError
 from .functions import (WorkSizes, estimator_function, law_functions, posture_function, qp_pre_function,
@@ -199,12 +200,18 @@ def _reference_text(ref: ReferenceSpec, reference) -> str:
     return f"planned path trajectory ({law}, {ref.duration:.6g} s) on the path {where} (s in [0, 1])"
 
 
+def _remover(folder):
+    """The watchdog's clean-up of a private temporary folder (:func:`shoulder_ctrl.interrupts.on_abort`)."""
+    import shutil
+    return lambda: shutil.rmtree(folder, ignore_errors=True)
+
+
 def _generate_casadi(functions: list[ca.Function], prefix: str) -> dict[str, str]:
     name = f"{prefix}_casadi"
     cgen = ca.CodeGenerator(f"{name}.c", {"with_header": True, "prefix": f"{prefix}_cg_"})
     for f in functions:
         cgen.add(f)
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, interrupts.on_abort(_remover(tmp)):
         cgen.generate(tmp + os.sep)
         return {p.name: p.read_text() for p in Path(tmp).iterdir()}
 
@@ -221,7 +228,7 @@ def _generate_osqp(controller, qp_pre: ca.Function, psi0, dpsi0, r0, prefix: str
     solver = controller._solver
     rho = float(solver.settings.rho)
     files = {}
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, interrupts.on_abort(_remover(tmp)):
         gen = Path(tmp) / "osqp"
         solver.codegen(str(gen), parameters="matrices", extension_name=None, prefix=f"{prefix}_",
                        force_rewrite=True)
