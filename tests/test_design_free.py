@@ -62,7 +62,9 @@ def test_settings_of_the_free_family(free):
         f"{n}_{i}" for n in ("u_tilt", "u_turn", "v_tilt", "v_turn") for i in (1, 2, 3)) + ("linear_density",)
     assert s.variables["alpha2_2"] == 1.5 and s.variables["alpha2_3"] == (1.4, 1.7)
     paper = family_members(problem.mechanism, *family_frame(problem.mechanism))
-    assert s.variables["base_cone"] == pytest.approx(paper["base_cone"], abs=1e-15)
+    # the cone angle (~0.96 rad) from arccos of unit-vector dot products (condition ~1.2): a few
+    # correctly rounded operations, so 64 ulp of the value leaves any libm build room and nothing else
+    assert s.variables["base_cone"] == pytest.approx(paper["base_cone"], rel=64 * np.finfo(float).eps)
     assert s.summary()["units"]["u_tilt_1"] == "rad" and s.summary()["family"] == "free"
 
 
@@ -76,8 +78,11 @@ def test_shipped_free_problem():
     ref = dict(fam.values) | {v: 0.0 for v in fam.values if v.startswith(("u_", "v_"))} | {f"alpha{j}_{i}": np.pi / 2 for j in (1, 2)
                                                                            for i in (1, 2, 3)}
     U, V0 = free_axes([[ref[v] for v in FREE_VARIABLES]], fam.axis, fam.reference)
-    np.testing.assert_allclose(U[0], problem.mechanism.base_axes, atol=1e-15)
-    np.testing.assert_allclose(V0[0], problem.mechanism.platform_axes, atol=1e-15)
+    # unit vectors (scale 1) from a chain of about ten trig and vector operations of condition ~1:
+    # 64 ulp of 1 allows any libm's rounding, and no wrong axis (those differ at order 1)
+    tol = 64 * np.finfo(float).eps
+    np.testing.assert_allclose(U[0], problem.mechanism.base_axes, rtol=0, atol=tol)
+    np.testing.assert_allclose(V0[0], problem.mechanism.platform_axes, rtol=0, atol=tol)
 
 
 def test_parametrisation_tilt_and_turn_are_exact_angles(free):
@@ -89,8 +94,11 @@ def test_parametrisation_tilt_and_turn_are_exact_angles(free):
     v[1, i("u_tilt_2")] = 0.3
     v[2, i("v_turn_3")] = -0.25
     U, V0 = free_axes(v, fam.axis, fam.reference)
-    np.testing.assert_allclose(U[0], problem.mechanism.base_axes, atol=1e-15)
-    np.testing.assert_allclose(V0[0], problem.mechanism.platform_axes, atol=1e-15)
+    # unit vectors (scale 1) from a chain of about ten trig and vector operations of condition ~1:
+    # 64 ulp of 1 allows any libm's rounding, and no wrong axis (those differ at order 1)
+    tol = 64 * np.finfo(float).eps
+    np.testing.assert_allclose(U[0], problem.mechanism.base_axes, rtol=0, atol=tol)
+    np.testing.assert_allclose(V0[0], problem.mechanism.platform_axes, rtol=0, atol=tol)
     np.testing.assert_allclose(np.linalg.norm(U, axis=-1), 1.0, rtol=1e-15)
     cone = lambda a: np.arccos(a @ fam.axis)                 # noqa: E731
     assert cone(U[1, 1]) - cone(U[0, 1]) == pytest.approx(0.3, abs=1e-12)
