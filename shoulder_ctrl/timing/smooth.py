@@ -56,6 +56,7 @@ tightened by :func:`~.check.tightened_scale` and the NLP re-solved (warm-started
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -490,7 +491,7 @@ def smooth_topp(problem, path: Path | None = None, *, grid_points: int = DEFAULT
             it, (x0, lam), scale = 0, starts[restarts](nlp), {k: np.ones(3) for k in kinds}
             continue
         if stats.get("success", False):
-            _remember(memory_key, _Memory(x, nlp.lam, model, nlp, ref.duration_s))
+            _remember(memory_key, _Memory(x, nlp.lam, model, nlp, float(ref.duration_s)))
         if status == "Infeasible_Problem_Detected":
             err = _diagnose(nlp.cg, s, lim, None)
             raise InfeasibleError(f"IPOPT: {status} under torque_headroom {torque_headroom:g}, max_torque_rate "
@@ -545,13 +546,17 @@ SPEED_ROWS_ABOVE = 0.9
 _MEMORY: dict = {}
 
 
+@dataclass(frozen=True, eq=False)
 class _Memory:
     """The last solution on one path geometry: ``x`` (physical layout), IPOPT's multipliers ``lam``
     (for the rows of transcription ``nlp``), the ``model`` it was solved with and that model's
-    torque-only duration ``ref_s``."""
+    torque-only duration ``ref_s`` (s)."""
 
-    def __init__(self, x, lam, model, nlp, ref_s: float):
-        self.x, self.lam, self.model, self.nlp, self.ref_s = x, lam, model, nlp, float(ref_s)
+    x: np.ndarray
+    lam: tuple | None
+    model: object
+    nlp: object
+    ref_s: float
 
 
 def _remember(key, memory: _Memory) -> None:
