@@ -26,6 +26,15 @@ class BatchFunction:
         self._cache: dict[int, tuple] = {}
         self._rows = [fun.size1_out(i) for i in range(fun.n_out())]
 
+    def __getstate__(self) -> dict:
+        """Pickled without the mapped Functions and their buffers (native memory): mapped again per N
+        on first use after unpickling. ``fun`` itself must pickle (an uncompiled CasADi Function does)."""
+        return {"fun": self.fun, "_rows": list(self._rows)}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._cache = {}
+
     def __call__(self, *args):
         args = [np.ascontiguousarray(a, dtype=float) for a in args]
         n = len(args[0])

@@ -52,6 +52,13 @@ class Path:
 
     kind = "path"
 
+    def __getstate__(self) -> dict:
+        """Pickled without the compiled evaluator ``_batch`` (native code, not picklable): it is
+        compiled again (loaded from the disk cache) at the first :meth:`evaluate` after unpickling."""
+        state = dict(self.__dict__)
+        state.pop("_batch", None)
+        return state
+
     def evaluate(self, s) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """psi, psi', psi'' at path positions ``s`` (shape (N,)), each shape (N, 3): rad, rad, rad."""
         raise NotImplementedError

@@ -181,6 +181,13 @@ class Problem:
         from .model import build_model
         return build_model(self.mechanism)
 
+    def __getstate__(self) -> dict:
+        """Pickled without the built :attr:`model` (compiled CasADi code, not picklable): it is built
+        again on first use after unpickling (the compiled libraries come from the disk cache)."""
+        state = dict(self.__dict__)
+        state.pop("model", None)
+        return state
+
     @property
     def actuators(self) -> Actuators:
         return self.mechanism.actuators
