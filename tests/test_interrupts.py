@@ -133,6 +133,19 @@ def test_run_stops_while_the_figure_worker_starts(tmp_path):
     assert _snapshot(out) == earlier
 
 
+@pytest.mark.parametrize("sig", ["INT", "TERM"])
+def test_run_stops_while_the_forked_child_evaluates(tmp_path, sig):
+    """The selection's closed loop on both cores (issue 20): the signal reaches the process group right
+    after the fork, the child evaluating its configurations (SIGINT ignored there, SIGTERM its default)
+    and the parent starting its own: the run kills and reaps the child, which prints nothing."""
+    out = tmp_path / "report"
+    earlier = _earlier_output(out)
+    before, _ = _interrupted(["run", PAPER_PROBLEM, "--out", out, "--no-figures"], tmp_path, "closed-loop:forked", sig)
+    assert [s for s in before if s.startswith("[")] == [s for s in before if s.startswith("[1/")]    # analysis
+    assert _snapshot(out) == earlier
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report", "stdout.txt"]
+
+
 # ------------------------------------------------------------------------ plan, every method
 @pytest.mark.parametrize("method, problem, at, sig", [
     ("topp", PAPER_PROBLEM, "toppra", "INT"),
@@ -258,6 +271,15 @@ def test_run_stuck_in_a_native_call_is_ended_by_the_watchdog(tmp_path, at, sig, 
     _ended_by_the_watchdog(["run", fast_run_problem, "--out", out], tmp_path, at, sig)
     assert _snapshot(out) == earlier
     assert sorted(p.name for p in tmp_path.iterdir()) == ["report"]     # no .report.*.tmp, no .part
+
+
+def test_run_stuck_while_the_forked_child_evaluates(tmp_path):
+    """The parent stuck for good in native code right after the fork (issue 20): the watchdog's clean-ups
+    kill the child (interrupts.on_abort), no process is left, the earlier report stays."""
+    out = tmp_path / "report"
+    earlier = _earlier_output(out)
+    _ended_by_the_watchdog(["run", PAPER_PROBLEM, "--out", out, "--no-figures"], tmp_path, "closed-loop:forked", "INT")
+    assert _snapshot(out) == earlier
 
 
 def test_plan_stuck_while_writing_leaves_no_part_file(tmp_path):
