@@ -1,8 +1,7 @@
 """The ``shoulder-ctrl`` command line: a thin shell over the library (no numerics here).
 
 Errors of the library (:class:`~shoulder_ctrl.errors.ShoulderCtrlError`) become one line on
-stderr and exit code 2 (bad input) or 1 (infeasible, solver failure); other exceptions keep
-their traceback.
+stderr and exit code 2 (bad input) or 1 (infeasible, solver failure); others keep their traceback.
 """
 
 from __future__ import annotations
@@ -697,4 +696,5 @@ def main(argv: Optional[list[str]] = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from .console import entry
+    entry(main)
