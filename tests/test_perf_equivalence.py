@@ -375,3 +375,60 @@ def test_a_dependency_needing_more_of_a_stand_in_is_imported_plainly(tmp_path):
             "print('ok')\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_S)
     assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
+
+
+def test_warm_up_imports_in_order_and_leaves_failures_to_the_caller():
+    """``imports.warm_up`` runs its importers one after the other in a daemon thread; an importer that
+    raises is skipped (the caller's own import reports it) and the next one still runs."""
+    import threading
+
+    from shoulder_ctrl.imports import wait_warm, warm_up
+    seen, main = [], threading.get_ident()
+
+    def ok(tag):
+        return lambda: seen.append((tag, threading.get_ident() != main))
+
+    def bad():
+        seen.append(("bad", True))
+        raise ImportError("no such module")
+
+    t = warm_up([ok("a"), bad, ok("b")])
+    wait_warm()
+    assert not t.is_alive() and t.daemon
+    assert seen == [("a", True), ("bad", True), ("b", True)]
+
+
+def test_python_control_while_a_warm_up_imports_it():
+    """The caller's ``python_control()`` during the warm-up's import gets the whole module (Python's
+    import lock makes it wait), and scipy.stats is still left out; in a fresh interpreter."""
+    import subprocess
+    import sys
+    code = ("import sys\n"
+            "from shoulder_ctrl.imports import python_control, wait_warm, warm_up\n"
+            "warm_up([python_control])\n"
+            "control = python_control()\n"
+            "P = control.c2d(control.tf([1.0], [1e-3, 0.1, 0.0]), 1e-3, method='zoh')\n"
+            "wait_warm()\n"
+            "assert 'scipy.stats' not in sys.modules, 'scipy.stats loaded'\n"
+            "print(P.dt)\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_S)
+    assert res.returncode == 0 and res.stdout.strip() == "0.001", res.stderr[-2000:]
+
+
+def test_console_exit_keeps_code_output_and_exit_hooks():
+    """``shoulder-ctrl``'s fast exit (``console.entry``: no interpreter teardown) keeps the exit code, the
+    whole of a large buffered standard output through a pipe, and runs the atexit hooks before it."""
+    import subprocess
+    import sys
+    code = ("import atexit, sys\n"
+            "from shoulder_ctrl.console import entry\n"
+            "atexit.register(lambda: sys.stdout.write('hook ran\\n'))\n"
+            "def main():\n"
+            "    sys.stdout.write('x' * 200000 + '\\n')\n"
+            "    sys.stderr.write('to stderr')\n"
+            "    return 3\n"
+            "entry(main)\n"
+            "raise SystemExit('entry returned')\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_S)
+    assert res.returncode == 3, res.stderr[-2000:]
+    assert res.stdout == "x" * 200000 + "\nhook ran\n" and res.stderr == "to stderr"
