@@ -6,7 +6,7 @@ untimed run first) and on a cold one (``SHOULDER_CTRL_CACHE`` pointed at a fresh
 folder each run). The baseline is the package at git revision ``--baseline`` (default ``daf9704``,
 the tree before this work) exported with ``git archive`` into a temporary folder and run the same
 way with ``PYTHONPATH`` pointing at it, interleaved with the current tree's runs so both see the
-same load. Prints medians of the wall time, of the child's CPU time (user + system) and of each
+same load. Each tree's package is byte-compiled first (:func:`compile_tree`). Prints medians of the wall time, of the child's CPU time (user + system) and of each
 stage's time as the run prints it on stderr (``[i/5] stage: status in X s``). Run:
 
     python benchmarks/bench_run.py [--repeats 3] [--cold-repeats 1] [--baseline REF | --baseline-tree DIR | --no-baseline]
@@ -41,6 +41,15 @@ def export_tree(ref: str, dest: Path) -> Path:
         tar.extractall(dest, filter="data")
     archive.unlink()
     return dest
+
+
+def compile_tree(tree: Path) -> None:
+    """Byte-compile ``tree``'s package (``__pycache__``, git-ignored), as ``pip install .`` does for an
+    installed one: with ``PYTHONDONTWRITEBYTECODE`` set (this machine's environment) every run would
+    otherwise compile the package's ~32,000 lines again (0.45 s a run, measured), which an installed
+    ``shoulder-ctrl`` never does."""
+    import compileall
+    compileall.compile_dir(str(tree / "shoulder_ctrl"), quiet=1)
 
 
 def run_once(tree: Path, figures: bool, cache: Path | None, out: Path) -> dict:
@@ -104,6 +113,8 @@ def main():
             trees[f"baseline {args.baseline_tree.name}"] = args.baseline_tree.resolve()
         elif not args.no_baseline:
             trees[f"baseline {args.baseline}"] = export_tree(args.baseline, Path(tempfile.mkdtemp(dir=work)))
+        for tree in trees.values():                   # byte-compiled as `pip install .` leaves the package
+            compile_tree(tree)
         out = work / "out"
         print(f"load average at start: {os.getloadavg()[0]:.2f}", flush=True)
         for tree in trees.values():                   # warm the user's cache for each tree (untimed)
