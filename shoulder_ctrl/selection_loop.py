@@ -689,6 +689,7 @@ def _run_forked(problem, jobs: list, n: int) -> tuple:
     wait_warm = getattr(imports, "wait_warm", None)  # the main job's import thread, when it has one: a child
     if wait_warm is not None:                        # must not inherit an import in progress (its module lock
         wait_warm()                                  # held by a thread the child does not have)
+    _preload()
     try:
         for k in range(1, n):
             _Child.fork(problem, jobs, shares[k], children)
@@ -722,6 +723,17 @@ def _run_forked(problem, jobs: list, n: int) -> tuple:
         backend = (f"local ({n} processes, fork; {'; '.join(notes)}: its {missing} missing job"
                    f"{'s' if missing != 1 else ''} evaluated in this process)")
     return out, backend
+
+
+def _preload() -> None:
+    """Import here, once, what a job imports on first use (python-control pulls in matplotlib and
+    scipy.signal: 0.8 s), so that a forked child inherits it instead of importing it again."""
+    import importlib
+
+    from .imports import python_control
+    for name in ("decision", "simulation", "simulation.stage", "timing", "tuning"):
+        importlib.import_module(f"{__package__}.{name}")
+    python_control()
 
 
 class _Child:
