@@ -206,6 +206,32 @@ def _no_children() -> bool:
     return False
 
 
+def test_blas_threads_limited_and_put_back():
+    """The OpenBLAS builds loaded (NumPy's at least) run on one thread in the forked loop, then as before."""
+    import ctypes
+    np.linalg.solve(np.eye(3), np.ones(3))
+
+    def counts():
+        out = {}
+        for line in open("/proc/self/maps"):
+            path = line.split()[-1]
+            if "openblas" in line.lower() and path.startswith("/") and path not in out:
+                lib = ctypes.CDLL(path)
+                get = next((getattr(lib, g) for g, _ in sl._BlasThreads.NAMES if hasattr(lib, g)), None)
+                if get is not None:
+                    out[path] = int(get())
+        return out
+    before = counts()
+    assert any("numpy" in p for p in before), before
+    blas = sl._BlasThreads()
+    blas.limit(1)
+    try:
+        assert set(counts().values()) == {1}
+    finally:
+        blas.restore()
+    assert counts() == before
+
+
 def test_auto_workers():
     cores = len(os.sched_getaffinity(0))
     assert sl.auto_workers(1) == 1 and sl.auto_workers(0) == 1
