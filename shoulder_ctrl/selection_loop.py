@@ -802,11 +802,11 @@ class _Child:
         self.pid, self.fd, self.share = pid, fd, share
         self.status: int | None = None              # waitpid's status once reaped
         self._data = bytearray()
-        self._key = interrupts.register(self._kill)
         self._reader = threading.Thread(target=self._drain, name=f"shoulder_ctrl-closed-loop-child-{pid}",
                                         daemon=True)
         self._broken = ""
         self._reader.start()
+        self._key = interrupts.register(self._kill)  # last: a failure above leaves no clean-up behind
 
     @classmethod
     def fork(cls, problem, jobs: list, share: list, siblings: list) -> None:
