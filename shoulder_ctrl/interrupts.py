@@ -37,10 +37,10 @@ flushes stdout, writes ``error: interrupted by SIGINT`` (or ``SIGTERM``) to fd 2
 (no stream lock the stuck thread may hold) and calls ``os._exit(128 + signum)``. Skipping the
 interpreter's own exit is safe there: nothing this package writes gets its final name except by a
 rename (a staged folder swapped in, a ``.part`` file renamed), the temporary files, folders and
-child processes are those clean-ups' (all but the process pool of
-:func:`~shoulder_ctrl.selection_loop.closed_loop_selection` with ``workers`` > 1, which the command
-line never asks for), and the swap's renames are waited for, so the earlier output stays
-whole. A library caller that catches :class:`Interrupted` and carries on keeps the default
+child processes are those clean-ups' (the selection loop's forked child among them,
+:mod:`shoulder_ctrl.forked`; all but the spawned process pool of
+:func:`~shoulder_ctrl.selection_loop.closed_loop_selection` where ``fork`` does not exist), and the
+swap's renames are waited for, so the earlier output stays whole. A library caller that catches :class:`Interrupted` and carries on keeps the default
 ``watchdog=False``.
 
 For tests, ``SHOULDER_CTRL_TEST_SIGNAL_AT=PATTERN`` (an ``fnmatch`` pattern) makes the process
@@ -49,7 +49,8 @@ send itself ``SHOULDER_CTRL_TEST_SIGNAL`` (``INT``, the default, or ``TERM``) on
 Ctrl-C does): ``ipopt:<solver>`` (inside an IPOPT iteration), ``toppra``, ``ruckig`` (before a
 solve), ``compile`` (a C compiler running), ``stage:<name>`` (a stage of the main job starting),
 ``figures`` (a figure worker just started, still importing), ``sizing`` (a candidate block in a
-worker thread), ``dask`` (blocks submitted to a Dask scheduler), ``tune:<step>``,
+worker thread), ``dask`` (blocks submitted to a Dask scheduler), ``closed-loop:forked`` (the
+selection loop's child just forked), ``tune:<step>``,
 ``simulate:progress``, ``write:<file name>`` (a file about to be written). It prints
 ``test: SIGINT at <point>`` on stderr first. With ``SHOULDER_CTRL_TEST_NATIVE_HANG=1`` as well, the
 thread that sent the signal then blocks for good in native code, the GIL released and deaf to

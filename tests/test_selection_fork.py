@@ -11,7 +11,9 @@ import pickle
 import numpy as np
 import pytest
 
+from shoulder_ctrl import forked
 from shoulder_ctrl import selection_loop as sl
+from shoulder_ctrl.blas import BlasThreads
 from shoulder_ctrl.errors import InputError
 from shoulder_ctrl.selection_loop import ClosedLoopCandidate, LoopSettings, closed_loop_selection
 
@@ -51,11 +53,11 @@ def motion_runs(paper_problem):
     settings = LoopSettings(candidates=2)
     one = closed_loop_selection(p, res, settings, workers=1, dt=5e-3)
     two = closed_loop_selection(p, res, settings, workers=2, dt=5e-3)
-    os.environ[sl.TEST_CHILD_EXIT_ENV] = "1"
+    os.environ[forked.TEST_CHILD_EXIT_ENV] = "1"
     try:
         dead = closed_loop_selection(p, res, settings, workers=2, dt=5e-3)
     finally:
-        del os.environ[sl.TEST_CHILD_EXIT_ENV]
+        del os.environ[forked.TEST_CHILD_EXIT_ENV]
     return p, one, two, dead
 
 
@@ -217,13 +219,13 @@ def test_blas_threads_limited_and_put_back():
             path = line.split()[-1]
             if "openblas" in line.lower() and path.startswith("/") and path not in out:
                 lib = ctypes.CDLL(path)
-                get = next((getattr(lib, g) for g, _ in sl._BlasThreads.NAMES if hasattr(lib, g)), None)
+                get = next((getattr(lib, g) for g, _ in BlasThreads.NAMES if hasattr(lib, g)), None)
                 if get is not None:
                     out[path] = int(get())
         return out
     before = counts()
     assert any("numpy" in p for p in before), before
-    blas = sl._BlasThreads()
+    blas = BlasThreads()
     blas.limit(1)
     try:
         assert set(counts().values()) == {1}
