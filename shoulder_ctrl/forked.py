@@ -56,13 +56,11 @@ def run_forked(fn, problem, jobs: list, n: int) -> tuple:
     backend : str
         ``"local (n processes, fork)"``, with a note when a child died and this process did its jobs.
     """
-    from . import imports, interrupts
+    from . import interrupts
     shares = [list(range(k, len(jobs), n)) for k in range(n)]
     results: dict[int, object] = {}
     errors: dict[int, BaseException] = {}
     children: list[_Child] = []
-    imports.wait_warm()                              # the main job's import thread: a child must not inherit an
-    #                                                  import in progress (its module lock held by a thread it lacks)
     blas = BlasThreads()
     try:
         blas.limit(1)                                # inherited by the children

@@ -13,15 +13,7 @@ from __future__ import annotations
 
 import importlib
 import sys
-import threading
 import types
-from typing import Callable, Iterable
-
-#: held while :func:`import_deferring` has stand-ins in ``sys.modules`` (one such import at a time:
-#: :func:`warm_up` imports in a thread)
-_LOCK = threading.RLock()
-#: the thread of the last :func:`warm_up`, or None
-_WARM: threading.Thread | None = None
 
 
 class OnUse(types.ModuleType):
@@ -65,13 +57,8 @@ def import_deferring(name: str, stand_ins: dict[str, type]) -> types.ModuleType:
     module
         ``name``, imported (plainly when it is loaded already or needs more of a stand-in).
     """
-    with _LOCK:
-        return _import_deferring(name, stand_ins)
-
-
-def _import_deferring(name: str, stand_ins: dict[str, type]) -> types.ModuleType:
-    if name in sys.modules:             # (import_module waits for another thread's import in progress)
-        return importlib.import_module(name)
+    if name in sys.modules:
+        return sys.modules[name]
     stubs = {m: kind(m) for m, kind in stand_ins.items() if m not in sys.modules}
     for m, stub in stubs.items():           # a stand-in package's submodule stand-in is its attribute
         parent, _, child = m.rpartition(".")
@@ -93,40 +80,6 @@ def _import_deferring(name: str, stand_ins: dict[str, type]) -> types.ModuleType
 def python_control() -> types.ModuleType:
     """``import control`` (python-control) with ``scipy.stats`` deferred (SciPy's peak finder keeps a
     function that imports it when called)."""
-    if "control" in sys.modules:        # (import_module waits for another thread's import in progress)
-        return importlib.import_module("control")
+    if "control" in sys.modules:
+        return sys.modules["control"]
     return import_deferring("control", {"scipy.stats": LazyFunctions})
-
-
-def warm_up(importers: Iterable[Callable[[], object]]) -> threading.Thread:
-    """Run ``importers`` (functions that import a module, e.g. :func:`python_control`) one after the
-    other in a daemon thread, and return it.
-
-    Why: the main job imports python-control, toppra, OSQP and matplotlib only when a stage first
-    needs them, 2-3 s of imports on its critical path (2 cores). Much of the job runs in native code
-    with the GIL released (IPOPT's solves, the compiled simulations), and an import in a thread runs
-    then. An importer that fails is left alone: the stage's own import raises it where it belongs.
-    Python's import locks make a module imported here and by the caller at once load once (the
-    caller waits for it); :func:`wait_warm` joins the thread (before a ``fork``: a child must not
-    inherit an import in progress).
-    """
-    global _WARM
-    importers = list(importers)
-
-    def work():
-        for imp in importers:
-            try:
-                imp()
-            except Exception:   # noqa: BLE001  (the caller's own import reports it)
-                pass
-
-    _WARM = threading.Thread(target=work, name="shoulder_ctrl-warm-up", daemon=True)
-    _WARM.start()
-    return _WARM
-
-
-def wait_warm(timeout: float | None = None) -> None:
-    """Wait for the thread of :func:`warm_up` to finish (at most ``timeout`` s; nothing without one)."""
-    t = _WARM
-    if t is not None and t.is_alive():
-        t.join(timeout)

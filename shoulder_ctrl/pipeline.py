@@ -189,21 +189,6 @@ class RunResult:
         return self.decision.status != "fail" and all(s.status != "fail" for s in self.stages)
 
 
-def _warm_up(figures: bool) -> None:
-    """The later stages' heavy imports started in a thread (:func:`shoulder_ctrl.imports.warm_up`):
-    toppra (plan), python-control (tune), OSQP (the QP controller), matplotlib (the figures this
-    process draws at the end), in the order the stages need them."""
-    import importlib
-
-    from .imports import python_control, warm_up
-    from .timing.reachability import _toppra
-    importers = [_toppra, python_control, lambda: importlib.import_module("osqp")]
-    if figures:
-        from .report.figures import _pyplot
-        importers.append(_pyplot)
-    warm_up(importers)
-
-
 def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[..., None] | None = None,
         compile: bool = True, realistic_sensing: bool = True, figures: bool = True,
         deploy_build: bool = True, scheduler=None) -> RunResult:
@@ -241,7 +226,6 @@ def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[...
     if isinstance(scheduler, str):      # a bad address refused before the stages' minutes (its handshake, one line)
         from .motors.runner import _Runner
         _Runner(scheduler).close()
-    _warm_up(figures)
     if compile:
         problem.model.compile()
     context: dict = {"scheduler": scheduler, "realistic_sensing": realistic_sensing, "deploy_build": deploy_build}
