@@ -2,7 +2,8 @@
 problem (its default 4 configurations, after the sizing), ``workers=1`` (one after the other in this
 process) against the default (``workers=None``: this process and a forked child), interleaved, each
 measurement in a fresh process (as the main job runs it once: the compiled libraries of each drive loaded
-from the disk cache there, the python-control import done before the loop as the main job's warm-up does).
+from the disk cache there, python-control imported before the timing in both cases: the main job imports it
+once either way, in the first configuration's tuning or before the fork).
 Prints each run (wall, CPU of the process and its reaped children, the backend, the pick, each
 configuration's seconds) and the medians. Run:
 
@@ -38,7 +39,7 @@ def one(workers: str) -> dict:
     p = load_problem(ROOT / "problems" / "zhang2015_shoulder.toml")
     st = study_settings(p)
     res = stage_study(p, st)
-    python_control()                      # as the main job's warm-up thread has it by then
+    python_control()                      # imported outside the timing, for both (see the docstring)
     c0, t0 = _cpu(), time.perf_counter()
     loop = closed_loop_selection(p, res, workers=None if workers == "auto" else int(workers), dt=st.dt,
                                  dwell=st.dwell)

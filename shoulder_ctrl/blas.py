@@ -12,11 +12,14 @@ class BlasThreads:
 
     Why: each build keeps a worker thread per further core and hands it parts of the factorisations;
     on IPOPT's small sparse systems that hand-over costs more than it gains, and with two processes on
-    two cores (:func:`shoulder_ctrl.forked.run_forked`) four such threads contend with the two that do the work (measured
-    on the paper's problem under a load average of 1.0-1.4, interleaved, medians of 4: the forked loop
-    3.73 s wall and 6.8 s CPU with one thread per build, 4.76 s and 8.8 s with the default; one process
-    5.08 s and 7.0 s). The numbers are unchanged (tests/test_selection_fork.py: equal to one process's).
-    A build found without these functions is left alone.
+    two cores (:func:`shoulder_ctrl.forked.run_forked`) four such threads contend with the two that do
+    the work (measured on the paper's problem under a load average of 1.0-1.4, interleaved, medians of
+    4: the forked loop 3.73 s wall and 6.8 s CPU with one thread per build, 4.76 s and 8.8 s with the
+    default; one process 5.08 s and 7.0 s). The numbers are unchanged (tests/test_selection_fork.py:
+    equal to one process's). A build found without these functions is left alone. Limiting the whole
+    main job instead (every stage, with figures) gave no measured gain: 9.2 against 9.1 s with figures,
+    7.2 against 6.6 s without (bench_run.py against the tree without it, interleaved, medians of 4,
+    2026-12-25).
     """
 
     #: (get, set) function names per OpenBLAS build (symbol prefixes of CasADi's, NumPy's, SciPy's wheels)

@@ -13,9 +13,9 @@ and every sizing check with the four margins on its own cycle).
 
 :func:`closed_loop_selection` evaluates the top :data:`DEFAULT_CANDIDATES` configurations
 (``[selection] closed_loop_candidates``) on both cores (this process and one child forked from it, a
-static share each: :func:`shoulder_ctrl.forked.run_forked`), or as the blocks of a Dask cluster when a scheduler is given
-(the same function on the same inputs, the same numbers), and picks by the objective among the passing
-ones (:func:`objective_scores`); the main job then plans, tunes and simulates the pick
+static share each: :func:`shoulder_ctrl.forked.run_forked`), or as the blocks of a Dask cluster when a
+scheduler is given (the same function on the same inputs, the same numbers), and picks by the objective
+among the passing ones (:func:`objective_scores`); the main job then plans, tunes and simulates the pick
 (``context["selected_problem"]``, with the pick's own plan and tuning), so what is verified is what is
 recommended. Computation only: nothing here draws or writes.
 """
@@ -621,8 +621,8 @@ def _run(problem, jobs: list, scheduler, workers) -> tuple:
     """Every job's :class:`ClosedLoopCandidate`, in order, and the backend's name.
 
     ``workers`` None: :func:`auto_workers`; 1: in this process, one job after the other; n > 1: n
-    processes forked from this one (:func:`~shoulder_ctrl.forked.run_forked`), or where ``fork`` does not exist a pool of n
-    spawned processes (numbers only come back: no artifacts).
+    processes forked from this one (:func:`~shoulder_ctrl.forked.run_forked`), or where ``fork`` does not
+    exist a pool of n spawned processes (numbers only come back: no artifacts).
     """
     from . import interrupts
     if scheduler is not None:
