@@ -170,12 +170,13 @@ def test_a_jobs_exception_comes_back_in_job_order(monkeypatch):
             raise ValueError("the parent's own")
         return _fake_cand(rank)
     monkeypatch.setattr(sl, "evaluate_configuration", fake)
+    before = _children()
     with pytest.raises(InputError, match=r"^drive 1: a bad value \(raised in process (\d+)\)$") as info:
         sl._run(None, _fake_jobs(4), None, 2)
     assert int(str(info.value).split()[-1][:-1]) != os.getpid()           # it was raised in the child
     with pytest.raises(ValueError, match="^the parent's own$"):           # the parent's, when first in order
         sl._run(None, _fake_jobs(4)[2:] + _fake_jobs(2)[:1], None, 2)
-    assert _no_children()
+    assert _children() <= before                                          # every forked child reaped
 
 
 def test_static_shares_and_an_unpicklable_result(monkeypatch):
@@ -188,6 +189,7 @@ def test_static_shares_and_an_unpicklable_result(monkeypatch):
         return c
     parent = os.getpid()
     monkeypatch.setattr(sl, "evaluate_configuration", fake)
+    before = _children()
     out, backend = sl._run(None, _fake_jobs(4), None, 2)
     pids = [c.artifacts["pid"] for c in out]
     assert [c.rank for c in out] == [0, 1, 2, 3]
@@ -196,16 +198,18 @@ def test_static_shares_and_an_unpicklable_result(monkeypatch):
                        "evaluated in this process)")
     out, backend = sl._run(None, _fake_jobs(1), None, None)              # one job: this process only
     assert backend == "local (1 process)" and out[0].artifacts["pid"] == parent
-    assert _no_children()
+    assert _children() <= before                                          # every forked child reaped
 
 
-def _no_children() -> bool:
-    """No child of this process is alive or unreaped."""
-    try:
-        os.waitpid(-1, os.WNOHANG)
-    except ChildProcessError:
-        return True
-    return False
+def _children() -> set:
+    """This process's child pids, running or unreaped (Linux: /proc/self/task/*/children): other tests in
+    the same process may keep theirs (a figure worker, a cluster), so a test compares before and after."""
+    import glob
+    out = set()
+    for f in glob.glob("/proc/self/task/*/children"):
+        with open(f) as fh:
+            out.update(int(x) for x in fh.read().split())
+    return out
 
 
 def test_blas_threads_limited_and_put_back():
