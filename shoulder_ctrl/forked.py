@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import signal
+import warnings
 
 from .blas import BlasThreads
 
@@ -124,7 +125,13 @@ class _Child:
         pid = None
         try:
             parent = os.getpid()
-            pid = os.fork()
+            with warnings.catch_warnings():
+                # Python >= 3.12 warns at a fork of a process with threads. Ours are the interrupt
+                # watchdog (waiting on its socket), the figure pool's feeders and earlier children's
+                # readers (waiting on pipes): the child takes no lock they hold (it draws nothing and
+                # touches neither the pool nor the watchdog), and logging re-creates its locks at a fork
+                warnings.filterwarnings("ignore", message=r".*multi-threaded.*fork\(\)", category=DeprecationWarning)
+                pid = os.fork()
             if pid == 0:                             # the child: never returns
                 code = _CHILD_BROKEN
                 try:
