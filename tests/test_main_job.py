@@ -196,6 +196,11 @@ def test_run_on_every_shipped_problem(problem, tmp_path, schema):
                                                          f"{sensing.delay_ticks} tick")
     page = (out / "index.md").read_text()
     assert page.index("## Decision") < page.index("## Stages")
+    if stages["simulate"] != "skipped":   # the table's last column is whether the run completed; the page says
+        sim = page[page.index("Closed-loop simulation"):]             # which run the tracking criterion judges
+        assert "| saturated fraction | run |" in sim and "| ok |" not in sim
+        v = next(v for v in summary["simulate"]["verdicts"] if v["name"] == "max_tracking_error_deg")
+        assert f"judges the pd_feedforward run (the controller the deploy bundle exports): **{v['status']}**" in sim
     for name, status in stages.items():
         if status == "skipped":
             assert summary[name]["skipped"]

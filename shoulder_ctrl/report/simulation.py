@@ -201,13 +201,24 @@ def stage_report(runs: StageSimulations, out_dir: str | Path, verdicts=(), *, ac
         rows.append([kind, s["gains"], s["rms_error_deg"], s["max_error_deg"],
                      ", ".join(f"{v:.3g}" for v in s["peak_torque"]),
                      ", ".join(f"{v:.3g}" for v in s["saturated_fraction"]),
-                     "ok" if result.success else f"FAILED: {result.message}"])
+                     "completed" if result.success else f"FAILED: {result.message}"])
     extra_time, rate = runs.extra_time, runs.rate_hz
     md = [f"Tracking {runs.source} ({runs.reference_duration:.4g} s"
           + (f", then {extra_time:g} s at rest" if extra_time else "") + f") at {rate:g} Hz with {runs.sensing}, "
           "the model as plant, torques saturated at the motor limits, RK4 plant integration.", "",
           markdown_table(["controller", "gains", "rms error (deg)", "max error (deg)", "peak torque (N*m)",
-                          "saturated fraction", "status"], rows), ""]
+                          "saturated fraction", "run"], rows), ""]
+    judged = next((v for v in verdicts if v.name == "max_tracking_error_deg" and v.status in ("pass", "fail", "warn")),
+                  None)
+    if judged is not None:      # "run" says the simulation completed; the criterion judges one controller
+        kinds = list(runs.kinds)
+        one = "pd_feedforward" if "pd_feedforward" in kinds else kinds[0]     # as decision.tracking_verdicts
+        others = [k for k in kinds if k != one]
+        md += [f"The tracking criterion `max_tracking_error_deg` ({judged.rule}) judges the {one} run"
+               + (" (the controller the deploy bundle exports)" if one == "pd_feedforward" else "")
+               + f": **{judged.status}**"
+               + (f"; {', '.join(others)} {'is' if len(others) == 1 else 'are'} simulated for comparison and not "
+                  "judged by it." if others else "."), ""]
     chatter = encoder_chatter_note(runs, actuators)
     if chatter:
         md += [chatter, ""]
