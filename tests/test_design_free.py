@@ -101,6 +101,8 @@ def test_parametrisation_tilt_and_turn_are_exact_angles(free):
     np.testing.assert_allclose(V0[0], problem.mechanism.platform_axes, rtol=0, atol=tol)
     np.testing.assert_allclose(np.linalg.norm(U, axis=-1), 1.0, rtol=1e-15)
     cone = lambda a: np.arccos(a @ fam.axis)                 # noqa: E731
+    # angles of scale 1 rad; arccos at 0.3 rad amplifies a unit vector's rounding by 1 / sin(0.3) = 3.4:
+    # 1e-12 is ~4500 ulp of 1 (any libm), a wrong tilt would be off at order 0.01-0.3
     assert cone(U[1, 1]) - cone(U[0, 1]) == pytest.approx(0.3, abs=1e-12)
     assert np.arccos(U[1, 1] @ U[0, 1]) == pytest.approx(0.3, abs=1e-12)
     assert np.arccos(np.clip(V0[2, 2] @ V0[0, 2], -1, 1)) == pytest.approx(0.25, abs=1e-7)
@@ -143,7 +145,11 @@ def test_batched_equals_plain_for_random_free_designs(free):
     X = _random(fam, 3, seed=5)
     P = fam.parameters(X)
     for x, p in zip(X, P):
-        np.testing.assert_allclose(p, parameter_vector(fam.mechanism(x)), rtol=1e-13, atol=1e-17)
+        # an entry that is 0 one way is rounding residue the other (an axis component from sines and
+        # cosines: up to a few ulp of the unit vector, e.g. sin(pi) = 1.2e-16): the absolute part is 64 ulp
+        # of the vector's scale (its largest entry), the relative part covers the rest
+        atol = 64 * np.finfo(float).eps * np.abs(p).max()
+        np.testing.assert_allclose(p, parameter_vector(fam.mechanism(x)), rtol=1e-13, atol=atol)
     batch = ev.evaluate_block(ctx, X)
     for j, x in enumerate(X):
         plain = ev.plain_metrics(ctx, x)
