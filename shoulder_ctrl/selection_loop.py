@@ -636,6 +636,9 @@ def _run(problem, jobs: list, scheduler, workers) -> tuple:
         finally:
             runner.close()
     import multiprocessing as mp
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, (int, np.integer))
+                                or workers < 1):
+        raise InputError(f"workers = {workers!r}: must be an integer >= 1 (local processes), or None (automatic)")
     n = auto_workers(len(jobs)) if workers is None else int(workers)
     n = min(n, len(jobs))
     if n <= 1:

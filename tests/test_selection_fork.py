@@ -259,3 +259,9 @@ def test_problem_and_path_pickle_without_their_compiled_code(paper_problem):
     assert all(np.array_equal(x, y) for x, y in zip(pickle.loads(pickle.dumps(wp)).evaluate(s), before))
     psi = np.zeros((3, 3))
     assert np.array_equal(q.model.np.joint_inertia(psi), paper_problem.model.np.joint_inertia(psi))
+
+
+@pytest.mark.parametrize("bad", [0, -2, 1.5, "2", True])
+def test_bad_workers_is_one_line_naming_it(bad):
+    with pytest.raises(InputError, match=r"^workers = .*: must be an integer >= 1"):
+        sl._run(None, _fake_jobs(2), None, bad)
