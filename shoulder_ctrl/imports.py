@@ -13,7 +13,12 @@ from __future__ import annotations
 
 import importlib
 import sys
+import threading
 import types
+
+#: held while stand-ins are in ``sys.modules``: two deferring imports (e.g. toppra's in this thread and
+#: python-control's in :func:`shoulder_ctrl.preload.start`'s thread) never see each other's stand-ins
+_STAND_IN_LOCK = threading.RLock()
 
 
 class OnUse(types.ModuleType):
@@ -57,8 +62,27 @@ def import_deferring(name: str, stand_ins: dict[str, type]) -> types.ModuleType:
     module
         ``name``, imported (plainly when it is loaded already or needs more of a stand-in).
     """
-    if name in sys.modules:
-        return sys.modules[name]
+    done = _loaded(name)
+    if done is not None:
+        return done
+    if name in sys.modules:              # another thread still initialises it: import_module waits for it
+        return importlib.import_module(name)
+    with _STAND_IN_LOCK:
+        if name in sys.modules:
+            return importlib.import_module(name)
+        return _import_with(name, stand_ins)
+
+
+def _loaded(name: str) -> types.ModuleType | None:
+    """``sys.modules[name]`` once its import has finished (in any thread), else None."""
+    mod = sys.modules.get(name)
+    if mod is None or getattr(getattr(mod, "__spec__", None), "_initializing", False):
+        return None
+    return mod
+
+
+def _import_with(name: str, stand_ins: dict[str, type]) -> types.ModuleType:
+    """:func:`import_deferring`'s import, under :data:`_STAND_IN_LOCK`."""
     stubs = {m: kind(m) for m, kind in stand_ins.items() if m not in sys.modules}
     for m, stub in stubs.items():           # a stand-in package's submodule stand-in is its attribute
         parent, _, child = m.rpartition(".")
@@ -80,6 +104,4 @@ def import_deferring(name: str, stand_ins: dict[str, type]) -> types.ModuleType:
 def python_control() -> types.ModuleType:
     """``import control`` (python-control) with ``scipy.stats`` deferred (SciPy's peak finder keeps a
     function that imports it when called)."""
-    if "control" in sys.modules:
-        return sys.modules["control"]
     return import_deferring("control", {"scipy.stats": LazyFunctions})

@@ -16,14 +16,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import time
 
 from . import interrupts
-from .problem import Problem, load_problem
 from .report import StageReport, write_report
 from .report.index import skipped_stage
+
+if TYPE_CHECKING:       # run() imports it after starting the figure worker (its imports overlap ours)
+    from .problem import Problem
 
 
 def _analysis(problem: Problem, out_dir: Path, context: dict) -> StageReport:
@@ -119,6 +121,9 @@ def _select_motors(problem: Problem, out_dir: Path, context: dict) -> StageRepor
         settings = study_settings(problem)
     except (InputError, ProblemFileError) as exc:
         return selection_failure(exc)
+    if not problem.drives_given and context.get("scheduler") is None:
+        from . import preload                            # the closed loop's imports beside the sizing
+        preload.start()
     try:
         timing = context.get("timing")
         result = stage_study(problem, settings, context.get("trajectory"),
@@ -218,19 +223,33 @@ def run(problem_path: str | Path, out_dir: str | Path, *, progress: Callable[...
     -------
     RunResult
     """
-    from .decision import decide
     from .report.figures import background_figures, figures_enabled
-    from .report.writers import StagedFolder, check_output_folder
-    problem = load_problem(problem_path)
-    final = check_output_folder(Path(out_dir), "--out", must_be_report=True)
-    if isinstance(scheduler, str):      # a bad address refused before the stages' minutes (its handshake, one line)
-        from .motors.runner import _Runner
-        _Runner(scheduler).close()
-    if compile:
-        problem.model.compile()
+    with figures_enabled(figures):
+        # the figure worker starts here (a fresh interpreter importing matplotlib and the renderers, 1-1.5 s
+        # of CPU) and imports on the other core while this process imports and loads; an error stops it
+        with background_figures():
+            from .problem import load_problem
+            from .report.writers import check_output_folder
+            problem = load_problem(problem_path)
+            final = check_output_folder(Path(out_dir), "--out", must_be_report=True)
+            if isinstance(scheduler, str):  # a bad address refused before the stages' minutes (its handshake, one line)
+                from .motors.runner import _Runner
+                _Runner(scheduler).close()
+            if compile:
+                problem.model.compile()
+        return _run_stages(problem, final, scheduler=scheduler, realistic_sensing=realistic_sensing,
+                           deploy_build=deploy_build, progress=progress)
+
+
+def _run_stages(problem: Problem, final: Path, *, scheduler, realistic_sensing: bool, deploy_build: bool,
+                progress) -> RunResult:
+    """:func:`run`'s stages into a staged copy of ``final``, the decision and the page (figures as set)."""
+    from .decision import decide
+    from .report.figures import background_figures
+    from .report.writers import StagedFolder
     context: dict = {"scheduler": scheduler, "realistic_sensing": realistic_sensing, "deploy_build": deploy_build}
     reports = []
-    with StagedFolder(final) as tmp, figures_enabled(figures):
+    with StagedFolder(final) as tmp:
         # each stage's figures are drawn by a worker process while the next stage computes; the
         # block waits for all of them (the page lists the files on disk)
         with background_figures():

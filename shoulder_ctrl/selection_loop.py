@@ -661,14 +661,9 @@ def _run(problem, jobs: list, scheduler, workers) -> tuple:
 
 
 def _preload() -> None:
-    """Import here, once, what a job imports on first use (python-control pulls in matplotlib and
-    scipy.signal: 0.8 s), so that a forked child inherits it instead of importing it again."""
-    import importlib
-
-    from .imports import python_control
-    for name in ("decision", "simulation", "simulation.stage", "timing", "tuning"):
-        importlib.import_module(f"{__package__}.{name}")
-    python_control()
+    """What a job imports on first use, imported here once before the fork (:func:`shoulder_ctrl.preload.finish`)."""
+    from .preload import finish
+    finish()
 
 
 def with_closed_loop(result, loop: ClosedLoopSelection):

@@ -375,3 +375,68 @@ def test_a_dependency_needing_more_of_a_stand_in_is_imported_plainly(tmp_path):
             "print('ok')\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_S)
     assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
+
+
+def test_import_deferring_waits_for_a_module_another_thread_is_importing(tmp_path, monkeypatch):
+    # a module still being executed by another thread is in sys.modules half-initialised: a deferring
+    # import of it must wait for it (the preload thread of the main job imports beside the sizing)
+    import importlib
+    import sys
+    import threading
+
+    import shoulder_ctrl.imports as imp
+    started, go = threading.Event(), threading.Event()
+    (tmp_path / "half_done_probe.py").write_text(
+        "import builtins\nev = builtins._shoulder_ctrl_probe_events\nev[0].set()\nev[1].wait(30)\nVALUE = 42\n")
+    monkeypatch.setattr("builtins._shoulder_ctrl_probe_events", (started, go), raising=False)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    real = importlib.import_module
+
+    class Importlib:                    # the module lock is taken inside import_module: let the importer go on
+        @staticmethod
+        def import_module(name, *a):
+            go.set()
+            return real(name, *a)
+
+    monkeypatch.setattr(imp, "importlib", Importlib)
+    other = threading.Thread(target=real, args=("half_done_probe",), daemon=True)
+    other.start()
+    try:
+        assert started.wait(30)
+        assert "half_done_probe" in sys.modules
+        mod = imp.import_deferring("half_done_probe", {})
+        assert mod.VALUE == 42
+    finally:
+        go.set()
+        other.join(30)
+        sys.modules.pop("half_done_probe", None)
+
+
+def test_preload_beside_the_sizing_leaves_no_thread_and_the_real_modules():
+    # preload.start (the main job's select-motors) imports python-control and the job's modules in a
+    # thread; preload.finish (the closed loop's, before the fork) joins it: no thread of it left, the
+    # switch interval back, the modules loaded once and real (no stand-in left in sys.modules)
+    import subprocess
+    import sys
+    code = ("import sys, threading\n"
+            "before = sys.getswitchinterval()\n"
+            "from shoulder_ctrl import preload\n"
+            "from shoulder_ctrl.imports import LazyFunctions, OnUse\n"
+            "preload.start()\n"
+            "t = preload._THREAD\n"
+            "assert t is not None and t.name == 'shoulder_ctrl-preload'\n"
+            "assert 'toppra' in sys.modules\n"
+            "preload.start()\n"
+            "assert preload._THREAD is t\n"
+            "preload.finish()\n"
+            "assert preload._THREAD is None and not t.is_alive()\n"
+            "assert not [x for x in threading.enumerate() if x.name == 'shoulder_ctrl-preload']\n"
+            "assert sys.getswitchinterval() == before, sys.getswitchinterval()\n"
+            "import control, shoulder_ctrl.tuning\n"
+            "assert not [m for m, v in sys.modules.items() if isinstance(v, (LazyFunctions, OnUse))]\n"
+            "assert control.poles(control.tf([1.0], [1.0, 3.0, 2.0])).real.max() < 0\n"
+            "preload.start()\n"
+            "assert preload._THREAD is None\n"
+            "print('ok')\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=HANG_S)
+    assert res.returncode == 0 and res.stdout.strip() == "ok", res.stderr[-2000:]
