@@ -9,6 +9,12 @@ same run on the code of a git revision (default ``HEAD``, exported with ``git ar
 process, as the baseline. Run:
 
     python3 benchmarks/bench_figures.py [problems/zhang2015_shoulder.toml] [--baseline HEAD] [--repeat 3]
+
+CPU (issue 20): the baseline and this tree (figures drawn in the renderer's process) are two
+children that build once and then render in alternation (ABBA ...), so the load of a shared
+machine drifts over both alike; each render starts with matplotlib's mathtext cache empty, as a
+figure worker's single pass does, and its process CPU time is measured with and without figures
+('figures CPU': the difference, the drawing alone).
 """
 
 from __future__ import annotations
@@ -119,6 +125,91 @@ def measure(problem_path: str, repeat: int, keep: str | None = None) -> dict:
     return out
 
 
+def _clear_text_caches() -> None:
+    """Empty matplotlib's mathtext parse cache (a figure worker parses each label once per job)."""
+    try:
+        from matplotlib.mathtext import MathTextParser
+        MathTextParser._parse_cached.cache_clear()
+    except (ImportError, AttributeError):
+        pass
+
+
+def render_once(res: dict, enabled: bool) -> dict:
+    """One render into a fresh folder: wall clock and process CPU (s), figures and PNG bytes."""
+    from shoulder_ctrl.report.figures import figures_enabled
+    _clear_text_caches()
+    d = Path(tempfile.mkdtemp(prefix="bench_fig_"))
+    try:
+        with figures_enabled(enabled):
+            t0, c0 = time.perf_counter(), time.process_time()
+            render(res, d)
+            out = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
+        pngs = list(d.rglob("*.png"))
+        out.update(n_figures=len(pngs), png_bytes=sum(p.stat().st_size for p in pngs))
+        return out
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+def serve(problem_path: str) -> None:
+    """Build once, print ``READY``, then per ``render`` line on stdin print ``RESULT {json}`` of one
+    render with figures and one without (:func:`render_once`); stop at ``quit`` or end of input."""
+    res = build(problem_path)
+    print("READY", flush=True)
+    for line in sys.stdin:
+        if line.strip() != "render":
+            break
+        print("RESULT " + json.dumps({"with": render_once(res, True), "without": render_once(res, False)}),
+              flush=True)
+
+
+class Server:
+    """A :func:`serve` child on the package in ``tree`` (figures drawn in its own process)."""
+
+    def __init__(self, tree: Path, problem: str):
+        env = dict(os.environ, PYTHONPATH=str(tree), MPLBACKEND="Agg", SHOULDER_CTRL_FIGURE_WORKERS="0")
+        code = ("import sys; sys.path.insert(0, %r); sys.path.insert(0, %r); import bench_figures as b; "
+                "b.serve(%r)" % (str(ROOT / "benchmarks"), str(tree), problem))
+        self.tree = tree
+        self.proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, env=env, text=True,
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+        self._expect("READY")
+
+    def _expect(self, tag: str) -> str:
+        for line in self.proc.stdout:
+            if line.startswith(tag):
+                return line[len(tag):].strip()
+        raise RuntimeError(f"benchmark child in {self.tree} stopped (exit {self.proc.wait()})")
+
+    def render(self) -> dict:
+        self.proc.stdin.write("render\n")
+        self.proc.stdin.flush()
+        return json.loads(self._expect("RESULT"))
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.stdin.close()
+            self.proc.wait()
+
+
+def interleaved(trees: dict, problem: str, repeat: int) -> dict:
+    """``repeat`` renders of each tree (name -> package folder), alternating ABBA; per tree the list
+    of :func:`serve` results."""
+    servers = {}
+    try:
+        for name, tree in trees.items():
+            servers[name] = Server(tree, problem)
+        names = list(servers)
+        out = {n: [] for n in names}
+        for r in range(repeat):
+            for n in (names if r % 2 == 0 else names[::-1]):
+                out[n].append(servers[n].render())
+        return out
+    finally:
+        for srv in servers.values():
+            srv.close()
+
+
 def child(tree: Path, problem: str, repeat: int, keep: str | None, workers: int | None = None) -> dict:
     """:func:`measure` in a child process on the package in ``tree`` (``workers``: figure processes)."""
     env = dict(os.environ, PYTHONPATH=str(tree), MPLBACKEND="Agg")
@@ -140,16 +231,35 @@ def main():
     ap.add_argument("--baseline", default="HEAD", help="git revision of the baseline ('' to skip it)")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--keep", default=None, help="copy the rendered folder (this tree) there")
+    ap.add_argument("--no-workers", action="store_true", help="skip the 2-worker wall-clock row")
     args = ap.parse_args()
     rows = {}
-    if args.baseline:
-        tmp = Path(tempfile.mkdtemp(prefix="bench_fig_base_"))
-        try:
+    trees = {}
+    tmp = Path(tempfile.mkdtemp(prefix="bench_fig_base_"))
+    try:
+        if args.baseline:
             arch = subprocess.run(["git", "archive", args.baseline], cwd=ROOT, capture_output=True, check=True)
             subprocess.run(["tar", "-x", "-C", str(tmp)], input=arch.stdout, check=True)
-            rows[f"baseline ({args.baseline})"] = child(tmp, args.problem, args.repeat, None)
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+            trees[f"baseline ({args.baseline})"] = tmp
+        trees["this tree, in-process"] = ROOT
+        cpu = interleaved(trees, args.problem, args.repeat)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(f"Process CPU of rendering every stage of the main job on {args.problem} (s): median of "
+          f"{args.repeat} renders per tree, the trees alternating (ABBA), mathtext cache emptied per render")
+    print(f"  {'code':26s} {'figures':>8s} {'CPU with':>9s} {'without':>8s} {'figures CPU':>12s} {'change':>8s}"
+          f"   figures CPU per render")
+    base_fig = None
+    for name, runs in cpu.items():
+        w = statistics.median(r["with"]["cpu_s"] for r in runs)
+        wo = statistics.median(r["without"]["cpu_s"] for r in runs)
+        figs = [r["with"]["cpu_s"] - r["without"]["cpu_s"] for r in runs]
+        f = statistics.median(figs)
+        base_fig = f if base_fig is None else base_fig
+        print(f"  {name:26s} {runs[0]['with']['n_figures']:8d} {w:9.2f} {wo:8.2f} {f:12.2f} "
+              f"{100 * (f / base_fig - 1):+7.0f}%   " + " ".join(f"{x:.2f}" for x in figs))
+    if args.no_workers:
+        return
     rows["this tree, in-process"] = child(ROOT, args.problem, args.repeat, None, workers=0)
     rows["this tree, 2 workers"] = child(ROOT, args.problem, args.repeat, args.keep, workers=2)
     print(f"Rendering every stage of the main job on {args.problem}: median of {args.repeat} "

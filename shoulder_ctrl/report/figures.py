@@ -14,6 +14,13 @@ module-level function of pure data (numpy arrays, numbers, strings). Inside
 the caller's BLAS or CasADi is inherited), which draw one stage's figures while the caller
 computes the next stage; the block's end waits for every file. Elsewhere figures are drawn in
 the caller, and :func:`wait_figures` is a no-op.
+
+Drawing cost (issue 20): a figure of :func:`new_figure` applies the report's tick choices when it
+is drawn (:func:`report_ticks`): a linear axis still on matplotlib's default locator gets at most
+one major tick per :data:`TICK_SPACING_IN` and builds no Tick for a value outside its view (each
+Tick is five artists, about a millisecond of CPU); a log axis labels its ticks in plain text
+(``10⁻³``, ``2×10¹``: Unicode superscripts) instead of mathtext, which parses every label with
+pyparsing.
 """
 
 from __future__ import annotations
@@ -43,6 +50,10 @@ MAX_POINTS = 2000
 #: worker processes of :func:`background_figures` (``SHOULDER_CTRL_FIGURE_WORKERS``, default 1;
 #: 0 draws in the caller). One worker uses the second core of a two-core machine while the caller
 #: computes; more compete with the computation for the cores (benchmarks/bench_run.py)
+#: the least distance between two major ticks of a linear axis, inches, along x and along y (x tick
+#: labels are wider than tall). matplotlib's default packs up to 10 ticks, one per 3 (x) / 2 (y) tick
+#: label heights (0.42 / 0.28 in at 10 pt); each Tick costs about a millisecond to build and draw
+TICK_SPACING_IN = {"x": 0.5, "y": 0.4}
 #: the most figure workers: each is a Python process with matplotlib (~130 MB); 64 made 65 processes
 #: and 8.2 GB (issue 19)
 MAX_WORKERS = 4
@@ -114,6 +125,29 @@ def save_figure(fig, path: Path) -> Path:
         plt.close(fig)
 
 
+@contextmanager
+def _collector_paused():
+    """Python's cyclic garbage collector off within the block (back on after, if it was on): a
+    figure allocates ~10^5 tracked objects that live until it is closed, and the collector's
+    automatic passes over them and over every imported module's objects took ~10 % of the drawing
+    CPU (issue 20); the figure's garbage is collected in one pass once the block is left."""
+    import gc
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
+def draw_figure(draw: Callable, data, path: Path) -> Path:
+    """``save_figure(draw(data), path)`` with the garbage collector paused (:func:`_collector_paused`):
+    how every figure of :func:`render_figure` is drawn, here or in a worker. Returns ``path``."""
+    with _collector_paused():
+        return save_figure(draw(data), Path(path))
+
+
 def new_figure(nrows: int = 1, ncols: int = 1, *, figsize=None, left: float = 0.8, right: float = 0.2,
                bottom: float = 0.55, top: float = 0.4, hspace: float | None = None, wspace: float = 0.75, **kw):
     """A matplotlib figure of ``nrows x ncols`` axes (shape (nrows, ncols)) on the Agg backend, with a
@@ -137,13 +171,119 @@ def new_figure(nrows: int = 1, ncols: int = 1, *, figsize=None, left: float = 0.
     kw.pop("layout", None)
     # a fixed title height: matplotlib's automatic one measures the top tick labels at every draw
     with plt.rc_context({"axes.titley": 1.0, "axes.titlepad": 5.0}):
-        fig, ax = plt.subplots(nrows, ncols, squeeze=False, figsize=(w, h), **kw)
+        fig, ax = plt.subplots(nrows, ncols, squeeze=False, figsize=(w, h), FigureClass=_figure_class(), **kw)
     hspace = (0.35 if kw.get("sharex") else 0.8) if hspace is None else hspace
     cell_h = max((h - bottom - top - hspace * (nrows - 1)) / nrows, 0.1)
     cell_w = max((w - left - right - wspace * (ncols - 1)) / ncols, 0.1)
     fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
                         hspace=hspace / cell_h, wspace=wspace / cell_w)
     return fig, ax
+
+
+_FIGURE_CLASS = None
+
+
+def _figure_class():
+    """The Figure class of :func:`new_figure`: a matplotlib Figure that applies :func:`report_ticks`
+    whenever it is drawn (saved, or measured by a test), after the drawing function has set its
+    axes' scales, limits and locators."""
+    global _FIGURE_CLASS
+    if _FIGURE_CLASS is None:
+        from matplotlib.figure import Figure
+
+        class ReportFigure(Figure):
+            def draw(self, renderer):
+                report_ticks(self)
+                return super().draw(renderer)
+
+        _FIGURE_CLASS = ReportFigure
+    return _FIGURE_CLASS
+
+
+def report_ticks(fig) -> None:
+    """The report's tick choices on every 2-D axes of ``fig`` (colorbars aside), where the figure
+    kept matplotlib's defaults: a linear axis on the default ``AutoLocator`` gets a
+    :class:`SparseLocator`; a log axis' ``LogFormatterSciNotation`` (major and minor) becomes a
+    :class:`PlainLogFormatter` with the same settings. Idempotent; a figure's own locator or
+    formatter is kept."""
+    from matplotlib.ticker import AutoLocator, LogFormatterSciNotation
+    _build_tickers()
+    for ax in fig.axes:
+        if ax.name != "rectilinear" or ax.get_label() == "<colorbar>":
+            continue
+        for axis in (ax.xaxis, ax.yaxis):
+            scale = axis.get_scale()
+            if scale == "linear" and type(axis.get_major_locator()) is AutoLocator:
+                axis.set_major_locator(SparseLocator(TICK_SPACING_IN[axis.axis_name]))
+            elif scale == "log":
+                base = axis.get_transform().base
+                for get, put in ((axis.get_major_formatter, axis.set_major_formatter),
+                                 (axis.get_minor_formatter, axis.set_minor_formatter)):
+                    f = get()
+                    if type(f) is LogFormatterSciNotation:
+                        put(PlainLogFormatter(base, labelOnlyBase=f.labelOnlyBase,
+                                              minor_thresholds=f.minor_thresholds))
+
+
+def __getattr__(name):
+    # SparseLocator and PlainLogFormatter subclass matplotlib classes: built on first access
+    if name in ("SparseLocator", "PlainLogFormatter"):
+        _build_tickers()
+        return globals()[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+#: superscript digits and minus (DejaVu Sans has them all)
+_SUPERSCRIPT = str.maketrans("-0123456789", "\u207b\u2070\u00b9\u00b2\u00b3\u2074\u2075\u2076\u2077\u2078\u2079")
+
+
+def plain_log_label(label: str) -> str:
+    """A mathtext label of matplotlib's log formatter as plain text: ``$\\mathdefault{10^{-3}}$`` ->
+    ``10⁻³``, ``$\\mathdefault{2\\times10^{1}}$`` -> ``2×10¹``, ``$\\mathdefault{1}$`` -> ``1``; any
+    other string unchanged."""
+    import re
+    m = re.fullmatch(r"\$\\mathdefault\{(.*)\}\$", label)
+    if m is None:
+        return label
+    body = m.group(1).replace("\\times", "\u00d7")
+    return re.sub(r"\^\{(-?\d+)\}", lambda e: e.group(1).translate(_SUPERSCRIPT), body)
+
+
+def _build_tickers() -> None:
+    """Define :class:`SparseLocator` and :class:`PlainLogFormatter` (once): they subclass matplotlib's
+    tickers, and this module does not import matplotlib until a figure is drawn."""
+    if "SparseLocator" in globals():
+        return
+    import matplotlib.ticker as ticker
+
+    class SparseLocator(ticker.MaxNLocator):
+        """matplotlib's ``AutoLocator`` (steps 1, 2, 2.5, 5, 10) with at most one major tick per
+        ``spacing_in`` inches of the axis (at most 9 intervals, at least 2), returning only the
+        ticks inside the view: matplotlib builds a Tick for every value a locator returns, drawn or
+        not."""
+
+        def __init__(self, spacing_in: float):
+            super().__init__(nbins=9, steps=[1, 2, 2.5, 5, 10])
+            self.spacing_in = float(spacing_in)
+
+        def __call__(self):
+            vmin, vmax = self.axis.get_view_interval()
+            ax = self.axis.axes
+            length = (ax.bbox.width if self.axis.axis_name == "x" else ax.bbox.height) / ax.figure.dpi
+            self.set_params(nbins=int(min(max(length // self.spacing_in, 2), 9)))
+            locs = self.tick_values(vmin, vmax)
+            lo, hi = min(vmin, vmax), max(vmin, vmax)
+            tol = 1e-9 * (hi - lo)
+            return locs[(locs >= lo - tol) & (locs <= hi + tol)]
+
+    class PlainLogFormatter(ticker.LogFormatterSciNotation):
+        """matplotlib's log tick labels (the same ticks labelled, the same numbers) in plain text
+        (:func:`plain_log_label`): no mathtext parse, which costs several ms per distinct label."""
+
+        def __call__(self, x, pos=None):
+            return plain_log_label(super().__call__(x, pos))
+
+    globals().update(SparseLocator=SparseLocator, PlainLogFormatter=PlainLogFormatter)
 
 
 def legend_outside(ax, side: str = "right", *, gap: float = 0.08, **kw):
@@ -294,12 +434,12 @@ def render_figure(draw: Callable, data, path: Path) -> Path:
         return path
     pool = _pool() if _BACKGROUND.get() else None
     if pool is None:
-        save_figure(draw(data), path)
+        draw_figure(draw, data, path)
         return path
     try:
         fut = pool.submit(draw, data, path)
     except RuntimeError:          # a closed pool: draw here
-        save_figure(draw(data), path)
+        draw_figure(draw, data, path)
         return path
     _PENDING.append((fut, draw, data, path))
     return path
@@ -335,7 +475,7 @@ def _join() -> None:
                 errors.append(exc)
                 continue
         try:
-            save_figure(draw(data), path)
+            draw_figure(draw, data, path)
         except Exception as exc:
             errors.append(DrawingError(path, exc, "the caller"))
             errors[-1].__cause__ = exc

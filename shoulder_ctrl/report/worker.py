@@ -190,7 +190,7 @@ def _serve() -> None:
         except EOFError:
             return
         try:
-            figures.save_figure(draw(data), Path(path))
+            figures.draw_figure(draw, data, Path(path))
             error = None
         except Exception as exc:     # noqa: BLE001  (reported to the caller, which raises it)
             error = f"{type(exc).__name__}: {exc}"
