@@ -477,6 +477,10 @@ def data_variants() -> dict:
         "irregular": "\n".join([head, *rows[:20], *rows[21:]]) + "\n",
         "control": good.replace(",0.01,", ",\x1b[2J\x00,", 1),
         "huge-torque": good.replace(",0.02,", ",1e300,", 1),        # read, then refused before the numerics
+        # a joint angle far off in one sample (read; refused before the filter spreads it): 1e300 rad, and a
+        # 2.5 rad step in 10 ms (250 rad/s against 10 x max_speed)
+        "huge-angle": good.replace(",0.029552,", ",1e300,", 1),
+        "angle-jump": good.replace(",0.029552,", ",2.5,", 1),
         "nul-header": "\x00" * 10 + "\n" + "\n".join(rows) + "\n",
     }
 

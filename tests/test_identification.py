@@ -293,3 +293,23 @@ def test_two_files_and_speed_reversals_dropped(setup):
     assert slow.equations < one.equations
     dtheta = np.concatenate([p.dtheta[p.use] for p in slow.prepared])
     assert np.abs(dtheta).min() >= 0.05
+
+
+@pytest.mark.parametrize("value, pattern", [
+    (1e300, r"ident\.csv: data row 401, column 'theta2': 1e\+300 rad is beyond 1000 rad: not a reading"),
+    (-2000.0, r"ident\.csv: data row 401, column 'theta2': -2000 rad is beyond 1000 rad"),
+    ("spike", r"ident\.csv: data row 401, column 'theta2': .* rad one sample after .* rad: a step beyond "
+              r"10 x max_speed x 0\.001 s = 0\.06 rad"),
+])
+def test_a_corrupt_joint_angle_is_refused_naming_row_and_column(setup, value, pattern):
+    # np.unwrap turns a 1e300 cell into an ordinary angle (1e300 - 1e300 = 0): it must be refused, not
+    # smoothed into the equations; a 0.3 rad spike (300 rad/s at 1 kHz) likewise
+    model = setup["model"]
+    cols = {k: np.array(v, float) for k, v in setup["cols"].items()}
+    m = measurements_of(cols, "ident.csv")
+    step = np.abs(np.diff(np.unwrap(m.theta, axis=0), axis=0)).max()
+    assert step < 0.5 * 0.06          # the genuine recording is well inside the rule it is checked by
+    cols["theta2"][400] = cols["theta2"][400] + 0.3 if value == "spike" else value
+    with pytest.raises(InputError, match=pattern) as info:
+        identify(model, [measurements_of(cols, "ident.csv")], IdentifySettings(), setup["bp"])
+    assert "\n" not in str(info.value)

@@ -168,6 +168,12 @@ def choose_cutoff(theta: np.ndarray, rate: float) -> float:
 
 #: a measured torque beyond this many times the problem's largest max_torque is refused (a corrupt sample)
 MAX_TORQUE_FACTOR = 10.0
+#: a joint angle moving more in one sample than this many times the problem's largest max_speed allows is
+#: refused (a corrupt sample: the filter would spread it over the neighbouring equations)
+MAX_SPEED_FACTOR = 10.0
+#: a joint angle reading beyond this, rad (160 turns), is refused: no reading of these joints, wrapped or
+#: multi-turn; and unwrapping (np.unwrap) a cell like 1e300 cancels it to an ordinary-looking angle
+MAX_ANGLE = 1000.0
 
 
 def prepare(model, meas: Measurements, settings: IdentifySettings) -> Prepared:
@@ -184,6 +190,19 @@ def prepare(model, meas: Measurements, settings: IdentifySettings) -> Prepared:
         k, j = (int(v) for v in big[0])
         raise InputError(f"{meas.path}: data row {k + 1}, column 'tau{j + 1}': {meas.tau[k, j]:.6g} N*m is beyond "
                          f"{MAX_TORQUE_FACTOR:g} x max_torque = {limit:g} N*m: not a torque these drives make")
+    far = np.argwhere(~(np.abs(meas.theta) <= MAX_ANGLE))
+    if far.size:
+        k, j = (int(v) for v in far[0])
+        raise InputError(f"{meas.path}: data row {k + 1}, column 'theta{j + 1}': {meas.theta[k, j]:.6g} rad is beyond "
+                         f"{MAX_ANGLE:g} rad: not a reading of these joints")
+    # the angles unwrapped (readings may wrap at +-pi): a step of one sample is then at most pi
+    step_limit = MAX_SPEED_FACTOR * float(np.max(model.mechanism.actuators.max_speed)) * meas.dt
+    jump = np.argwhere(~(np.abs(np.diff(np.unwrap(meas.theta, axis=0), axis=0)) <= step_limit))
+    if jump.size:
+        k, j = (int(v) for v in jump[0])
+        raise InputError(f"{meas.path}: data row {k + 2}, column 'theta{j + 1}': {meas.theta[k + 1, j]:.6g} rad one "
+                         f"sample after {meas.theta[k, j]:.6g} rad: a step beyond {MAX_SPEED_FACTOR:g} x max_speed x "
+                         f"{meas.dt:g} s = {step_limit:.3g} rad (angles wrapped at +-pi): not a motion these drives make")
     if not 2 * settings.edge * rate / cutoff < len(meas.t):     # before the filter: a tiny cut-off breaks it
         named = f"cutoff = {cutoff:g} Hz" if settings.cutoff is not None else f"cut-off {cutoff:g} Hz (from the data)"
         raise InputError(f"{meas.path}: {named}: dropping {settings.edge:g} cut-off periods at each end "
