@@ -1,10 +1,12 @@
-"""The report's tick choices (issue 20: the figures cheaper to draw, as readable): log-axis labels in
-plain text that read as the numbers they stand for, linear axes with at most one major tick per
-``TICK_SPACING_IN`` and no tick outside the view, and a figure's own locator kept.
+"""The figures cheaper to draw, as readable (issue 20): log-axis labels in plain text that read as the
+numbers they stand for, linear axes with at most one major tick per ``TICK_SPACING_IN`` and no tick
+outside the view, a figure's own locator kept, and the garbage collector paused while a figure is
+drawn and restored after (also after a failed drawing).
 """
 
 from __future__ import annotations
 
+import gc
 import re
 
 import numpy as np
@@ -112,3 +114,31 @@ def test_a_figures_own_ticks_are_kept():
         assert isinstance(ax[0, 2].yaxis.get_major_locator(), MultipleLocator)
     finally:
         plt.close(fig)
+
+
+def _probe(d: dict):
+    """A drawing that records whether the collector runs while it draws (or fails if asked)."""
+    from shoulder_ctrl.report.figures import new_figure
+    d["collector_on"] = gc.isenabled()
+    if d.get("fail"):
+        raise ValueError("failed drawing")
+    fig, ax = new_figure()
+    ax[0, 0].plot([0, 1], [0, 1])
+    return fig
+
+
+@pytest.mark.parametrize("enabled_before", [True, False])
+def test_draw_figure_pauses_the_collector_and_restores_it(tmp_path, enabled_before):
+    from shoulder_ctrl.report.figures import draw_figure
+    was = gc.isenabled()
+    try:
+        (gc.enable if enabled_before else gc.disable)()
+        d = {}
+        assert draw_figure(_probe, d, tmp_path / "a.png") == tmp_path / "a.png"
+        assert (tmp_path / "a.png").stat().st_size > 0
+        assert d["collector_on"] is False and gc.isenabled() is enabled_before
+        with pytest.raises(ValueError, match="failed drawing"):
+            draw_figure(_probe, {"fail": True}, tmp_path / "b.png")
+        assert gc.isenabled() is enabled_before and not (tmp_path / "b.png").exists()
+    finally:
+        (gc.enable if was else gc.disable)()
