@@ -247,8 +247,8 @@ def main():
         shutil.rmtree(tmp, ignore_errors=True)
     print(f"Process CPU of rendering every stage of the main job on {args.problem} (s): median of "
           f"{args.repeat} renders per tree, the trees alternating (ABBA), mathtext cache emptied per render")
-    print(f"  {'code':26s} {'figures':>8s} {'CPU with':>9s} {'without':>8s} {'figures CPU':>12s} {'change':>8s}"
-          f"   figures CPU per render")
+    print(f"  {'code':26s} {'figures':>8s} {'PNG MB':>7s} {'CPU with':>9s} {'without':>8s} {'figures CPU':>12s} "
+          f"{'change':>8s}   figures CPU per render")
     base_fig = None
     for name, runs in cpu.items():
         w = statistics.median(r["with"]["cpu_s"] for r in runs)
@@ -256,7 +256,8 @@ def main():
         figs = [r["with"]["cpu_s"] - r["without"]["cpu_s"] for r in runs]
         f = statistics.median(figs)
         base_fig = f if base_fig is None else base_fig
-        print(f"  {name:26s} {runs[0]['with']['n_figures']:8d} {w:9.2f} {wo:8.2f} {f:12.2f} "
+        print(f"  {name:26s} {runs[0]['with']['n_figures']:8d} {runs[0]['with']['png_bytes'] / 1e6:7.2f} "
+              f"{w:9.2f} {wo:8.2f} {f:12.2f} "
               f"{100 * (f / base_fig - 1):+7.0f}%   " + " ".join(f"{x:.2f}" for x in figs))
     if args.no_workers:
         return

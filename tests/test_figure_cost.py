@@ -142,3 +142,26 @@ def test_draw_figure_pauses_the_collector_and_restores_it(tmp_path, enabled_befo
         assert gc.isenabled() is enabled_before and not (tmp_path / "b.png").exists()
     finally:
         (gc.enable if was else gc.disable)()
+
+
+def test_png_file_holds_the_pixels_savefig_writes(tmp_path):
+    """save_figure's own PNG writer (rows unfiltered): the same pixels, size, mode, DPI and Software
+    text as matplotlib's savefig through Pillow, on a figure with lines, text, a log axis and a legend."""
+    from PIL import Image
+    from shoulder_ctrl.report.figures import DPI, new_figure, save_figure
+    figs = []
+    for _ in range(2):
+        fig, ax = new_figure(2, 1, figsize=(5, 4))
+        ax[0, 0].semilogy(np.linspace(0, 1, 200), np.exp(10 * np.linspace(0, 1, 200)), label="exp")
+        ax[0, 0].legend()
+        ax[1, 0].plot([0, 1], [0, 1], color="tab:red", alpha=0.5)
+        ax[1, 0].set(title="a title", xlabel="time t (s)")
+        figs.append(fig)
+    save_figure(figs[0], tmp_path / "ours.png")
+    figs[1].savefig(tmp_path / "pillow.png", format="png", dpi=DPI)
+    import matplotlib.pyplot as plt
+    plt.close(figs[1])
+    with Image.open(tmp_path / "ours.png") as a, Image.open(tmp_path / "pillow.png") as b:
+        assert (a.format, a.mode, a.size) == (b.format, b.mode, b.size) == ("PNG", "RGBA", (500, 400))
+        assert a.info["dpi"] == b.info["dpi"] and a.info["Software"] == b.info["Software"]
+        assert np.array_equal(np.asarray(a), np.asarray(b))

@@ -43,7 +43,8 @@ _FIGURES: ContextVar[bool] = ContextVar("shoulder_ctrl_figures", default=True)
 
 #: PNG resolution, dots per inch (an 8-inch figure is 800 pixels wide)
 DPI = 100
-#: zlib level of the PNG files (1: about a third of the encoding time of the default 6, files ~1.3x larger)
+#: zlib level of the PNG files (1: about a third of the encoding time of the default 6, files ~1.3x larger);
+#: the rows are stored unfiltered (:func:`_write_png`)
 PNG_COMPRESSION = 1
 #: points per line a figure keeps (:func:`decimate`): a min and a max per pixel column and more
 MAX_POINTS = 2000
@@ -119,10 +120,48 @@ def save_figure(fig, path: Path) -> Path:
         plt.close(fig)
         return Path(path)
     try:
-        return _atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=DPI,
-                                                         pil_kwargs={"compress_level": PNG_COMPRESSION}))
+        rgba = _render(fig)
+        return _atomic_write(path, lambda p: _write_png(p, rgba, DPI))
     finally:
         plt.close(fig)
+
+
+def _render(fig) -> np.ndarray:
+    """The figure drawn by Agg at :data:`DPI`, as ``fig.savefig(format="png", dpi=DPI)`` draws it with
+    matplotlib's default savefig settings: RGBA pixels, shape (height, width, 4), uint8."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+    fig.set_dpi(DPI)
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())
+
+
+def _write_png(path: Path, rgba: np.ndarray, dpi: float) -> None:
+    """Write RGBA pixels (shape (height, width, 4), uint8) as a PNG file at ``dpi`` (pHYs) with
+    matplotlib's Software text, every row unfiltered (filter type 0) and deflated at
+    :data:`PNG_COMPRESSION`. Pillow, which ``savefig`` uses, picks a filter per row by trying all five:
+    that took two thirds of its encoding time, for files only ~6 % smaller on these figures."""
+    import struct
+    import zlib
+
+    import matplotlib
+
+    def chunk(tag: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
+
+    h, w, _ = rgba.shape
+    rows = np.empty((h, 4 * w + 1), np.uint8)
+    rows[:, 0] = 0                                   # filter type None
+    rows[:, 1:] = rgba.reshape(h, 4 * w)
+    ppm = int(dpi / 0.0254 + 0.5)                     # pixels per metre, as Pillow rounds them
+    software = f"Matplotlib version{matplotlib.__version__}, https://matplotlib.org/"
+    with open(path, "wb") as fh:
+        fh.write(b"\x89PNG\r\n\x1a\n"
+                 + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 6, 0, 0, 0))   # 8-bit RGBA
+                 + chunk(b"tEXt", b"Software\0" + software.encode("latin-1"))
+                 + chunk(b"pHYs", struct.pack(">IIB", ppm, ppm, 1))
+                 + chunk(b"IDAT", zlib.compress(rows, PNG_COMPRESSION))
+                 + chunk(b"IEND", b""))
 
 
 @contextmanager
