@@ -165,3 +165,28 @@ def test_png_file_holds_the_pixels_savefig_writes(tmp_path):
         assert (a.format, a.mode, a.size) == (b.format, b.mode, b.size) == ("PNG", "RGBA", (500, 400))
         assert a.info["dpi"] == b.info["dpi"] and a.info["Software"] == b.info["Software"]
         assert np.array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_report_figure_pickles_like_a_matplotlib_figure():
+    """The Figure and ticker subclasses are found by name: a drawn figure pickles and redraws with the
+    same tick labels (matplotlib figures are picklable; a local class would not be)."""
+    import pickle
+
+    import matplotlib.pyplot as plt
+    from shoulder_ctrl.report.figures import new_figure
+    fig, ax = new_figure(2, 1)
+    ax[0, 0].semilogy([1, 2], [1, 1000])
+    ax[1, 0].plot([0, 1], [0, 3])
+    figs = [fig]
+    try:
+        fig.canvas.draw()
+        copy = pickle.loads(pickle.dumps(fig))
+        figs.append(copy)
+        copy.canvas.draw()
+        for a, b in zip(fig.axes, copy.axes):
+            for axis_a, axis_b in ((a.xaxis, b.xaxis), (a.yaxis, b.yaxis)):
+                assert _drawn(axis_a) == _drawn(axis_b)
+                assert type(axis_a.get_major_locator()) is type(axis_b.get_major_locator())
+    finally:
+        for f in figs:
+            plt.close(f)

@@ -20,7 +20,8 @@ is drawn (:func:`report_ticks`): a linear axis still on matplotlib's default loc
 one major tick per :data:`TICK_SPACING_IN` and builds no Tick for a value outside its view (each
 Tick is five artists, about a millisecond of CPU); a log axis labels its ticks in plain text
 (``10⁻³``, ``2×10¹``: Unicode superscripts) instead of mathtext, which parses every label with
-pyparsing.
+pyparsing. A figure is drawn with the garbage collector paused (:func:`draw_figure`) and its PNG
+written with unfiltered rows (:func:`_write_png`, the pixels ``savefig`` writes).
 """
 
 from __future__ import annotations
@@ -235,6 +236,7 @@ def _figure_class():
                 report_ticks(self)
                 return super().draw(renderer)
 
+        ReportFigure.__qualname__ = "ReportFigure"      # picklable by name (module __getattr__)
         _FIGURE_CLASS = ReportFigure
     return _FIGURE_CLASS
 
@@ -265,7 +267,10 @@ def report_ticks(fig) -> None:
 
 
 def __getattr__(name):
-    # SparseLocator and PlainLogFormatter subclass matplotlib classes: built on first access
+    # ReportFigure, SparseLocator and PlainLogFormatter subclass matplotlib classes: built on first
+    # access (also by pickle, which finds a class by module and name)
+    if name == "ReportFigure":
+        return _figure_class()
     if name in ("SparseLocator", "PlainLogFormatter"):
         _build_tickers()
         return globals()[name]
@@ -322,6 +327,8 @@ def _build_tickers() -> None:
         def __call__(self, x, pos=None):
             return plain_log_label(super().__call__(x, pos))
 
+    for cls in (SparseLocator, PlainLogFormatter):
+        cls.__qualname__ = cls.__name__                 # picklable by name
     globals().update(SparseLocator=SparseLocator, PlainLogFormatter=PlainLogFormatter)
 
 
