@@ -18,7 +18,7 @@ the caller, and :func:`wait_figures` is a no-op.
 Drawing cost (issue 20): a figure of :func:`new_figure` applies the report's tick choices when it
 is drawn (:func:`report_ticks`): a linear axis still on matplotlib's default locator gets at most
 one major tick per :data:`TICK_SPACING_IN` and builds no Tick for a value outside its view (each
-Tick is five artists, about a millisecond of CPU); a log axis labels its ticks in plain text
+Tick is five artists, 0.5-1 ms of CPU); a log axis labels its ticks in plain text
 (``10⁻³``, ``2×10¹``: Unicode superscripts) instead of mathtext, which parses every label with
 pyparsing. A figure is drawn with the garbage collector paused (:func:`draw_figure`) and its PNG
 written with unfiltered rows (:func:`_write_png`, the pixels ``savefig`` writes).
@@ -49,13 +49,13 @@ DPI = 100
 PNG_COMPRESSION = 1
 #: points per line a figure keeps (:func:`decimate`): a min and a max per pixel column and more
 MAX_POINTS = 2000
+#: the least distance between two major ticks of a linear axis, inches, along x and along y (x tick
+#: labels are wider than tall). matplotlib's default packs up to 10 ticks, one per 3 (x) / 2 (y) tick
+#: label heights (0.42 / 0.28 in at 10 pt); each Tick costs 0.5-1 ms of CPU to build and draw
+TICK_SPACING_IN = {"x": 0.5, "y": 0.4}
 #: worker processes of :func:`background_figures` (``SHOULDER_CTRL_FIGURE_WORKERS``, default 1;
 #: 0 draws in the caller). One worker uses the second core of a two-core machine while the caller
 #: computes; more compete with the computation for the cores (benchmarks/bench_run.py)
-#: the least distance between two major ticks of a linear axis, inches, along x and along y (x tick
-#: labels are wider than tall). matplotlib's default packs up to 10 ticks, one per 3 (x) / 2 (y) tick
-#: label heights (0.42 / 0.28 in at 10 pt); each Tick costs about a millisecond to build and draw
-TICK_SPACING_IN = {"x": 0.5, "y": 0.4}
 #: the most figure workers: each is a Python process with matplotlib (~130 MB); 64 made 65 processes
 #: and 8.2 GB (issue 19)
 MAX_WORKERS = 4
@@ -141,7 +141,7 @@ def _write_png(path: Path, rgba: np.ndarray, dpi: float) -> None:
     """Write RGBA pixels (shape (height, width, 4), uint8) as a PNG file at ``dpi`` (pHYs) with
     matplotlib's Software text, every row unfiltered (filter type 0) and deflated at
     :data:`PNG_COMPRESSION`. Pillow, which ``savefig`` uses, picks a filter per row by trying all five:
-    that took two thirds of its encoding time, for files only ~6 % smaller on these figures."""
+    that took two thirds of its encoding time, for files only ~7 % smaller on these figures."""
     import struct
     import zlib
 
