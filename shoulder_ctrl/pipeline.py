@@ -98,11 +98,11 @@ def _tune(problem: Problem, out_dir: Path, context: dict) -> StageReport:
     problem = context.get("selected_problem", problem)     # the drive the selection recommends
     sensing = problem.sensing            # the gains are designed for the loop the problem's drive runs
     target = DesignTarget(delay_ticks=sensing.delay_ticks, velocity_filter_hz=sensing.velocity_cutoff)
-    drawn: list = []                     # the design's figures go to the figure worker before the verification
+    drawn: list | None = []              # the design's figures go to the figure worker before the verification
     done = context.get("selected_artifacts") or {}     # the closed loop's own tuning of that drive
     if done.get("problem") is problem and done.get("tuning") is not None and done.get("timing") is context.get("timing"):
         result = done["tuning"]
-        drawn.extend(figures(result, out_dir))
+        drawn = None                                       # every figure drawn by the report, the largest first
     else:
         result = tune_and_verify(problem, target, trajectory=context.get("trajectory"),
                                  on_designed=lambda designed: drawn.extend(figures(designed, out_dir)))

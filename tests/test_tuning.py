@@ -791,7 +791,7 @@ def test_bandwidth_from_step_against_the_model():
 
 
 @pytest.mark.slow
-def test_verify_end_to_end(paper, paper_tuning, tmp_path):
+def test_verify_end_to_end(paper, paper_tuning, tmp_path, monkeypatch):
     v = T.verify(paper_tuning, paper)
     rows = v.verification["rows"]
     cases = {r["case"] for r in rows}
@@ -803,7 +803,14 @@ def test_verify_end_to_end(paper, paper_tuning, tmp_path):
             assert r["simulated"] == pytest.approx(r["predicted, linearised coupled"], rel=0.05, abs=0.1)
         if r["quantity"].startswith("rms joint error") and "counts" not in r["condition"]:
             assert r["simulated"] == pytest.approx(r["predicted, linearised coupled"], rel=0.1)
+    import shoulder_ctrl.report.tuning as rt
     from shoulder_ctrl.report.tuning import write_outputs
+    handed, render = [], rt.render_figure
+    monkeypatch.setattr(rt, "render_figure", lambda draw, data, path: handed.append(path.name) or render(draw, data, path))
     files = write_outputs(v, tmp_path)
     assert (tmp_path / "tune_verify.png") in files
     assert "Verification in simulation" in (tmp_path / "tune_report.md").read_text()
+    # the stage's largest figure handed to a figure worker first (the small ones left for the tail's end);
+    # the files listed design first, as before
+    assert handed[0] == "tune_verify.png" and sorted(handed) == sorted(f.name for f in files if f.suffix == ".png")
+    assert [f.name for f in files if f.suffix == ".png"][-1] == "tune_verify.png"

@@ -338,8 +338,13 @@ def write_outputs(result: TuningResult, out_dir: Path, *, prefix: str = "tune_",
     out_dir = Path(out_dir)
     files = [write_text(out_dir / f"{prefix}gains.toml", result.to_toml()),
              write_json(out_dir / f"{prefix}summary.json", result.summary())]
-    files += figures(result, out_dir, prefix) if design_figures is None else list(design_figures)
-    files += verification_figure(result, out_dir, prefix)
+    if design_figures is None:
+        # the verification figure (12 axes, the stage's largest) handed over first: a figure worker takes it
+        # while the caller goes on, and the small design figures are left for whoever is free at the end
+        verify = verification_figure(result, out_dir, prefix)
+        files += figures(result, out_dir, prefix) + verify
+    else:
+        files += list(design_figures) + verification_figure(result, out_dir, prefix)
     files.append(write_text(out_dir / f"{prefix}report.md",
                             f"# Gain tuning: {result.problem_name}\n\n{report_markdown(result, prefix)}\n"))
     wait_figures()
