@@ -588,3 +588,33 @@ def test_main_job_stage(tmp_path, paper_problem):
     assert rep.success and rep.name == "select-motors"
     assert len(rep.summary["joints"]) == 3 and "Joint 1" in rep.markdown
     assert (tmp_path / "motors" / "candidates.csv").is_file()
+
+
+def test_candidates_csv_is_the_cell_by_cell_rendering(paper_problem, shipped):
+    # the CSV is formatted a column at a time (issue 20: 58k cells on the shipped catalogue); every cell is
+    # the text of the one-cell rules (_csvnum of the number, rating_ratio of the margin), rows in rank order
+    import csv
+    import io
+
+    from shoulder_ctrl.motors.checks import CHECKS, STATUS_NAMES, VERDICTS
+    from shoulder_ctrl.motors.decision import rating_ratio
+    from shoulder_ctrl.report.motors import _csvnum, candidates_csv
+    res = mo.select(paper_problem, shipped, ["motion"], dt=1e-2)
+    cs = res.candidates
+    rows = list(csv.reader(io.StringIO(candidates_csv(res))))
+    want = []
+    for j, r in enumerate(res.rankings):
+        for rank, c in enumerate(r.order, start=1):
+            row = [j + 1, rank, cs.motor_ids[c], cs.gear_ids[c], f"{cs.ratio[c]:g}", _csvnum(cs.mass[c]),
+                   _csvnum(cs.cost[c]), VERDICTS[int(r.verdict[c])], _csvnum(rating_ratio(r.min_margin[c])),
+                   res.binding_check(c, j), _csvnum(res.checks["winding_max_C"][c, j]),
+                   _csvnum(res.checks["rating_temperature_C"][c, j])]
+            for chk in CHECKS:
+                row += [_csvnum(res.checks[f"{chk}.value"][c, j]), _csvnum(res.checks[f"{chk}.limit"][c, j]),
+                        _csvnum(rating_ratio(res.checks[f"{chk}.margin"][c, j])),
+                        STATUS_NAMES[int(res.checks[f"{chk}.status"][c, j])]]
+            want.append([str(x) for x in row] + [res.reason(c, j)])
+    assert rows[1:] == want
+    assert len(want) == 3 * len(cs.motor_ids)
+    cells = {x for row in want for x in row}
+    assert "" in cells and "inf" in cells               # NaN (a check not run) and inf (nothing needed) occur

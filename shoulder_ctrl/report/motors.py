@@ -35,8 +35,28 @@ def _csvnum(x) -> str:
     return "inf" if x == np.inf else ("-inf" if x == -np.inf else f"{x:.6g}")
 
 
+def _csvnums(x) -> np.ndarray:
+    """:func:`_csvnum` of every element of ``x`` (shape (N,)), as an object array of str (the same text:
+    ``"%.6g"`` is ``format(x, ".6g")``)."""
+    x = np.asarray(x, float)
+    out = np.char.mod("%.6g", np.where(np.isfinite(x), x, 0.0)).astype(object)
+    out[np.isnan(x)] = ""
+    out[x == np.inf] = "inf"
+    out[x == -np.inf] = "-inf"
+    return out
+
+
+def _rating_ratios(margin) -> np.ndarray:
+    """:func:`~shoulder_ctrl.motors.decision.rating_ratio` of every element of ``margin`` (shape (N,))."""
+    m = np.atleast_1d(np.asarray(margin, float))
+    out = 1.0 / (1.0 - np.where(m >= 1.0, 0.0, m))     # the same division; -inf gives 0, NaN stays NaN
+    out[m >= 1.0] = np.inf
+    return out
+
+
 def candidates_csv(result: SelectionResult) -> str:
-    """Every candidate and check at every joint, worst case over the cycles, as CSV text."""
+    """Every candidate and check at every joint, worst case over the cycles, as CSV text (the numbers
+    formatted a column at a time: 3 x 600 candidates x 40 cells)."""
     cs = result.candidates
     buf = io.StringIO()
     wr = csv.writer(buf)
@@ -47,16 +67,21 @@ def candidates_csv(result: SelectionResult) -> str:
         head += [f"{chk}_value", f"{chk}_limit", f"{chk}_rating_need", f"{chk}_status"]
     head += ["reason"]
     wr.writerow(head)
+    status_names = np.array(STATUS_NAMES, dtype=object)
     for j, r in enumerate(result.rankings):
-        for rank, c in enumerate(r.order, start=1):
-            row = [j + 1, rank, cs.motor_ids[c], cs.gear_ids[c], f"{cs.ratio[c]:g}", _csvnum(cs.mass[c]),
-                   _csvnum(cs.cost[c]), VERDICTS[int(r.verdict[c])], _csvnum(rating_ratio(r.min_margin[c])),
-                   result.binding_check(c, j), _csvnum(result.checks["winding_max_C"][c, j]),
-                   _csvnum(result.checks["rating_temperature_C"][c, j])]
-            for chk in CHECKS:
-                st = int(result.checks[f"{chk}.status"][c, j])
-                row += [_csvnum(result.checks[f"{chk}.value"][c, j]), _csvnum(result.checks[f"{chk}.limit"][c, j]),
-                        _csvnum(rating_ratio(result.checks[f"{chk}.margin"][c, j])), STATUS_NAMES[st]]
+        order = np.asarray(r.order, int)
+        cols = [_csvnums(cs.mass[order]), _csvnums(cs.cost[order]), _csvnums(_rating_ratios(r.min_margin[order])),
+                _csvnums(result.checks["winding_max_C"][order, j]),
+                _csvnums(result.checks["rating_temperature_C"][order, j])]
+        for chk in CHECKS:
+            cols += [_csvnums(result.checks[f"{chk}.value"][order, j]), _csvnums(result.checks[f"{chk}.limit"][order, j]),
+                     _csvnums(_rating_ratios(result.checks[f"{chk}.margin"][order, j])),
+                     status_names[result.checks[f"{chk}.status"][order, j].astype(int)]]
+        for rank, c in enumerate(order, start=1):
+            k = rank - 1
+            row = [j + 1, rank, cs.motor_ids[c], cs.gear_ids[c], f"{cs.ratio[c]:g}", cols[0][k], cols[1][k],
+                   VERDICTS[int(r.verdict[c])], cols[2][k], result.binding_check(c, j), cols[3][k], cols[4][k]]
+            row += [col[k] for col in cols[5:]]
             row.append(result.reason(c, j))
             wr.writerow(row)
     return buf.getvalue()
