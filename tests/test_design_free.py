@@ -151,11 +151,15 @@ def test_batched_equals_plain_for_random_free_designs(free):
         atol = 64 * np.finfo(float).eps * np.abs(p).max()
         np.testing.assert_allclose(p, parameter_vector(fam.mechanism(x)), rtol=1e-13, atol=atol)
     batch = ev.evaluate_block(ctx, X)
-    for j, x in enumerate(X):
-        plain = ev.plain_metrics(ctx, x)
-        for k in ("moving_mass", "cycle_time", "peak_torque", "rms_torque", "min_dexterity", "gci", "home_dexterity",
-                  "min_reach_margin", "min_singularity", "min_link_angle", "drive_ratio"):
-            assert batch[k][j] == pytest.approx(plain[k], rel=1e-9, abs=1e-12), (k, j)
+    names = ("moving_mass", "cycle_time", "peak_torque", "rms_torque", "min_dexterity", "gci", "home_dexterity",
+             "min_reach_margin", "min_singularity", "min_link_angle", "drive_ratio")
+    plains = [ev.plain_metrics(ctx, x) for x in X]
+    for j, plain in enumerate(plains):
+        for k in names:
+            # rel 1e-9 of the value; a value near 0 (a margin at its bound) compared to 1e-9 of the metric's
+            # scale over these designs (its largest magnitude), not to an absolute 1e-12 of whatever unit
+            scale = max(abs(float(q[k])) for q in plains)
+            assert batch[k][j] == pytest.approx(plain[k], rel=1e-9, abs=1e-9 * scale), (k, j)
         # the scaled time: the batch's closed-form roots against the plain path's bisection (44 halvings of
         # the log of [1e-3, 1e3]: relative width 14 / 2^44 ~ 8e-13)
         assert batch["scaled_time"][j] == pytest.approx(plain["scaled_time"], rel=1e-9)
