@@ -618,3 +618,9 @@ def test_candidates_csv_is_the_cell_by_cell_rendering(paper_problem, shipped):
     assert len(want) == 3 * len(cs.motor_ids)
     cells = {x for row in want for x in row}
     assert "" in cells and "inf" in cells               # NaN (a check not run) and inf (nothing needed) occur
+
+
+def test_rating_ratios_is_rating_ratio_elementwise():
+    from shoulder_ctrl.motors.decision import rating_ratio, rating_ratios
+    m = np.array([np.nan, 1.0, 1.5, np.inf, -np.inf, 0.0, 0.3, -2.0, 1 - 1e-12, 1e-300, -1e300])
+    np.testing.assert_array_equal(rating_ratios(m), [rating_ratio(x) for x in m])   # bit for bit, NaN included

@@ -113,6 +113,15 @@ def rating_ratio(margin: float) -> float:
     return 1.0 / (1.0 - m)
 
 
+def rating_ratios(margin) -> np.ndarray:
+    """:func:`rating_ratio` of every element of ``margin`` (array_like, shape (N,)): the same division, the
+    same inf, 0 and NaN; shape (N,) float."""
+    m = np.atleast_1d(np.asarray(margin, float))
+    out = 1.0 / (1.0 - np.where(m >= 1.0, 0.0, m))
+    out[m >= 1.0] = np.inf
+    return out
+
+
 def joint_verdicts(checks: dict, rankings, threshold: float) -> tuple:
     """The four margin verdicts of each joint's recommended drive.
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..config import safe_stem
 from ..motors.checks import CHECKS, FAIL, FEASIBLE, STATUS_NAMES, UNVERIFIED, VERDICTS, candidate_losses, operating_points
-from ..motors.decision import rating_ratio
+from ..motors.decision import rating_ratios
 from ..motors.pareto import CodesignResult
 from ..motors.selection import SelectionResult
 from ..motors.thermal import thermal_transient
@@ -46,14 +46,6 @@ def _csvnums(x) -> np.ndarray:
     return out
 
 
-def _rating_ratios(margin) -> np.ndarray:
-    """:func:`~shoulder_ctrl.motors.decision.rating_ratio` of every element of ``margin`` (shape (N,))."""
-    m = np.atleast_1d(np.asarray(margin, float))
-    out = 1.0 / (1.0 - np.where(m >= 1.0, 0.0, m))     # the same division; -inf gives 0, NaN stays NaN
-    out[m >= 1.0] = np.inf
-    return out
-
-
 def candidates_csv(result: SelectionResult) -> str:
     """Every candidate and check at every joint, worst case over the cycles, as CSV text (the numbers
     formatted a column at a time: 3 x 600 candidates x 40 cells)."""
@@ -70,12 +62,12 @@ def candidates_csv(result: SelectionResult) -> str:
     status_names = np.array(STATUS_NAMES, dtype=object)
     for j, r in enumerate(result.rankings):
         order = np.asarray(r.order, int)
-        cols = [_csvnums(cs.mass[order]), _csvnums(cs.cost[order]), _csvnums(_rating_ratios(r.min_margin[order])),
+        cols = [_csvnums(cs.mass[order]), _csvnums(cs.cost[order]), _csvnums(rating_ratios(r.min_margin[order])),
                 _csvnums(result.checks["winding_max_C"][order, j]),
                 _csvnums(result.checks["rating_temperature_C"][order, j])]
         for chk in CHECKS:
             cols += [_csvnums(result.checks[f"{chk}.value"][order, j]), _csvnums(result.checks[f"{chk}.limit"][order, j]),
-                     _csvnums(_rating_ratios(result.checks[f"{chk}.margin"][order, j])),
+                     _csvnums(rating_ratios(result.checks[f"{chk}.margin"][order, j])),
                      status_names[result.checks[f"{chk}.status"][order, j].astype(int)]]
         for rank, c in enumerate(order, start=1):
             k = rank - 1
