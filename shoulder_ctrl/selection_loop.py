@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .criteria import Verdict, criteria_for, judge, worst
+from .criteria import Verdict, worst
 from .errors import InputError
 
 #: configurations taken through the closed loop by default (``[selection] closed_loop_candidates``)
@@ -373,9 +373,13 @@ def evaluate_configuration(problem, drives, *, rank: int = 0, candidates=(), lab
     out["gains"] = {"kp": [float(x) for x in gains["pd_feedforward"]["kp"]],
                     "kd": [float(x) for x in gains["pd_feedforward"]["kd"]]}
     if cand is not None and catalog is not None:
-        margins, vs = own_cycle_margins(problem, reference, catalog, cand, candidates, sizing, dt=dt, dwell=dwell)
+        from .motors.own_cycle import own_cycle_margins
+        margins, vs, own = own_cycle_margins(problem, reference, catalog, cand, candidates, sizing, dt=dt,
+                                             dwell=dwell)
         out["margins"] = margins
         verdicts.extend(vs)
+        if artifacts is not None:       # the report's figures of the pick show it on this cycle
+            artifacts["own_cycle"] = own
     # the gains verified in simulation as the tune stage verifies them (its criteria judged here too); a
     # configuration that fails already is not verified (the most expensive step: it cannot pass anyway)
     if any(v.status == "fail" for v in verdicts) or any(v.status == "fail" for v in tuning.verdicts):
@@ -414,56 +418,6 @@ def _finish(out: dict, verdicts: list, t0: float, artifacts) -> ClosedLoopCandid
                        + (f": {v.detail}" if v.detail else "") for v in verdicts if v.status == "fail")
     return ClosedLoopCandidate(**out, verdicts=verdicts, status=status, reason=reason,
                                elapsed_s=time.perf_counter() - t0, artifacts=artifacts)
-
-
-def own_cycle_margins(problem, reference, catalog, cand, indices, sizing, *, dt: float = 1e-3,
-                      dwell: float = 0.0) -> tuple:
-    """The sizing checks of each joint's candidate on the cycle it was planned with.
-
-    Returns
-    -------
-    margins : tuple of 3 dict
-        See :attr:`ClosedLoopCandidate.margins`.
-    verdicts : list of Verdict
-        The four margins per joint against ``criteria.motor_margin`` and ``own_cycle_checks`` (fails
-        naming every failing check).
-    """
-    from .motors import select
-    from .motors.checks import CHECKS, FAIL, NA, SKIP
-    from .motors.decision import MARGIN_CHECKS, rating_ratio
-    from .motors.loads import cycle_from_motion
-    threshold = criteria_for(problem)["motor_margin"]
-    uniq = sorted(set(int(c) for c in indices))
-    sub = cand.take(np.array(uniq))
-    cycle = cycle_from_motion(reference, "own cycle", dt=dt, dwell=dwell)
-    res = select(problem, catalog, [cycle], sizing, cand=sub, workers=1)
-    margins, verdicts = [], []
-    for j, c in enumerate(indices):
-        k = uniq.index(int(c))
-        m: dict = {}
-        for name, (chk, what) in MARGIN_CHECKS.items():
-            st = int(res.checks[f"{chk}.status"][k, j])
-            ratio = None if st in (NA, SKIP) else rating_ratio(res.checks[f"{chk}.margin"][k, j])
-            m[f"{name}_margin"] = ratio
-            if ratio is not None:
-                verdicts.append(judge(f"{name}_margin", ratio, threshold, higher_is_better=True,
-                                      rule=f">= {threshold:g} ({what}, joint {j + 1}, own cycle)"))
-        bind, worst_ratio = "", math.inf
-        for chk in CHECKS:
-            if int(res.checks[f"{chk}.status"][k, j]) in (NA, SKIP):
-                continue
-            ratio = rating_ratio(res.checks[f"{chk}.margin"][k, j])
-            if ratio < worst_ratio or not bind:
-                bind, worst_ratio = chk, ratio
-        m["binding_check"] = bind or None
-        m["binding_margin"] = worst_ratio if bind else None
-        margins.append(m)
-        fails = [chk for chk in CHECKS if int(res.checks[f"{chk}.status"][k, j]) == FAIL]
-        if fails:
-            verdicts.append(Verdict("own_cycle_checks", "fail", float(len(fails)), 0.0,
-                                    f"<= 0 failing sizing checks on the configuration's own cycle (joint {j + 1})",
-                                    res.reason(k, j)))
-    return tuple(margins), verdicts
 
 
 # ------------------------------------------------------------------------------------------ the pick

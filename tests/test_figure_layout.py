@@ -333,7 +333,7 @@ def _derived(main_job, name):
                            "motor": (ws, 1.3 * torque["limit"][j] * (1 - np.abs(ws) / (1.5 * wmax)))})
         return timing.draw_envelope_figure({"panels": panels, "method": "topp"})
     if name == "motors/pareto.png":
-        ops = d["motors/operating_points.png"][1]
+        ops = d["motors/operating_points.png"][1]["panels"]
         names = [f"{q['motor']}\n+ {q['gear']}" for q in ops]
         rng = np.random.default_rng(3)
         mass = np.sort(rng.uniform(0.3, 1.4, 40))
@@ -474,7 +474,7 @@ def test_verification_titles_match_axes(main_job):
 def test_operating_points_notes_limits_off_scale(main_job):
     """A speed limit beyond the axis is not drawn there: its legend entry says it is off scale."""
     import matplotlib.pyplot as plt
-    panels = main_job["drawings"]["motors/operating_points.png"][1]
+    panels = main_job["drawings"]["motors/operating_points.png"][1]["panels"]
     fig = _draw(main_job, "motors/operating_points.png")
     try:
         for q, ax in zip(panels, fig.axes):
@@ -489,6 +489,25 @@ def test_operating_points_notes_limits_off_scale(main_job):
                 assert ("off scale" in entry[0]) == (value > max(abs(lo), abs(hi))), (entry, lo, hi)
     finally:
         plt.close(fig)
+
+
+def test_motor_figures_show_the_recommended_drive(main_job):
+    """The operating-point and thermal figures show the closed-loop pick (the drive the decision names),
+    each joint's motor and gearhead, on the pick's own cycle (its duration, not the sizing's plan's)."""
+    sel = next(s for s in main_job["run"].stages if s.name == "select-motors").summary["closed_loop"]
+    pick = sel["candidates"][sel["selected"] - 1]
+    ops = main_job["drawings"]["motors/operating_points.png"][1]
+    thermal = main_job["drawings"]["motors/thermal.png"][1]
+    assert ops["whose"] == thermal["whose"] == "The closed-loop pick's motors, on its own cycle"
+    for j in range(3):
+        q, t = ops["panels"][j], thermal["panels"][j]
+        assert pick["labels"][j].startswith(f"{q['motor']} + {q['gear']} (N = ")
+        assert t["title"].endswith(f"{q['motor']} + {q['gear']}")
+        assert [name for name, *_ in q["points"]] == ["own cycle"]
+        assert t["period"] == pytest.approx(pick["cycle_s"], rel=1e-9)
+    # and the picture is not the sizing's best (which fails in closed loop on this problem)
+    first = sel["candidates"][0]
+    assert first["status"] == "fail" and first["labels"] != pick["labels"]
 
 
 def test_encoder_chatter_note_is_the_measured_chatter(main_job):

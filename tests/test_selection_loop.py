@@ -244,3 +244,38 @@ def test_a_candidate_drive_is_planned_from_the_previous_drives_plan(paper_proble
     assert cold.success and not used
     assert cont.duration_s == pytest.approx(cold.duration_s, rel=1e-6)
     assert cont.duration_s > 1.05 * first.duration_s    # a different plan indeed (the rotor's inertia)
+
+
+def test_motor_figures_show_the_pick_else_the_sizings_best(small_study):
+    """The operating-point and thermal figures' drive (report.motors.shown_drive): the pick on its own cycle
+    when its evaluation kept it; the pick's candidates on the sizing's cycles when it came back as numbers
+    only (Dask); the sizing's best per joint when nothing passes or no loop ran."""
+    from shoulder_ctrl.report.motors import operating_points_data, shown_drive, thermal_data
+    from shoulder_ctrl.motors.own_cycle import OwnCycleSizing
+    from shoulder_ctrl.selection_loop import ClosedLoopSelection, with_closed_loop
+    p, res = small_study
+    best = tuple(int(r.order[0]) for r in res.rankings)
+    other = tuple(int(r.order[1]) for r in res.rankings)       # not the sizing's best at any joint
+    assert all(a != b for a, b in zip(best, other))
+    ids = lambda result, cols: [(result.candidates.motor_ids[c], result.candidates.gear_ids[c])  # noqa: E731
+                                for c in cols]
+    plain = shown_drive(res)
+    assert plain.columns == best and plain.whose == "The sizing's best motors by mass"
+    none = with_closed_loop(res, ClosedLoopSelection(False, "none", (_cand(0, 1.0, 1.0, "fail"),), None, "mass"))
+    assert shown_drive(none).columns == best and "no configuration passes" in shown_drive(none).whose
+    remote = dataclasses.replace(_cand(1, 1.0, 1.0), candidates=other)
+    out = with_closed_loop(res, ClosedLoopSelection(True, "ok", (remote,), 0, "mass"))
+    shown = shown_drive(out)
+    assert shown.result is out and shown.columns == other and "on the sizing's cycles" in shown.whose
+    panels = operating_points_data(out)["panels"]
+    assert [(q["motor"], q["gear"]) for q in panels] == ids(res, other)
+    # kept artifacts: the own-cycle sizing of the pick's distinct candidates, mapped per joint
+    own_res = res.for_cycle(0)
+    own = OwnCycleSizing(own_res, other)
+    local = dataclasses.replace(remote, artifacts={"own_cycle": own})
+    out = with_closed_loop(res, ClosedLoopSelection(True, "ok", (local,), 0, "mass"))
+    shown = shown_drive(out)
+    assert shown.result is own_res and shown.whose.endswith("on its own cycle")
+    th = thermal_data(out)
+    assert th["whose"] == shown.whose
+    assert [q["title"].split(": ", 1)[1] for q in th["panels"]] == [f"{m} + {g}" for m, g in ids(res, other)]

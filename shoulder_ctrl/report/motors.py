@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -93,19 +94,44 @@ def codesign_csv(cd: CodesignResult) -> str:
     return buf.getvalue()
 
 
-def _shown_candidate(result: SelectionResult, j: int) -> tuple[int, str]:
-    r = result.rankings[j]
-    c = int(r.order[0])
-    return c, VERDICTS[int(r.verdict[c])]
+@dataclass(frozen=True)
+class ShownDrive:
+    """What the operating-point and thermal figures show: the sizing ``result`` whose loads they use,
+    each joint's candidate index in it (``columns``) and whose drive it is (``whose``, the figures' title)."""
+
+    result: SelectionResult
+    columns: tuple
+    whose: str
 
 
-def operating_points_data(result: SelectionResult) -> list[dict]:
-    """The pure data of :func:`draw_operating_points`, one dict per joint: motor torque (N*m) and
-    speed (rad/s) per cycle, the chosen motor's voltage limit, rated torque and speed limits."""
+def shown_drive(result: SelectionResult) -> ShownDrive:
+    """The drive the page recommends: the closed-loop pick on its own cycle (on the sizing's cycles when
+    the loop ran remotely and kept no artifacts), else the sizing's best per joint."""
+    loop = result.closed_loop
+    pick = loop.pick if loop is not None else None
+    if pick is not None:
+        own = (pick.artifacts or {}).get("own_cycle")
+        if own is not None:
+            return ShownDrive(own.result, tuple(own.columns), "The closed-loop pick's motors, on its own cycle")
+        return ShownDrive(result, tuple(int(c) for c in pick.candidates),
+                          "The closed-loop pick's motors, on the sizing's cycles")
+    whose = f"The sizing's best motors by {result.options.objective}"
+    if loop is not None:
+        whose += " (no configuration passes in closed loop)"
+    return ShownDrive(result, tuple(int(r.order[0]) for r in result.rankings), whose)
+
+
+def operating_points_data(result: SelectionResult, shown: ShownDrive | None = None) -> dict:
+    """The pure data of :func:`draw_operating_points`: ``whose`` (:class:`ShownDrive`) and ``panels``,
+    one dict per joint: motor torque (N*m) and speed (rad/s) per cycle, the shown motor's voltage
+    limit, rated torque and speed limits. ``shown``: default :func:`shown_drive` of ``result``."""
+    shown = shown or shown_drive(result)
+    result = shown.result
     cs, opt = result.candidates, result.options
     panels = []
     for j in range(3):
-        c, verdict = _shown_candidate(result, j)
+        c = shown.columns[j]
+        verdict = VERDICTS[int(result.rankings[j].verdict[c])]
         p = {k: float(v[c]) for k, v in cs.params.items()}
         pts, peak = [], 0.0
         for e in result.evaluations:
@@ -123,17 +149,17 @@ def operating_points_data(result: SelectionResult) -> list[dict]:
                        "xmax": 1.3 * max(peak, p["tau_N"] * kf if np.isfinite(p["tau_N"]) else 0.0, 1e-6),
                        "tau_N": p["tau_N"] * kf, "speed_limit": float(result.checks["motor_speed.limit"][c, j]),
                        "gear_limit": float(result.checks["gear_input_speed.limit"][c, j])})
-    return panels
+    return {"whose": shown.whose, "panels": panels}
 
 
-def draw_operating_points(panels: list[dict]):
+def draw_operating_points(data: dict):
     """Figure: per joint, motor speed (rad/s) against motor torque (N*m) of every cycle's operating
     points, with the chosen motor's voltage limit, rated torque and speed limits; a limit beyond the
     axis is not drawn, its legend entry says "off scale". The legends under the panels."""
     from matplotlib.lines import Line2D
     from matplotlib.ticker import MaxNLocator
     fig, axes = new_figure(1, 3, figsize=(15, 5.6), top=0.75, bottom=1.4, wspace=0.85)
-    for q in panels:
+    for q in data["panels"]:
         ax = axes[0, q["joint"] - 1]
         for name, tau, omega in q["points"]:
             ax.plot(tau, omega, ".", ms=2, label=f"cycle {name}", rasterized=len(tau) > 5000)
@@ -169,25 +195,30 @@ def draw_operating_points(panels: list[dict]):
                      fontsize=8)
         ax.grid(True, alpha=0.3)
         legend_outside(ax, "below", gap=0.55, fontsize=7, ncol=2, markerscale=4)
-    fig.suptitle("Motor operating points over each joint's chosen motor's speed-torque limits", fontsize=10)
+    fig.suptitle(f"{data['whose']}: operating points over each motor's speed-torque limits", fontsize=10)
     return fig
 
 
 def plot_operating_points(result: SelectionResult):
-    """Each joint's motor operating points over its chosen motor's speed-torque envelope (a Figure)."""
+    """Each joint's motor operating points over the shown motor's speed-torque envelope (a Figure;
+    :func:`shown_drive`)."""
     return draw_operating_points(operating_points_data(result))
 
 
 _THERMAL_PARAMS = ("R", "k_t", "R_th1", "R_th2", "tau_w", "tau_th_m", "J_m", "J_g", "eta")
 
 
-def thermal_data(result: SelectionResult, *, max_steps: int = 200_000) -> list[dict]:
-    """The pure data of :func:`draw_thermal`, one dict per joint: the binned loss (W) of the cycle that
-    heats the chosen motor most, its thermal network and the number of cycles to simulate."""
+def thermal_data(result: SelectionResult, shown: ShownDrive | None = None, *, max_steps: int = 200_000) -> dict:
+    """The pure data of :func:`draw_thermal`: ``whose`` (:class:`ShownDrive`) and ``panels``, one dict
+    per joint: the binned loss (W) of the cycle that heats the shown motor most, its thermal network and
+    the number of cycles to simulate. ``shown``: default :func:`shown_drive` of ``result``."""
+    shown = shown or shown_drive(result)
+    result = shown.result
     cs, opt = result.candidates, result.options
     panels = []
     for j in range(3):
-        c, verdict = _shown_candidate(result, j)
+        c = shown.columns[j]
+        verdict = VERDICTS[int(result.rankings[j].verdict[c])]
         p = {k: float(v[c]) for k, v in cs.params.items()}
         k = int(result.checks["winding_temperature.cycle"][c, j])
         e = result.evaluations[k]
@@ -200,14 +231,14 @@ def thermal_data(result: SelectionResult, *, max_steps: int = 200_000) -> list[d
                      options=opt, n_cycles=n_cycles, cycle=e.cycle.name, T_max=p["T_max"],
                      steady=float(result.evaluations[k].checks["winding_max_C"][c, j]))
         panels.append(q)
-    return panels
+    return {"whose": shown.whose, "panels": panels}
 
 
-def draw_thermal(panels: list[dict]):
+def draw_thermal(data: dict):
     """Figure: per joint, winding and housing temperature (degC) of the chosen motor from a cold start
     against time (s) over repeated cycles (:func:`~shoulder_ctrl.motors.thermal.thermal_transient`)."""
     fig, axes = new_figure(1, 3, figsize=(15, 5.3), top=0.75, bottom=1.5, wspace=0.85)
-    for j, q in enumerate(panels):
+    for j, q in enumerate(data["panels"]):
         ax = axes[0, j]
         ax.set_title(q["title"].replace(" + ", "\n+ ", 1), fontsize=8)
         if q["loss"] is None:
@@ -227,13 +258,14 @@ def draw_thermal(panels: list[dict]):
         ax.set_ylabel("temperature (degC)")
         ax.grid(True, alpha=0.3)
         legend_outside(ax, "below", gap=0.75, fontsize=7, ncol=2)
-    fig.suptitle("Chosen motors' winding and housing temperatures from a cold start over repeated cycles",
+    fig.suptitle(f"{data['whose']}: winding and housing temperatures from a cold start over repeated cycles",
                  fontsize=10)
     return fig
 
 
 def plot_thermal(result: SelectionResult, *, max_steps: int = 200_000):
-    """Winding temperature of each joint's chosen motor from a cold start over repeated cycles (a Figure)."""
+    """Winding temperature of each joint's shown motor (:func:`shown_drive`) from a cold start over repeated
+    cycles (a Figure)."""
     return draw_thermal(thermal_data(result, max_steps=max_steps))
 
 
@@ -351,6 +383,7 @@ def selection_markdown(result: SelectionResult, top: int = 5, prefix: str = "") 
     lines += ["Notes:", ""] + [f"- {n}" for n in result.notes] + [""]
     lines += [f"Every candidate and check: [candidates.csv]({prefix}candidates.csv); "
               f"summary: [selection.json]({prefix}selection.json).", "",
+              f"{shown_drive(result).whose} in the figures:", "",
               f"![operating points]({prefix}operating_points.png)", "", f"![thermal]({prefix}thermal.png)"]
     if result.codesign is not None:
         cd = result.codesign
