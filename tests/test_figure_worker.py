@@ -117,6 +117,22 @@ def test_dead_worker_figures_are_drawn_in_the_caller(tmp_path, workers):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["f0.png", "f1.png", "f2.png"]
 
 
+def test_a_closed_worker_exits_at_once_without_the_interpreters_teardown(tmp_path, workers):
+    """Once the caller closes its pipe the worker ends with status 0 and without running the interpreter's
+    teardown (no exit hook runs: matplotlib's and numpy's teardown cost the caller's exit 0.3 s, as it
+    waits for the worker): a hook the worker registered while drawing never writes its file."""
+    marker = tmp_path / "teardown-ran"
+    hook = f"__import__('atexit').register(lambda: open({str(marker)!r}, 'w').close())"
+    with pytest.raises(DrawingError, match="failed in the figure worker"):      # eval's result is no Figure
+        with F.background_figures():
+            (proc,) = F._pool()._procs
+            F.render_figure(eval, hook, tmp_path / "none.png")
+            _drawn_by_the_worker()
+    F._shutdown()                       # closes the pipe and waits for the worker to exit
+    assert proc.returncode == 0
+    assert not marker.exists()
+
+
 def test_interrupted_block_writes_nothing_afterwards(tmp_path, workers):
     with pytest.raises(KeyboardInterrupt):
         with F.background_figures():

@@ -187,8 +187,8 @@ def _serve() -> None:
     while True:
         try:
             draw, data, path = pickle.load(inp)
-        except EOFError:
-            return
+        except EOFError:        # the caller closed the pipe: every answer is sent, every file on disk
+            break
         try:
             figures.draw_figure(draw, data, Path(path))
             error = None
@@ -196,6 +196,10 @@ def _serve() -> None:
             error = f"{type(exc).__name__}: {exc}"
         pickle.dump(error, out)
         out.flush()
+    # no interpreter teardown (matplotlib's and numpy's modules, 0.3 s of the caller's exit, which waits
+    # for this process): nothing is left to flush or remove
+    sys.stderr.flush()
+    os._exit(0)
 
 
 if __name__ == "__main__":
