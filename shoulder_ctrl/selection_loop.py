@@ -636,4 +636,26 @@ def with_closed_loop(result, loop: ClosedLoopSelection):
             verdicts.append(tuple(v for v in pick.verdicts if v.name.endswith("_margin")
                                   and f"joint {j + 1}," in v.rule))
     return dataclasses.replace(result, success=bool(result.success and loop.success), closed_loop=loop,
-                               message=f"{result.message}. Closed loop: {loop.message}", verdicts=tuple(verdicts))
+                               message=f"{result.message}. Closed loop: {loop.message}", verdicts=tuple(verdicts),
+                               notes=_pick_notes(result, pick))
+
+
+def _pick_notes(result, pick) -> tuple:
+    """The sizing's notes with its "the pick of joints ... rests on stated assumptions" lines about the
+    closed-loop pick's candidates instead of the sizing's best (none when nothing passes: no pick)."""
+    from .motors.checks import pick_assumptions
+
+    def picks(columns) -> dict:
+        out: dict = {}
+        for j, c in enumerate(columns):
+            if c is not None:
+                out.setdefault(int(c), []).append(j + 1)
+        return out
+
+    if result.catalog is None:
+        return tuple(result.notes)
+    sizing = set(pick_assumptions(result.catalog, result.candidates, picks(r.best for r in result.rankings)))
+    kept = [n for n in result.notes if n not in sizing]
+    if pick is not None:
+        kept += pick_assumptions(result.catalog, result.candidates, picks(pick.candidates))
+    return tuple(kept)

@@ -279,3 +279,34 @@ def test_motor_figures_show_the_pick_else_the_sizings_best(small_study):
     th = thermal_data(out)
     assert th["whose"] == shown.whose
     assert [q["title"].split(": ", 1)[1] for q in th["panels"]] == [f"{m} + {g}" for m, g in ids(res, other)]
+
+
+def test_assumption_notes_name_the_closed_loop_pick(small_study):
+    """The sizing's "the pick of joints ... rests on stated assumptions" notes are about the drive the page
+    recommends: the closed-loop pick's candidates replace the sizing's best; no pick, no such note."""
+    from shoulder_ctrl.motors.checks import pick_assumptions
+    from shoulder_ctrl.selection_loop import ClosedLoopSelection, with_closed_loop
+    p, res = small_study
+    best = [int(r.order[0]) for r in res.rankings]
+    other = [int(r.order[1]) for r in res.rankings]
+    by_best = pick_assumptions(res.catalog, res.candidates, {c: [j + 1] for j, c in enumerate(best)})
+    by_other = pick_assumptions(res.catalog, res.candidates, {c: [j + 1] for j, c in enumerate(other)})
+    assert by_best and by_other and set(by_best).isdisjoint(by_other)     # the shipped catalogue states some
+    sizing_notes = set(pick_assumptions(res.catalog, res.candidates, {}))  # (none without picks)
+    assert not sizing_notes and all(n in res.notes for n in pick_assumptions(
+        res.catalog, res.candidates, _joints_of([r.best for r in res.rankings])))
+    picked = dataclasses.replace(_cand(1, 1.0, 1.0), candidates=tuple(other))
+    out = with_closed_loop(res, ClosedLoopSelection(True, "ok", (picked,), 0, "mass"))
+    rest = [n for n in res.notes if not n.startswith("the pick of")]
+    assert [n for n in out.notes if not n.startswith("the pick of")] == rest          # the other notes kept
+    assert [n for n in out.notes if n.startswith("the pick of")] == pick_assumptions(
+        res.catalog, res.candidates, _joints_of(other))
+    none = with_closed_loop(res, ClosedLoopSelection(False, "none", (_cand(0, 1.0, 1.0, "fail"),), None, "mass"))
+    assert [n for n in none.notes if n.startswith("the pick of")] == [] and list(none.notes) == rest
+
+
+def _joints_of(columns) -> dict:
+    out: dict = {}
+    for j, c in enumerate(columns):
+        out.setdefault(int(c), []).append(j + 1)
+    return out
