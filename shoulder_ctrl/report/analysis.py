@@ -82,8 +82,8 @@ def analysis_section(result: AnalysisResult, out_dir: Path, grid: AnalysisResult
         The same analysis on the paper's grid (paper problems only), for the comparison table.
     """
     out_dir = Path(out_dir)
-    files = [write_csv_series(result, out_dir / "analysis.csv")]
-    files += figures(result, out_dir)
+    drawn = figures(result, out_dir)        # first: a figure worker draws them while the CSV is written
+    files = [write_csv_series(result, out_dir / "analysis.csv"), *drawn]
     s = result.summary()
     md = [f"Motion sampled every {result.dt:g} s over {s['duration']:g} s ({s['n_samples']} samples). "
           "Time series: [analysis.csv](analysis.csv).", ""]

@@ -312,15 +312,17 @@ def write_selection(result: SelectionResult, out_dir: str | Path) -> list[Path]:
     ``codesign.csv`` and ``pareto.png``. Returns the paths written.
     """
     out = Path(out_dir)
+    on = figures_on()
+    # the figures first: a figure worker draws them while this process writes the tables
+    figures = [render_figure(draw_thermal, thermal_data(result) if on else None, out / "thermal.png"),
+               render_figure(draw_operating_points, operating_points_data(result) if on else None,
+                             out / "operating_points.png")]
     files = [write_text(out / "candidates.csv", candidates_csv(result)), write_json(out / "selection.json", result.summary())]
     if len(result.evaluations) > 1:
         for k, e in enumerate(result.evaluations):
             safe = safe_stem(e.cycle.name)
             files.append(write_text(out / f"candidates_{safe}.csv", candidates_csv(result.for_cycle(k))))
-    on = figures_on()
-    files.append(render_figure(draw_thermal, thermal_data(result) if on else None, out / "thermal.png"))
-    files.append(render_figure(draw_operating_points, operating_points_data(result) if on else None,
-                               out / "operating_points.png"))
+    files += figures
     if result.closed_loop is not None:
         from .closed_loop import closed_loop_csv
         files.append(write_text(out / "closed_loop.csv", closed_loop_csv(result.closed_loop)))

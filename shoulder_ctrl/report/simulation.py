@@ -162,15 +162,16 @@ def write_outputs(result: SimulationResult, out_dir: str | Path, stem: str | Non
     """
     out_dir = Path(out_dir)
     stem = safe_stem(stem or result.name)     # a name from a file never becomes a path
+    # the figures first: a figure worker draws them while this process writes the tables
+    drawn = figures(result, out_dir, stem, criterion=criterion) if with_figures and len(result.t) else []
     files = [write_csv(out_dir / f"{stem}.csv", time_series(result))]
     summary = result.summary()
     files.append(write_json(out_dir / f"{stem}.json", summary))
     if json_path is not None:
         files.append(write_json(Path(json_path), summary))
-    if with_figures and len(result.t):
-        files += figures(result, out_dir, stem, criterion=criterion)
-        if wait:
-            wait_figures()
+    files += drawn
+    if drawn and wait:
+        wait_figures()
     return files
 
 
