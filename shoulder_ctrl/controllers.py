@@ -243,6 +243,23 @@ def _through_drive(model, tau, dtheta):
     return command_for(tau, dtheta, act.efficiency, act.coulomb_smoothing)
 
 
+def _drive_divisors(model, dtheta):
+    """(d_pos, d_neg), SX (3,): the divisors :func:`shoulder_ctrl.drives.command_for` applies at the joint
+    rate ``dtheta`` to a positive and to a negative joint torque (command = tau / d); ones for lossless
+    drives. Given separately, a box on the command is a box on the torque (the QP's bounds)."""
+    act = model.mechanism.actuators if model.mechanism is not None else None
+    if act is None or not act.has_losses:
+        return ca.DM.ones(3), ca.DM.ones(3)
+    gain = ca.DM(1.0 / np.asarray(act.efficiency, float) ** 2 - 1.0)
+    t = ca.tanh(dtheta / act.coulomb_smoothing)
+    return 1.0 + 0.5 * (1.0 - t) * gain, 1.0 + 0.5 * (1.0 + t) * gain
+
+
+def _through_divisors(tau, d_pos, d_neg):
+    """The command for the joint torque ``tau`` (3,) with :func:`_drive_divisors`' values (numpy)."""
+    return np.where(tau > 0, tau / d_pos, np.where(tau < 0, tau / d_neg, tau))
+
+
 def _ct_acceleration(kp, kd, psi, dpsi, psi_ref, dpsi_ref, ddpsi_ref):
     # kp, kd: DM constants or SX inputs (3,)
     return ddpsi_ref + kd * (dpsi_ref - dpsi) + kp * _wrap(psi_ref - psi)
@@ -327,7 +344,10 @@ class QPComputedTorque(Controller):
 
     where a_ct is the computed-torque acceleration (see :class:`ComputedTorque`) and W is the
     identity (``weight="identity"``, rad/s^2) or the task inertia M (``weight="mass"``). It
-    returns tau = A a* + b, clipped to the limits (the clip only removes OSQP's tolerance, its
+    returns the command for tau = A a* + b through the model's drives, as :class:`ComputedTorque`
+    does (:func:`~shoulder_ctrl.drives.command_for` at the joint rate K dpsi: with gear losses the
+    limits bound the command, so the bounds on tau are tau_max times that rate's divisors),
+    clipped to the limits (the clip only removes OSQP's tolerance, its
     size is recorded in :attr:`stats`). When the unconstrained command is feasible the QP's
     answer is the computed torque itself (W is positive definite), so it is returned without a
     solve (``stats.skipped`` counts those ticks). The solver is set up at the first tick that
@@ -374,9 +394,11 @@ class QPComputedTorque(Controller):
         A = ca.jacobian(tau, a_sym)                           # K^-T M (tau is affine in a)
         b = ca.substitute(tau, a_sym, ca.DM.zeros(3))
         W = m.mass_matrix(s["psi"]) if weight == "mass" else ca.DM.eye(3)
+        dp, dn = _drive_divisors(m, m.joint_rates(s["psi"], s["dpsi"]))
         self.qp_data = ca.Function("qp_data", [s["psi"], s["dpsi"], s["psi_ref"], s["dpsi_ref"], s["ddpsi_ref"]],
-                                   [a_ct, ca.densify(A), b, ca.densify(W)], ["psi", "dpsi", "psi_ref", "dpsi_ref", "ddpsi_ref"],
-                                   ["a_ct", "A", "b", "W"], {"cse": True})
+                                   [a_ct, ca.densify(A), b, ca.densify(W), dp, dn],
+                                   ["psi", "dpsi", "psi_ref", "dpsi_ref", "ddpsi_ref"],
+                                   ["a_ct", "A", "b", "W", "d_pos", "d_neg"], {"cse": True})
         self._data_c = None
         self.reset()
 
@@ -418,19 +440,20 @@ class QPComputedTorque(Controller):
         import osqp
         if self._data_c is None:
             self._data_c = FastCall(compiled(self.qp_data))
-        a_ct, Ax, b, Wx = (v.copy() for v in self._data_c(
+        a_ct, Ax, b, Wx, dp, dn = (v.copy() for v in self._data_c(
             estimate.psi, estimate.dpsi, reference.psi, reference.dpsi, reference.ddpsi))
         A, W = Ax.reshape(3, 3, order="F"), Wx.reshape(3, 3, order="F")   # Ax, Wx: column-major
-        tau_ct = A @ a_ct + b
-        active = bool(np.any(np.abs(tau_ct) > self.tau_max))
-        if not active and np.all(np.isfinite(tau_ct)):
+        cmd_ct = _through_divisors(A @ a_ct + b, dp, dn)
+        active = bool(np.any(np.abs(cmd_ct) > self.tau_max))
+        if not active and np.all(np.isfinite(cmd_ct)):
             # within the limits, the computed torque is the QP's optimum (W is positive definite)
             self.stats.skipped += 1
-            return np.clip(tau_ct, -self.tau_max, self.tau_max)
+            return np.clip(cmd_ct, -self.tau_max, self.tau_max)
         # the upper triangle in CSC order: (0,0), (0,1), (1,1), (0,2), (1,2), (2,2)
         P_upper = Wx[[0, 3, 4, 6, 7, 8]]
         qv = -W @ a_ct
-        lo, hi = -self.tau_max - b, self.tau_max - b
+        # |command| <= tau_max as bounds on the joint torque: command = tau / d_pos (tau > 0), tau / d_neg
+        lo, hi = -self.tau_max * dn - b, self.tau_max * dp - b
         if self._solver is None:
             self._setup(P_upper, qv, A, lo, hi)
         elif self._core is not None:
@@ -452,11 +475,11 @@ class QPComputedTorque(Controller):
         if info.status_val != osqp.SolverStatus.OSQP_SOLVED or not np.all(np.isfinite(x)):
             # fall back to the saturated computed torque for this tick, and say so in the stats
             self.stats.failures += 1
-            return np.clip(tau_ct, -self.tau_max, self.tau_max)
-        tau = A @ x + b
-        excess = float(np.max(np.abs(tau) - self.tau_max))
+            return np.clip(cmd_ct, -self.tau_max, self.tau_max)
+        cmd = _through_divisors(A @ x + b, dp, dn)
+        excess = float(np.max(np.abs(cmd) - self.tau_max))
         self.stats.max_clip = max(self.stats.max_clip, excess)
-        return np.clip(tau, -self.tau_max, self.tau_max)
+        return np.clip(cmd, -self.tau_max, self.tau_max)
 
     def describe(self) -> dict:
         return {"kind": self.name, "kp": self.kp.tolist(), "kd": self.kd.tolist(),

@@ -94,6 +94,36 @@ def _params():
 @needs_cc
 @pytest.mark.parametrize("path", _params())
 def test_c_step_matches_python_controller_in_closed_loop(path, out_root):
+    _c_step_matches_python(path, out_root)
+
+
+@needs_cc
+def test_qp_c_step_with_gear_losses_and_active_limits(tmp_path, out_root):
+    """The QP law's exported C step on a lossy drive (efficiency 0.75: its command is the joint torque through
+    the drive, its bounds tau_max times the drive's divisors) while the limits bind. The drive is the
+    catalogue's GP 32 C 23:1 by its numbers, without its backlash: on a backlashed plant the C step and the
+    simulator's QP part at OSQP's tolerance (1e-8 N*m, before this change too) and the contacts amplify it."""
+    problem = tmp_path / "geared.toml"
+    text = (ROOT / "problems" / "zhang2015_shoulder.toml").read_text(encoding="utf-8")
+    text = text.replace("max_torque = 0.3", "").replace("max_speed = 6.0", "")    # the drive gives them
+    assert "max_torque =" not in text.split("[motion]")[0]
+    problem.write_text(text + "\n[drives]\nratio = 23.04\nefficiency = 0.75\nrotor_inertia = 1.35e-05\n"
+                       "gear_inertia = 8e-08\nmotor_peak_torque = 1.19\nmotor_max_speed = 1047.2\n"
+                       "gear_peak_torque = 3.75\n", encoding="utf-8")
+    scenario = tmp_path / "geared_qp.toml"
+    scenario.write_text((ROOT / "sims" / "paper_qp_computed_torque.toml").read_text(encoding="utf-8")
+                        .split("[criteria]")[0]             # a 0.6 s recovery from 40 deg: no final-error criterion
+                        .replace('name = "paper_qp_computed_torque"', 'name = "geared_qp"')
+                        .replace('problem = "../problems/zhang2015_shoulder.toml"', 'problem = "geared.toml"')
+                        .replace("duration = 5.0", "duration = 0.6")
+                        .replace("offset = [0.0872665, 0.0, 0.0]", "offset = [0.7, -0.5, 0.0]"), encoding="utf-8")
+    ref_run = _c_step_matches_python(scenario, out_root)
+    assert load_scenario(scenario).problem.actuators.has_losses
+    assert ref_run.qp["active_ticks"] >= 5                   # the limits bind: the QP is solved
+
+
+def _c_step_matches_python(path, out_root):
+    """The exported C step in the simulator's loop against the scenario's own run; returns that run."""
     sc, reference, result, lib = _export_and_load(path, out_root)
     model = sc.problem.model.compile()
     plant = plant_model_for(sc, model)
@@ -118,6 +148,7 @@ def test_c_step_matches_python_controller_in_closed_loop(path, out_root):
         for a, b in zip(lib.reference(t), (pr, vr, ar)):
             # C against numpy, rounding of the magnitude (psi in rad: unit scale; ddpsi up to ~300 rad/s^2)
             np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * max(1.0, np.abs(b).max()))
+    return ref_run
 
 
 def _sample(reference, t):

@@ -80,3 +80,62 @@ def test_encoders_and_explicit_python_keep_the_python_loop(problem):
     assert simulate(model, ctrl, problem.motion, replace(s, method="python")).method == "python"
     enc = replace(s, sensors=SensorSettings("encoders", counts_per_rev=131072))
     assert simulate(model, ctrl, problem.motion, enc).method == "python"
+
+
+def _lossy(problem, backlash: float = 0.0):
+    """The paper's shoulder with a geared drive of efficiency 0.75 at every joint (the catalogue's maxon
+    EC 45 flat + GP 32 C 23:1), its backlash as given."""
+    from shoulder_ctrl.drives import drive_from_catalog
+    from shoulder_ctrl.motors.catalog import load_catalog
+    from shoulder_ctrl.selection_loop import problem_with_drives
+    d = replace(drive_from_catalog(load_catalog(), "maxon-EC45flat-50W-18V-651606", "maxon-GP32C-166936"),
+                backlash=backlash)
+    q = problem_with_drives(problem, (d,) * 3)
+    assert q.actuators.has_losses
+    return q
+
+
+@needs_cc
+def test_qp_is_the_computed_torque_through_the_drive_when_no_limit_binds(problem):
+    """With gear losses and no limit active, the QP's optimum is the computed torque itself, so its command
+    is ComputedTorque's: the joint torque through the drive (the efficiency compensated while the load
+    back-drives the gear). Before, the QP commanded the joint torque uncompensated (1.54 deg tracking on the
+    main job's drive against computed torque's 0.56 deg). Both laws are run in their compiled loops; the
+    commands agree to the rounding of two code paths (1e-9 of the peak command)."""
+    from shoulder_ctrl.controllers import ComputedTorque
+    q = _lossy(problem)
+    model = q.model.compile()
+    qp = QPComputedTorque(model, 900.0, 60.0)
+    ct = ComputedTorque(model, 900.0, 60.0)
+    s = SimulationSettings(duration=1.5, initial_offset=(np.radians(3.0), np.radians(-2.0), 0.0))
+    a = simulate(model, qp, q.motion, s)
+    b = simulate(model, ct, q.motion, s)
+    assert a.method == "compiled_qp" and a.success and b.success
+    assert a.qp["active_ticks"] == 0                          # no limit binds: the QP is not solved
+    scale = np.abs(b.tau_cmd).max()
+    assert np.abs(a.tau_cmd - b.tau_cmd).max() <= 1e-9 * scale
+    # the compensation is not a rounding: where the load back-drives the gear the plant delivers the command
+    # over eta^2 (eta = 0.75: 1.78 times it), so a law commanding the joint torque itself is off by that much
+    from shoulder_ctrl.drives import delivered_torque
+    act = q.actuators
+    joint = delivered_torque(a.tau_cmd, model.np.joint_rates(a.psi, a.dpsi), act.efficiency, act.coulomb_smoothing)
+    assert np.abs(joint - a.tau_cmd).max() > 0.1 * scale
+
+
+@needs_cc
+@pytest.mark.parametrize("backlash", [0.0, 0.0139626])
+def test_c_loop_with_gear_losses_and_active_limits(problem, backlash):
+    """The C loop against the Python loop with a lossy drive (and with its backlash) while the limits bind:
+    the bounds on the joint torque are tau_max times the drive's divisors, the command within tau_max."""
+    q = _lossy(problem, backlash)
+    model = q.model.compile()
+    ctrl = QPComputedTorque(model, 900.0, 60.0, tau_max=(0.6, 0.6, 0.6))
+    s = SimulationSettings(duration=0.4, initial_offset=(np.radians(25.0), np.radians(-15.0), 0.0))
+    c = simulate(model, ctrl, q.motion, s)
+    py = simulate(model, ctrl, q.motion, replace(s, method="python"))
+    assert c.success, c.message
+    _agree(c, py)
+    assert c.qp["active_ticks"] > 10
+    assert np.all(np.abs(c.tau_cmd) <= 0.6 + 1e-12)
+    on = np.isclose(np.abs(c.tau_cmd), 0.6, rtol=0, atol=1e-9)
+    assert on.any()                                           # the command rides the limit somewhere

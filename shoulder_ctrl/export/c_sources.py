@@ -390,12 +390,12 @@ _QP_CODE = Template(r'''/* the QP of QPComputedTorque: data from ${P}_cg_qp_pre;
  * the limits, else solved by OSQP's generated solver (warm-started from the previous solve; the
  * first solve after reset is cold, as after OSQP's setup) */
 static int qp_command(${P}_ctx *c, const double *psi, const double *dpsi, double tau[3]) {
-    double Px[6], q[3], l[3], u[3], Ax[9], A[9], b[3], tau_ct[3];
+    double Px[6], q[3], l[3], u[3], Ax[9], A[9], b[3], tau_ct[3], dp[3], dn[3];
     const OSQPFloat *x;
     int i, j, ok;
     c->arg[0] = psi; c->arg[1] = dpsi; c->arg[2] = c->psi_ref;
     c->res[0] = Px; c->res[1] = q; c->res[2] = l; c->res[3] = u; c->res[4] = Ax; c->res[5] = A;
-    c->res[6] = b; c->res[7] = tau_ct;
+    c->res[6] = b; c->res[7] = tau_ct; c->res[8] = dp; c->res[9] = dn;
     CALL(${P}_cg_qp_pre, c);
     /* the computed torque within the limits is the QP's optimum (W > 0): no solve */
     for (i = 0, j = 1; i < 3; i++)
@@ -424,6 +424,7 @@ static int qp_command(${P}_ctx *c, const double *psi, const double *dpsi, double
     for (i = 0; i < 3; i++) {
         double v = b[i];
         for (j = 0; j < 3; j++) v += A[i + 3 * j] * x[j];
+        if (v > 0.0) v /= dp[i]; else if (v < 0.0) v /= dn[i];      /* the command, through the drive */
         tau[i] = fmin(fmax(v, -TAU_MAX[i]), TAU_MAX[i]);
     }
     return 0;

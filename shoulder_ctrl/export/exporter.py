@@ -222,7 +222,7 @@ def _generate_osqp(controller, qp_pre: ca.Function, psi0, dpsi0, r0, prefix: str
     The solver is set up exactly as the controller sets it up (same settings), from the QP of
     the initial state; the C step updates every datum each tick.
     """
-    Px, q, l, u, Ax, A, _, _ = (np.asarray(v, float).reshape(-1) for v in qp_pre(psi0, dpsi0, r0))
+    Px, q, l, u, Ax, A, *_ = (np.asarray(v, float).reshape(-1) for v in qp_pre(psi0, dpsi0, r0))
     controller.reset()
     controller._setup(Px, q, A.reshape(3, 3, order="F"), l, u)   # the controller's own OSQP settings
     solver = controller._solver

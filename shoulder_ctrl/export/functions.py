@@ -98,18 +98,22 @@ def law_functions(model, controller, prefix: str = "") -> list[ca.Function]:
 def qp_pre_function(controller, prefix: str = "") -> ca.Function:
     """The data of one tick's QP of a :class:`~shoulder_ctrl.controllers.QPComputedTorque`.
 
-    ``qp_pre(psi, dpsi, r) -> (Px (6,), q (3,), l (3,), u (3,), Ax (9,), A (9,), b (3,), tau_ct (3,))``:
-    the upper triangle of W in CSC order, q = -W a_ct, l = -tau_max - b, u = tau_max - b, A
-    column-major (the constraint matrix and the map tau = A a + b), and the computed torque
-    tau_ct = A a_ct + b (N*m), all from ``controller.qp_data``.
+    ``qp_pre(psi, dpsi, r) -> (Px (6,), q (3,), l (3,), u (3,), Ax (9,), A (9,), b (3,), tau_ct (3,),
+    d_pos (3,), d_neg (3,))``: the upper triangle of W in CSC order, q = -W a_ct, l = -tau_max d_neg - b,
+    u = tau_max d_pos - b, A column-major (the constraint matrix and the map tau = A a + b), the
+    command of the computed torque A a_ct + b (N*m), and the drives' divisors: the command for a
+    joint torque tau is tau / d_pos where tau > 0, tau / d_neg where tau < 0 (ones for lossless
+    drives), all from ``controller.qp_data``.
     """
     psi, dpsi, r = ca.SX.sym("psi", 3), ca.SX.sym("dpsi", 3), ca.SX.sym("r", 9)
-    a_ct, A, b, W = controller.qp_data(psi, dpsi, r[0:3], r[3:6], r[6:9])
+    a_ct, A, b, W, dp, dn = controller.qp_data(psi, dpsi, r[0:3], r[3:6], r[6:9])
     px = ca.vertcat(W[0, 0], W[0, 1], W[1, 1], W[0, 2], W[1, 2], W[2, 2])
     tmax = ca.DM(np.asarray(controller.tau_max, float))
-    outs = [px, -ca.mtimes(W, a_ct), -tmax - b, tmax - b, ca.vec(A), ca.vec(A), b, ca.mtimes(A, a_ct) + b]
+    tau_ct = ca.mtimes(A, a_ct) + b
+    cmd_ct = ca.if_else(tau_ct > 0, tau_ct / dp, ca.if_else(tau_ct < 0, tau_ct / dn, tau_ct))
+    outs = [px, -ca.mtimes(W, a_ct), -tmax * dn - b, tmax * dp - b, ca.vec(A), ca.vec(A), b, cmd_ct, dp, dn]
     return ca.Function(f"{prefix}qp_pre", [psi, dpsi, r], outs, ["psi", "dpsi", "r"],
-                       ["Px", "q", "l", "u", "Ax", "A", "b", "tau_ct"], {"cse": True})
+                       ["Px", "q", "l", "u", "Ax", "A", "b", "tau_ct", "d_pos", "d_neg"], {"cse": True})
 
 
 def posture_function(model, prefix: str = "") -> ca.Function:

@@ -86,13 +86,14 @@ static double now(void) {
  * S: n rows of (iterations, solve seconds, active, failed, excess, solved). fresh: the first
  * solve of a run is cold, at RHO. Returns the ticks done (fewer when a state became non-finite). */
 int qpsim_run(int n, int fresh, double *X, const double *R, const double *D, double *Y, double *S) {
-    double Px[6], q[3], l[3], u[3], Ax[9], A[9], b[3], tau_ct[3], tau[3], ud[6], t0;
+    double Px[6], q[3], l[3], u[3], Ax[9], A[9], b[3], tau_ct[3], dp[3], dn[3], tau[3], ud[6], t0;
     const OSQPFloat *x;
     int k, i, j, ok, active, finite, solve;
     for (k = 0; k < n; k++) {
         double *xk = X + %(nx)d * k, *xn = X + %(nx)d * (k + 1), *y = Y + 6 * k, *s = S + %(n_stats)d * k;
         arg[0] = xk; arg[1] = xk + 3; arg[2] = R + 9 * k;
         res[0] = Px; res[1] = q; res[2] = l; res[3] = u; res[4] = Ax; res[5] = A; res[6] = b; res[7] = tau_ct;
+        res[8] = dp; res[9] = dn;
         qpsim_cg_qp_pre(arg, res, iw, w, 0);
         active = 0;
         finite = 1;
@@ -132,6 +133,7 @@ int qpsim_run(int n, int fresh, double *X, const double *R, const double *D, dou
                 v = 0.0;
                 for (j = 0; j < 3; j++) v += A[i + 3 * j] * x[j];
                 v += b[i];
+                if (v > 0.0) v /= dp[i]; else if (v < 0.0) v /= dn[i];   /* the command, through the drive */
                 if (v - TAU_MAX[i] > s[4]) s[4] = v - TAU_MAX[i];
                 if (-v - TAU_MAX[i] > s[4]) s[4] = -v - TAU_MAX[i];
             }
@@ -252,7 +254,7 @@ def _generate(folder: Path, plant, controller, dt, substeps, lag, tau_max, satur
     for f in (qp_pre, tick):
         gen.add(f)
     gen.generate(f"{folder}{os.sep}")
-    Px, q, l, u, Ax, A, _, _ = (np.asarray(v, float).reshape(-1) for v in qp_pre(np.zeros(3), np.zeros(3), np.zeros(9)))
+    Px, q, l, u, Ax, A, *_ = (np.asarray(v, float).reshape(-1) for v in qp_pre(np.zeros(3), np.zeros(3), np.zeros(9)))
     controller.reset()
     controller._setup(Px, q, A.reshape(3, 3, order="F"), l, u)
     rho = float(controller._solver.settings.rho)
