@@ -136,6 +136,6 @@ def test_c_loop_with_gear_losses_and_active_limits(problem, backlash):
     assert c.success, c.message
     _agree(c, py)
     assert c.qp["active_ticks"] > 10
-    assert np.all(np.abs(c.tau_cmd) <= 0.6 + 1e-12)
+    assert np.all(np.abs(c.tau_cmd) <= 0.6 * (1 + 1e-12))         # within the limit, to rounding
     on = np.isclose(np.abs(c.tau_cmd), 0.6, rtol=0, atol=1e-9)
     assert on.any()                                           # the command rides the limit somewhere
