@@ -154,8 +154,9 @@ def operating_points_data(result: SelectionResult, shown: ShownDrive | None = No
 
 def draw_operating_points(data: dict):
     """Figure: per joint, motor speed (rad/s) against motor torque (N*m) of every cycle's operating
-    points, with the chosen motor's voltage limit, rated torque and speed limits; a limit beyond the
-    axis is not drawn, its legend entry says "off scale". The legends under the panels."""
+    points, with the shown motor's (:func:`shown_drive`) voltage limit, rated torque and speed limits;
+    a limit beyond the axis is not drawn, its legend entry says "off scale". The legends under the
+    panels."""
     from matplotlib.lines import Line2D
     from matplotlib.ticker import MaxNLocator
     fig, axes = new_figure(1, 3, figsize=(15, 5.6), top=0.75, bottom=1.4, wspace=0.85)
@@ -235,8 +236,9 @@ def thermal_data(result: SelectionResult, shown: ShownDrive | None = None, *, ma
 
 
 def draw_thermal(data: dict):
-    """Figure: per joint, winding and housing temperature (degC) of the chosen motor from a cold start
-    against time (s) over repeated cycles (:func:`~shoulder_ctrl.motors.thermal.thermal_transient`)."""
+    """Figure: per joint, winding and housing temperature (degC) of the shown motor (:func:`shown_drive`)
+    from a cold start against time (s) over repeated cycles
+    (:func:`~shoulder_ctrl.motors.thermal.thermal_transient`)."""
     fig, axes = new_figure(1, 3, figsize=(15, 5.3), top=0.75, bottom=1.5, wspace=0.85)
     for j, q in enumerate(data["panels"]):
         ax = axes[0, j]
