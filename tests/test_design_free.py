@@ -210,7 +210,10 @@ def test_written_problem_file_loads_as_the_design(free, tmp_path):
     assert "design" not in written.raw and np.asarray(mech.link_angle_pairs).shape == (3, 2)
     assert len({round(a, 12) for a in mech.link_angle_pairs[:, 1]}) == 3          # per limb
     p_design = fam.parameters(x[None])[0]
-    np.testing.assert_allclose(parameter_vector(mech), p_design, rtol=1e-12, atol=1e-16)
+    # the absolute part, for entries that are zero in the design, is 64 ulp of the vector's largest entry
+    # (as the family's own comparison above): a zero recomputed through trigonometry rounds to ~1e-16 of it
+    np.testing.assert_allclose(parameter_vector(mech), p_design, rtol=1e-12,
+                               atol=64 * np.finfo(float).eps * np.abs(p_design).max())
     m_file, m_design = bind(parameter_vector(mech), mech), bind(p_design, fam.mechanism(x))
     rng = np.random.default_rng(3)
     psi, dpsi, ddpsi = (rng.uniform(-a, a, (20, 3)) for a in (0.3, 1.0, 3.0))
