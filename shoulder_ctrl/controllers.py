@@ -244,15 +244,13 @@ def _through_drive(model, tau, dtheta):
 
 
 def _drive_divisors(model, dtheta):
-    """(d_pos, d_neg), SX (3,): the divisors :func:`shoulder_ctrl.drives.command_for` applies at the joint
-    rate ``dtheta`` to a positive and to a negative joint torque (command = tau / d); ones for lossless
-    drives. Given separately, a box on the command is a box on the torque (the QP's bounds)."""
+    """(d_pos, d_neg), SX (3,): :func:`shoulder_ctrl.drives.command_divisors` of the model's drives at
+    the joint rate ``dtheta``; ones for lossless drives."""
     act = model.mechanism.actuators if model.mechanism is not None else None
     if act is None or not act.has_losses:
         return ca.DM.ones(3), ca.DM.ones(3)
-    gain = ca.DM(1.0 / np.asarray(act.efficiency, float) ** 2 - 1.0)
-    t = ca.tanh(dtheta / act.coulomb_smoothing)
-    return 1.0 + 0.5 * (1.0 - t) * gain, 1.0 + 0.5 * (1.0 + t) * gain
+    from .drives import command_divisors
+    return command_divisors(dtheta, act.efficiency, act.coulomb_smoothing)
 
 
 def _through_divisors(tau, d_pos, d_neg):

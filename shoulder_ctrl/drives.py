@@ -450,6 +450,17 @@ def command_for(tau, dtheta, efficiency, smoothing: float):
     b = 0.5 * (1.0 - ca.sign(tau) * ca.tanh(dtheta / smoothing))
     return tau / (1.0 + b * ca.DM(gain))
 
+def command_divisors(dtheta, efficiency, smoothing: float):
+    """(d_pos, d_neg): the divisors :func:`command_for` applies at the rate ``dtheta`` (CasADi), to a positive
+    and to a negative joint torque: ``command_for(tau) = tau / d_pos`` where tau > 0, ``tau / d_neg`` where
+    tau < 0. Apart, a box on the command is a box on the torque, ``[-limit d_neg, limit d_pos]`` (the QP
+    computed torque's bounds, :class:`~shoulder_ctrl.controllers.QPComputedTorque`)."""
+    import casadi as ca
+    gain = ca.DM(1.0 / np.asarray(efficiency, float) ** 2 - 1.0)
+    t = ca.tanh(dtheta / smoothing)
+    return 1.0 + 0.5 * (1.0 - t) * gain, 1.0 + 0.5 * (1.0 + t) * gain
+
+
 # ------------------------------------------------------------------------------------- [drives]
 #: keys a ``[drives]`` table gives by numbers, and the ones allowed with catalogue ids too
 NUMBER_KEYS = {"ratio": {"gt": 0, "le": 1e5}, "efficiency": {"gt": 0, "le": 1},

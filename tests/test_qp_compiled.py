@@ -139,3 +139,18 @@ def test_c_loop_with_gear_losses_and_active_limits(problem, backlash):
     assert np.all(np.abs(c.tau_cmd) <= 0.6 * (1 + 1e-12))         # within the limit, to rounding
     on = np.isclose(np.abs(c.tau_cmd), 0.6, rtol=0, atol=1e-9)
     assert on.any()                                           # the command rides the limit somewhere
+
+
+def test_command_divisors_are_command_for_by_sign():
+    """drives.command_divisors: command_for(tau, w) = tau / d_pos for tau > 0 and tau / d_neg for tau < 0,
+    at rates in and beyond the smoothing band, to rounding (1e-15 of the command)."""
+    import casadi as ca
+
+    from shoulder_ctrl.drives import command_divisors, command_for
+    eta, s = np.array([0.65, 0.75, 0.9]), 0.02
+    w = np.array([-0.3, 0.004, 5.0])
+    dp, dn = (np.asarray(ca.evalf(d)).ravel() for d in command_divisors(ca.DM(w), eta, s))
+    for tau in (np.array([0.4, 0.2, 1.3]), np.array([-0.4, -0.2, -1.3])):
+        want = command_for(tau, w, eta, s)
+        got = np.where(tau > 0, tau / dp, tau / dn)
+        np.testing.assert_allclose(got, want, rtol=1e-15, atol=0)
